@@ -1,0 +1,1 @@
+"""Real hardware drivers (installed as ``vsd.drivers``).  Loaded lazily by name; see vsd.registry."""

@@ -1,0 +1,26 @@
+"""Package discovery for the three source folders (metadata lives in pyproject.toml).
+
+The repository keeps the given top-level layout (vsd/, drivers/, sim_drivers/), but the
+installed import paths are vsd, vsd.drivers and vsd.sim_drivers, so nothing generic lands in
+site-packages.  setuptools cannot express "find packages under these roots with these
+prefixes" in pyproject.toml alone, hence this file.
+"""
+
+from setuptools import find_packages, setup
+
+ROOTS = {"vsd": "vsd", "vsd.drivers": "drivers", "vsd.sim_drivers": "sim_drivers"}
+
+packages = []
+package_dir = {}
+for import_name, folder in ROOTS.items():
+    packages.append(import_name)
+    package_dir[import_name] = folder
+    for sub in find_packages(folder):
+        packages.append(f"{import_name}.{sub}")
+
+setup(
+    packages=packages,
+    package_dir=package_dir,
+    package_data={"": ["*.toml", "*.json", "*.png", "*.json5"]},
+    include_package_data=True,
+)

@@ -1,0 +1,1 @@
+"""Simulated (interface-level) and emulated (protocol-level) hardware, installed as ``vsd.sim_drivers``."""

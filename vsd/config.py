@@ -1,0 +1,365 @@
+"""The daemon's typed configuration, loaded from TOML and validated before any hardware is touched.
+
+``load_config(path)`` (or ``load_config(None)`` for the embedded simulated default) returns a
+:class:`Config`.  Any problem raises :class:`vsd.errors.ConfigError` whose message is one line
+naming the key; the CLI prints it and exits with code 2.  Driver-specific tables
+(``[robot.options]``, ``[camera.options]``, ``[vision.options]``) are kept raw here and
+validated by the driver or tracker that owns them, when it is built (still before opening).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vsd.config_reader import Section, parse_pose
+from vsd.errors import ConfigError
+from vsd.geometry.camera import intrinsics
+
+DEFAULT_CONFIG_NAME = "default.toml"
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Per-axis hard limits of the robot command space (m/s, rad/s and derivatives)."""
+
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    driver: str
+    rate_hz: float
+    e_T_c: np.ndarray  # (4,4) camera pose in the end-effector (flange / tilt link) frame
+    limits: Limits
+    options: dict
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    driver: str
+    width: int
+    height: int
+    fps: float
+    K: np.ndarray
+    dist: np.ndarray
+    options: dict
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    """The known target model: ``points`` (N,3) in the object frame o (m), a planar target
+    in o's z = 0 plane; ``kind`` says how the simulated camera draws it."""
+
+    kind: str
+    points: np.ndarray
+    dot_radius_m: float
+    size_m: float  # side of the printed square the points sit on (for rendering)
+
+
+@dataclass(frozen=True)
+class GoalConfig:
+    """The goal: ``cd_T_o`` the desired pose of the target in the desired camera frame."""
+
+    cd_T_o: np.ndarray
+
+
+@dataclass(frozen=True)
+class AdaptiveGain:
+    """lambda(x) = (l0 - linf) exp(-slope0 x / (l0 - linf)) + linf, x = ||e|| (see gains.py)."""
+
+    lambda_0: float
+    lambda_inf: float
+    slope_0: float
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    law: str
+    gain: float
+    adaptive_gain: AdaptiveGain | None
+    target_lost_timeout_s: float
+    convergence_px: float
+    convergence_hold_s: float
+    startup_time_constant_s: float
+    rcond: float
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    tracker: str
+    process: bool  # run acquisition + processing in a separate spawned process
+    options: dict
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The simulated world (used by sim drivers only).
+
+    ``w_T_b``: robot base in the world; ``w_T_o``: target in the world at t = 0;
+    ``b_T_e0``: initial end-effector pose in the base frame; ``target_motion``: "none" or
+    "circle" (the target moves on a circle of ``motion_amplitude_m`` in its own plane with
+    period ``motion_period_s``); ``seed`` for all noise.
+    """
+
+    w_T_b: np.ndarray
+    w_T_o: np.ndarray
+    b_T_e0: np.ndarray
+    target_motion: str
+    motion_amplitude_m: float
+    motion_period_s: float
+    seed: int
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    mode: str
+    listen: list[str]
+    connect: list[str]
+    multicast_scouting: bool
+    config_file: str  # optional zenoh JSON5 file merged first (TLS, access control)
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    enabled: bool
+    state_rate_hz: float
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    fifo_priority: int  # 0 disables SCHED_FIFO for the control thread
+    spin_us: float  # sleep until deadline - spin_us, then busy-wait
+    gc_mode: str  # "freeze" (gc.freeze after start-up) | "default"
+    lock_memory: bool
+    cpu_dma_latency: bool
+    progress: str  # "auto" | "always" | "never"
+
+
+@dataclass(frozen=True)
+class Config:
+    name: str
+    robot: RobotConfig
+    camera: CameraConfig
+    target: TargetConfig
+    goal: GoalConfig
+    control: ControlConfig
+    vision: VisionConfig
+    sim: SimConfig
+    zenoh: ZenohConfig
+    telemetry: TelemetryConfig
+    runtime: RuntimeConfig
+    source: str = "<embedded default>"
+    raw: dict = field(default_factory=dict, repr=False)
+
+
+def _limits(s: Section, n: int) -> Limits:
+    lim = Limits(
+        velocity=s.vec("velocity", n, lo=0.0, lo_open=True),
+        acceleration=s.vec("acceleration", n, lo=0.0, lo_open=True),
+        jerk=s.vec("jerk", n, lo=0.0, lo_open=True),
+    )
+    s.finish()
+    return lim
+
+
+def _options(s: Section, name: str) -> dict:
+    v = s.raw(name, {})
+    if not isinstance(v, dict):
+        raise ConfigError(s.key(name), "must be a table")
+    return v
+
+
+def parse_config(data: dict, source: str = "<dict>") -> Config:
+    """Validate a parsed TOML document into a Config (ConfigError on the first problem)."""
+    root = Section(data, "")
+    name = root.str("name", "sim")
+    if not name or any(c in name for c in "/*?#$ ") :
+        raise ConfigError("name", "must be a non-empty zenoh key chunk (no / * ? # $ or spaces)")
+
+    r = root.sub("robot")
+    driver = r.str("driver")
+    n_axes = r.int("axes", 6, lo=1, hi=7)
+    robot = RobotConfig(
+        driver=driver,
+        rate_hz=r.float("rate_hz", 500.0, lo=1.0, hi=2000.0),
+        e_T_c=r.pose("e_T_c", {"xyz": [0.0, 0.0, 0.0]}),
+        limits=_limits(r.sub("limits"), n_axes),
+        options=_options(r, "options"),
+    )
+    r.finish()
+
+    c = root.sub("camera")
+    width = c.int("width", 640, lo=16, hi=16384)
+    height = c.int("height", 480, lo=16, hi=16384)
+    fx = c.float("fx", 600.0, lo=1.0, lo_open=True)
+    fy = c.float("fy", 600.0, lo=1.0, lo_open=True)
+    cx = c.float("cx", (width - 1) / 2.0, lo=0.0, hi=float(width))
+    cy = c.float("cy", (height - 1) / 2.0, lo=0.0, hi=float(height))
+    camera = CameraConfig(
+        driver=c.str("driver"),
+        width=width, height=height,
+        fps=c.float("fps", 30.0, lo=0.1, hi=1000.0),
+        K=intrinsics(fx, fy, cx, cy),
+        dist=c.vec("dist", 5, [0.0] * 5),
+        options=_options(c, "options"),
+    )
+    c.finish()
+
+    t = root.sub("target")
+    size_m = t.float("size_m", 0.12, lo=0.0, lo_open=True, hi=10.0)
+    half = 0.5 * size_m * 0.75
+    default_points = [[-half, -half, 0.0], [half, -half, 0.0], [half, half, 0.0], [-half, half, 0.0]]
+    points = t.array("points", (None, 3), default_points)
+    if points.shape[0] < 4:
+        raise ConfigError("target.points", f"needs at least 4 points, got {points.shape[0]}")
+    target = TargetConfig(
+        kind=t.str("kind", "dots", choices=("dots", "texture", "aruco")),
+        points=points,
+        dot_radius_m=t.float("dot_radius_m", 0.006, lo=0.0, lo_open=True, hi=1.0),
+        size_m=size_m,
+    )
+    t.finish()
+
+    g = root.sub("goal")
+    goal = GoalConfig(cd_T_o=g.pose("cd_T_o"))
+    g.finish()
+    if np.any((goal.cd_T_o[:3, :3] @ target.points.T).T[:, 2] + goal.cd_T_o[2, 3] <= 0.0):
+        raise ConfigError("goal.cd_T_o", "puts target points behind the desired camera")
+
+    k = root.sub("control")
+    adaptive = None
+    if k.has("adaptive_gain"):
+        a = k.sub("adaptive_gain")
+        adaptive = AdaptiveGain(
+            lambda_0=a.float("lambda_0", lo=0.0, lo_open=True, hi=1000.0),
+            lambda_inf=a.float("lambda_inf", lo=0.0, lo_open=True, hi=1000.0),
+            slope_0=a.float("slope_0", lo=0.0, lo_open=True, hi=1e6),
+        )
+        a.finish()
+        if adaptive.lambda_0 < adaptive.lambda_inf:
+            raise ConfigError("control.adaptive_gain.lambda_0", "must be >= lambda_inf")
+    control = ControlConfig(
+        law=k.str("law", "ibvs"),
+        gain=k.float("gain", 1.0, lo=0.0, lo_open=True, hi=100.0),
+        adaptive_gain=adaptive,
+        target_lost_timeout_s=k.float("target_lost_timeout_s", 0.25, lo=0.001, hi=60.0),
+        convergence_px=k.float("convergence_px", 1.0, lo=0.0, lo_open=True, hi=1000.0),
+        convergence_hold_s=k.float("convergence_hold_s", 0.3, lo=0.0, hi=60.0),
+        startup_time_constant_s=k.float("startup_time_constant_s", 0.1, lo=0.0, hi=10.0),
+        rcond=k.float("rcond", 1e-6, lo=0.0, lo_open=True, hi=0.5),
+    )
+    k.finish()
+    _check_law(control.law)
+
+    v = root.sub("vision")
+    vision = VisionConfig(
+        tracker=v.str("tracker", "dots"),
+        process=v.bool("process", True),
+        options=_options(v, "options"),
+    )
+    v.finish()
+
+    s = root.sub("sim")
+    sim = SimConfig(
+        w_T_b=s.pose("w_T_b", {"xyz": [0.0, 0.0, 0.0]}),
+        w_T_o=s.pose("w_T_o", {"xyz": [0.4, 0.0, 0.0]}),
+        b_T_e0=s.pose("b_T_e0", {"xyz": [0.4, 0.0, 0.5], "rpy_deg": [180.0, 0.0, 0.0]}),
+        target_motion=s.str("target_motion", "none", choices=("none", "circle")),
+        motion_amplitude_m=s.float("motion_amplitude_m", 0.02, lo=0.0, hi=10.0),
+        motion_period_s=s.float("motion_period_s", 8.0, lo=0.01, hi=1e6),
+        seed=s.int("seed", 0, lo=0),
+    )
+    s.finish()
+
+    z = root.sub("zenoh")
+    zenoh = ZenohConfig(
+        mode=z.str("mode", "peer", choices=("peer", "client", "router")),
+        listen=z.str_list("listen", ["tcp/127.0.0.1:7447"]),
+        connect=z.str_list("connect", []),
+        multicast_scouting=z.bool("multicast_scouting", False),
+        config_file=z.str("config_file", ""),
+    )
+    z.finish()
+
+    tl = root.sub("telemetry")
+    telemetry = TelemetryConfig(
+        enabled=tl.bool("enabled", True),
+        state_rate_hz=tl.float("state_rate_hz", 50.0, lo=0.1, hi=1000.0),
+    )
+    tl.finish()
+    if telemetry.state_rate_hz > robot.rate_hz:
+        raise ConfigError("telemetry.state_rate_hz", f"must not exceed robot.rate_hz ({robot.rate_hz:g})")
+
+    rt = root.sub("runtime")
+    runtime = RuntimeConfig(
+        fifo_priority=rt.int("fifo_priority", 80, lo=0, hi=99),
+        spin_us=rt.float("spin_us", 200.0, lo=0.0, hi=5000.0),
+        gc_mode=rt.str("gc", "freeze", choices=("freeze", "default")),
+        lock_memory=rt.bool("lock_memory", True),
+        cpu_dma_latency=rt.bool("cpu_dma_latency", True),
+        progress=rt.str("progress", "auto", choices=("auto", "always", "never")),
+    )
+    rt.finish()
+    root.finish()
+
+    return Config(name=name, robot=robot, camera=camera, target=target, goal=goal,
+                  control=control, vision=vision, sim=sim, zenoh=zenoh, telemetry=telemetry,
+                  runtime=runtime, source=source, raw=data)
+
+
+def _check_law(name: str) -> None:
+    from vsd.control.laws import LAWS  # local: laws import numpy only
+
+    if name not in LAWS:
+        raise ConfigError("control.law", f"unknown law {name!r} (known: {', '.join(sorted(LAWS))})")
+
+
+def default_config_text() -> str:
+    return resources.files("vsd.data").joinpath(DEFAULT_CONFIG_NAME).read_text()
+
+
+def load_config(path: str | Path | None, overrides: dict | None = None) -> Config:
+    """Load and validate ``path`` (None: the embedded simulated default).
+
+    ``overrides``: nested dict merged over the file's content (used by tests and the CLI).
+    """
+    if path is None:
+        text, source = default_config_text(), "<embedded default>"
+    else:
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except OSError as exc:
+            raise ConfigError("--config", f"cannot read {p}: {exc.strerror or exc}") from None
+        source = str(p)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(source, f"not valid TOML: {exc}") from None
+    if overrides:
+        data = merge(data, overrides)
+    return parse_config(data, source)
+
+
+def merge(base: dict, over: dict) -> dict:
+    """Recursive dict merge (``over`` wins); returns a new dict."""
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def finite(x: float) -> bool:
+    return math.isfinite(x)
