@@ -1,0 +1,216 @@
+"""The emulated servo chain behind a pseudo-terminal, plus its control socket.
+
+The pty slave is what the host opens (``PATH`` is a symlink to it, like
+``/dev/serial/by-id/...`` for a USB adapter).  The host's baud rate is read from the pty's
+termios on every read (a pty shares one termios between master and slave), so a host at the
+wrong baud rate gets no answer, exactly as on a real bus.
+
+Control interface: a Unix stream socket (default ``PATH + ".ctl"``), one JSON object per
+line in, one per line out.  Operations (``op``): ``ping``, ``status``, ``read`` (id, address,
+length), ``poke`` (id, name, value: set a register bypassing the checks, for test set-up),
+``hardware_error`` (id, bits, sticky), ``condition`` (id, temperature_c / input_voltage_v),
+``faults`` (id or null for all; no_reply_rate, no_reply_count, corrupt_rate, corrupt_count,
+slow_reply_ms), ``clear_faults``, ``quit``.  See :mod:`.control` for a client.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import socket
+import termios
+import time
+import tty
+
+from vsd.sim_drivers.dynamixel_emulator.chain import Chain, Faults
+
+_SPEEDS = {getattr(termios, n): int(n[1:]) for n in dir(termios)
+           if n.startswith("B") and n[1:].isdigit()}
+STEP_S = 0.002  # physics and watchdog tick when the bus is idle
+
+
+class PtyEmulator:
+    """Owns the pty, the symlink and the control socket; :meth:`serve` runs until stopped."""
+
+    def __init__(self, chain: Chain, link: str, control_path: str | None = None, log=None):
+        self.chain = chain
+        self.link = os.path.abspath(link)
+        self.control_path = control_path if control_path is not None else self.link + ".ctl"
+        self.log = log or (lambda msg: None)
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.slave_name = os.ttyname(self.slave)
+        self._make_link()
+        self.ctl = None
+        if self.control_path:
+            if os.path.exists(self.control_path):
+                os.unlink(self.control_path)
+            self.ctl = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            self.ctl.bind(self.control_path)
+            self.ctl.listen(4)
+        self.clients: dict[socket.socket, bytearray] = {}
+        self.pending: list[tuple[float, bytes]] = []
+        self.running = True
+
+    def _make_link(self) -> None:
+        if os.path.islink(self.link):
+            os.unlink(self.link)  # a stale link from an earlier run
+        elif os.path.exists(self.link):
+            raise FileExistsError(f"{self.link} exists and is not a symlink; refusing to replace it")
+        os.symlink(self.slave_name, self.link)
+
+    def host_baud(self) -> int:
+        attrs = termios.tcgetattr(self.master)
+        return _SPEEDS.get(attrs[5], 0)
+
+    def close(self) -> None:
+        for c in list(self.clients):
+            c.close()
+        if self.ctl is not None:
+            self.ctl.close()
+            try:
+                os.unlink(self.control_path)
+            except FileNotFoundError:
+                pass
+        try:
+            if os.path.islink(self.link) and os.readlink(self.link) == self.slave_name:
+                os.unlink(self.link)
+        except OSError:
+            pass
+        os.close(self.master)
+        os.close(self.slave)
+
+    # ------------------------------------------------------------------ loop
+    def serve(self, until_s: float | None = None) -> None:
+        while self.running and (until_s is None or time.monotonic() < until_s):
+            now = time.monotonic()
+            timeout = STEP_S
+            if self.pending:
+                timeout = max(0.0, min(timeout, self.pending[0][0] - now))
+            rlist = [self.master] + ([self.ctl] if self.ctl else []) + list(self.clients)
+            ready, _, _ = select.select(rlist, [], [], timeout)
+            now = time.monotonic()
+            for r in ready:
+                if r == self.master:
+                    self._on_bus(now)
+                elif r == self.ctl:
+                    conn, _ = self.ctl.accept()
+                    self.clients[conn] = bytearray()
+                else:
+                    self._on_client(r)
+            now = time.monotonic()
+            self._flush(now)
+            self.chain.step(now)
+
+    def _on_bus(self, now: float) -> None:
+        try:
+            data = os.read(self.master, 4096)
+        except OSError:
+            return
+        if not data:
+            return
+        replies = self.chain.receive(data, self.host_baud(), now)
+        if replies:
+            self.pending.extend(replies)
+            self.pending.sort(key=lambda r: r[0])
+            self._flush(time.monotonic())
+
+    def _flush(self, now: float) -> None:
+        while self.pending and self.pending[0][0] <= now + 50e-6:
+            _, data = self.pending.pop(0)
+            # a reply due in a few tens of microseconds: wait precisely rather than one more loop
+            os.write(self.master, data)
+
+    # ------------------------------------------------------------------ control
+    def _on_client(self, conn: socket.socket) -> None:
+        try:
+            data = conn.recv(65536)
+        except OSError:
+            data = b""
+        if not data:
+            self.clients.pop(conn, None)
+            conn.close()
+            return
+        buf = self.clients[conn]
+        buf += data
+        while b"\n" in buf:
+            line, _, rest = bytes(buf).partition(b"\n")
+            buf[:] = rest
+            try:
+                reply = self.handle_control(json.loads(line))
+            except Exception as exc:  # a bad request must never stop the bus
+                reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+            conn.sendall((json.dumps(reply) + "\n").encode())
+
+    def handle_control(self, req: dict) -> dict:
+        op = req.get("op")
+        ch = self.chain
+        now = time.monotonic()
+        ch.step(now)
+
+        def servo():
+            s = ch.servo(int(req["id"]))
+            if s is None:
+                raise KeyError(f"no servo with id {req['id']}")
+            return s
+
+        if op == "ping":
+            return {"ok": True, "link": self.link, "pty": self.slave_name}
+        if op == "status":
+            return {"ok": True, "host_baud": self.host_baud(), "counters": vars(ch.counters) | {
+                "by_instruction": {str(k): v for k, v in ch.counters.by_instruction.items()}},
+                "servos": [servo_status(s) for s in ch.servos]}
+        if op == "read":
+            s = servo()
+            err, data = s.read(int(req["address"]), int(req["length"]))
+            return {"ok": err == 0, "data": list(data)}
+        if op == "poke":
+            s = servo()
+            if req["name"] == "position":  # the shaft angle itself (position units)
+                s.pos = float(req["value"])
+                s._refresh_present(now)
+            else:
+                s.set_value(req["name"], int(req["value"]))
+            return {"ok": True}
+        if op == "hardware_error":
+            servo().inject_hardware_error(int(req["bits"]), bool(req.get("sticky", False)))
+            return {"ok": True}
+        if op == "clear_sticky":
+            servo().clear_sticky()
+            return {"ok": True}
+        if op == "condition":
+            s = servo()
+            if "temperature_c" in req:
+                s.temperature_c = float(req["temperature_c"])
+            if "input_voltage_v" in req:
+                s.input_voltage_v = float(req["input_voltage_v"])
+            return {"ok": True}
+        if op == "faults":
+            key = -1 if req.get("id") is None else int(req["id"])
+            ch.faults[key] = Faults(
+                no_reply_rate=float(req.get("no_reply_rate", 0.0)),
+                no_reply_count=int(req.get("no_reply_count", 0)),
+                corrupt_rate=float(req.get("corrupt_rate", 0.0)),
+                corrupt_count=int(req.get("corrupt_count", 0)),
+                slow_reply_s=float(req.get("slow_reply_ms", 0.0)) / 1000.0)
+            return {"ok": True}
+        if op == "clear_faults":
+            ch.faults.clear()
+            return {"ok": True}
+        if op == "quit":
+            self.running = False
+            return {"ok": True}
+        raise ValueError(f"unknown op {op!r}")
+
+
+def servo_status(s) -> dict:
+    return {
+        "id": s.dxl_id, "model": s.model.name, "baud": s.baud_bps,
+        "operating_mode": s.mem[11], "torque": s.torque, "hardware_error": s.hardware_error,
+        "bus_watchdog": s.value("Bus Watchdog"), "goal_velocity": s.value("Goal Velocity"),
+        "present_velocity": s.value("Present Velocity"), "present_position": s.value("Present Position"),
+        "position_units": s.pos, "velocity_units": s.vel, "return_delay_time": s.mem[9],
+        "status_return_level": s.mem[68], "profile_acceleration": s.value("Profile Acceleration"),
+        "velocity_limit": s.value("Velocity Limit"),
+    }
