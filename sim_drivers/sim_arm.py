@@ -1,0 +1,132 @@
+"""Interface-level simulated UR arm: integrates the commanded TCP twist the way speedL does.
+
+Model (documented, deliberately simple): the TCP twist ``v_b`` (base frame, linear velocity
+of the TCP point and angular velocity, m/s and rad/s) approaches the commanded target with the
+speedL ramp -- linear part limited by ``speedl_acceleration`` (m/s^2, norm), angular part by
+``speedl_acceleration_rot`` (rad/s^2, norm) -- at the arm's own control rate.  The pose
+integrates ``p += v dt`` and ``R = exp([w] dt) R``.  Like the RTDE watchdog, the arm ramps
+to rest if no command arrived for ``watchdog_s``.  Cartesian only: ``q`` is the TCP pose as
+[x, y, z, theta-u] (the interface-level arm has no joint model; the UR emulator has one).
+
+Time comes from an explicit clock (``context.clock_ns``); the state is advanced lazily to
+"now" in fixed substeps of 1/rate, so the model is the same under the real and a fake clock.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from vsd.config_reader import Section
+from vsd.errors import HardwareError
+from vsd.geometry.se3 import log_pose, rot_from_thetau
+from vsd.interfaces import RobotCommand, RobotInfo, RobotState
+
+
+class SimArm:
+    def __init__(self, info: RobotInfo, b_T_e0: np.ndarray, clock_ns, acceleration: float,
+                 acceleration_rot: float, watchdog_s: float):
+        self.info = info
+        self._clock_ns = clock_ns
+        self._b_T_e0 = b_T_e0.copy()
+        self._acc = acceleration
+        self._acc_rot = acceleration_rot
+        self._watchdog_ns = int(watchdog_s * 1e9)
+        self._dt_ns = int(round(1e9 / info.control_rate_hz))
+        self._lock = threading.Lock()
+        self._open = False
+        self._reset()
+
+    @classmethod
+    def from_config(cls, options: dict, context) -> "SimArm":
+        cfg = context.config
+        s = Section(options, context.section)
+        acc = s.float("speedl_acceleration", 2.0, lo=0.0, lo_open=True, hi=100.0)
+        acc_rot = s.float("speedl_acceleration_rot", 6.0, lo=0.0, lo_open=True, hi=1000.0)
+        watchdog_s = s.float("watchdog_s", 0.1, lo=0.001, hi=10.0)
+        s.finish()
+        lim = cfg.robot.limits
+        info = RobotInfo(name="sim-arm", kind="arm", command_space="twist",
+                         joint_names=("x", "y", "z", "rx", "ry", "rz"),
+                         control_rate_hz=cfg.robot.rate_hz, max_velocity=lim.velocity,
+                         max_acceleration=lim.acceleration, max_jerk=lim.jerk)
+        return cls(info, cfg.sim.b_T_e0, context.clock_ns, acc, acc_rot, watchdog_s)
+
+    def _reset(self) -> None:
+        self._b_T_e = self._b_T_e0.copy()
+        self._v_b = np.zeros(6)
+        self._target = np.zeros(6)
+        self._t_ns = self._clock_ns()
+        self._last_cmd_ns = self._t_ns
+
+    # -- driver interface -------------------------------------------------------------
+    def open(self) -> None:
+        with self._lock:
+            self._t_ns = self._clock_ns()
+            self._last_cmd_ns = self._t_ns
+            self._open = True
+
+    def close(self) -> None:
+        if self._open:
+            self.halt()
+        self._open = False
+
+    def read_state(self, timeout_s: float = 0.1) -> RobotState:
+        if not self._open:
+            raise HardwareError("sim-arm: read_state before open()")
+        with self._lock:
+            self._advance()
+            T = self._b_T_e.copy()
+            v = self._v_b.copy()
+            t = self._t_ns
+        return RobotState(stamp_ns=t, q=log_pose(T), dq=v, b_T_e=T, v_b=v, mode="running")
+
+    def write_command(self, cmd: RobotCommand) -> None:
+        if not self._open:
+            raise HardwareError("sim-arm: write_command before open()")
+        if cmd.kind != "twist" or cmd.frame != "base":
+            raise ValueError(f"sim-arm takes base-frame twists, got {cmd.kind} in {cmd.frame}")
+        v = np.asarray(cmd.values, dtype=float)
+        if v.shape != (6,) or not np.all(np.isfinite(v)):
+            raise ValueError("sim-arm: twist must be 6 finite values")
+        # Hard limits, like the controller's own safety limits: never exceed them.
+        ratio = float(np.max(np.abs(v) / self.info.max_velocity))
+        if ratio > 1.0:
+            v = v / ratio
+        with self._lock:
+            self._advance()
+            self._target = v
+            self._last_cmd_ns = self._t_ns
+
+    def halt(self) -> None:
+        try:
+            with self._lock:
+                self._advance()
+                self._target = np.zeros(6)
+        except Exception:  # halt never raises
+            pass
+
+    # -- model --------------------------------------------------------------------------
+    def _advance(self) -> None:
+        now = self._clock_ns()
+        dt_ns = self._dt_ns
+        dt = dt_ns * 1e-9
+        while self._t_ns + dt_ns <= now:
+            self._t_ns += dt_ns
+            target = self._target
+            if self._t_ns - self._last_cmd_ns > self._watchdog_ns:
+                target = np.zeros(6)
+            dv = target - self._v_b
+            for sl, a_max in ((slice(0, 3), self._acc), (slice(3, 6), self._acc_rot)):
+                n = float(np.linalg.norm(dv[sl]))
+                if n > a_max * dt:
+                    dv[sl] *= a_max * dt / n
+            self._v_b = self._v_b + dv
+            T = self._b_T_e
+            T[:3, 3] += self._v_b[:3] * dt
+            T[:3, :3] = rot_from_thetau(self._v_b[3:] * dt) @ T[:3, :3]
+
+    @property
+    def target_velocity(self) -> np.ndarray:
+        return self._target.copy()

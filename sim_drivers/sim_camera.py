@@ -1,0 +1,127 @@
+"""Interface-level simulated camera: renders the target from the robot's current pose.
+
+Timing model: frames are exposed on a fixed grid of 1/fps; frame k is exposed at
+``t_k = t0 + k / fps`` using the camera pose at that instant (read from ``pose_source``), and
+becomes available ``exposure_delay_s`` later (readout + transfer).  ``Frame.stamp_ns`` is the
+exposure time, so a consumer sees the true capture-to-use latency.  Noise is seeded per frame
+(``seed + seq``), so a run is reproducible.  Occlusion windows ``hide_target`` (seconds since
+the daemon started, ``[[start, end], ...]``) hide the target, to test loss and recovery.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vsd.config_reader import Section, check_array
+from vsd.errors import ConfigError, HardwareError, Timeout
+from vsd.geometry.se3 import inv
+from vsd.interfaces import CameraInfo, Frame
+from vsd.sim_drivers.render import RenderOptions, dots_texture, render_planar
+from vsd.sim_drivers.world import SimWorld
+
+
+class SimCamera:
+    def __init__(self, info: CameraInfo, texture, world: SimWorld, e_T_c: np.ndarray, clock,
+                 pose_source, opts: RenderOptions, exposure_delay_s: float, hide_windows: np.ndarray,
+                 t0_ns: int, seed: int, lighting_wave: float = 0.0, lighting_period_s: float = 5.0):
+        self.info = info
+        self._texture = texture
+        self._world = world
+        self._e_T_c = e_T_c
+        self._clock = clock
+        self._pose_source = pose_source
+        self._opts = opts
+        self._delay_ns = int(exposure_delay_s * 1e9)
+        self._period_ns = int(round(1e9 / info.fps))
+        self._hide = hide_windows
+        self._t0_ns = t0_ns
+        self._seed = seed
+        self._wave = lighting_wave
+        self._wave_period_s = lighting_period_s
+        self._next_seq = 0
+        self._open = False
+        self._last: Frame | None = None
+
+    @classmethod
+    def from_config(cls, options: dict, context) -> "SimCamera":
+        cfg = context.config
+        s = Section(options, context.section)
+        opts = RenderOptions(
+            background=s.int("background", 70, lo=0, hi=255),
+            noise_sigma=s.float("noise_sigma", 2.0, lo=0.0, hi=100.0),
+            blur_sigma_px=s.float("blur_sigma_px", 0.7, lo=0.0, hi=20.0),
+            gain=s.float("gain", 1.0, lo=0.0, hi=10.0),
+            bias=s.float("bias", 0.0, lo=-255.0, hi=255.0),
+        )
+        delay = s.float("exposure_delay_s", 0.01, lo=0.0, hi=1.0)
+        hide = s.raw("hide_target", [])
+        hide = np.zeros((0, 2)) if hide == [] else check_array(hide, s.key("hide_target"), (None, 2), lo=0.0)
+        wave = s.float("lighting_wave", 0.0, lo=0.0, hi=0.9)
+        wave_period = s.float("lighting_period_s", 5.0, lo=0.01, hi=1e6)
+        s.finish()
+        if context.pose_source is None:
+            raise ConfigError("camera.driver", "the simulated camera needs a simulated or emulated robot pose")
+        if cfg.target.kind != "dots":
+            raise ConfigError("target.kind", f"the simulated camera renders 'dots' targets here, got {cfg.target.kind!r}")
+        texture = dots_texture(cfg.target.points, cfg.target.dot_radius_m, cfg.target.size_m)
+        c = cfg.camera
+        info = CameraInfo(width=c.width, height=c.height, fps=c.fps, K=c.K, dist=c.dist)
+        clock = context.extras["clock"]
+        t0_ns = context.extras.get("t0_ns", clock.now_ns())
+        return cls(info, texture, SimWorld.from_config(cfg), cfg.robot.e_T_c, clock,
+                   context.pose_source, opts, delay, hide, t0_ns, cfg.sim.seed, wave, wave_period)
+
+    def open(self) -> None:
+        self._open = True
+        now = self._clock.now_ns()
+        self._next_seq = max(0, (now - self._t0_ns) // self._period_ns + 1)
+
+    def close(self) -> None:
+        self._open = False
+
+    def _exposure_ns(self, seq: int) -> int:
+        return self._t0_ns + seq * self._period_ns
+
+    def read(self, timeout_s: float) -> Frame:
+        if not self._open:
+            raise HardwareError("sim camera: read before open()")
+        seq = self._next_seq
+        t_exp = self._exposure_ns(seq)
+        if t_exp + self._delay_ns - self._clock.now_ns() > timeout_s * 1e9:
+            raise Timeout(f"sim camera: no frame within {timeout_s:g} s")
+        now = self._clock.now_ns()
+        if now > t_exp + self._period_ns:  # we were late: frames in between were lost
+            seq = (now - self._t0_ns) // self._period_ns
+            t_exp = self._exposure_ns(seq)
+        self._clock.sleep_until(t_exp)
+        w_T_c = self._camera_pose()
+        image = self._render(w_T_c, t_exp, seq)
+        self._clock.sleep_until(t_exp + self._delay_ns)
+        self._next_seq = seq + 1
+        self._last = Frame(image=image, seq=int(seq), stamp_ns=int(t_exp), device_stamp_ns=None)
+        return self._last
+
+    def read_latest(self, max_age_s: float) -> Frame | None:
+        f = self._last
+        if f is None or self._clock.now_ns() - f.stamp_ns > max_age_s * 1e9:
+            return None
+        return f
+
+    def _camera_pose(self) -> np.ndarray:
+        pose = self._pose_source()
+        if pose is None:
+            raise Timeout("sim camera: no robot pose yet")
+        _, b_T_e = pose
+        return self._world.w_T_b @ b_T_e @ self._e_T_c
+
+    def _render(self, w_T_c: np.ndarray, t_exp_ns: int, seq: int) -> np.ndarray:
+        t_s = (t_exp_ns - self._t0_ns) * 1e-9
+        visible = not any(a <= t_s < b for a, b in self._hide)
+        c_T_o = inv(w_T_c) @ self._world.w_T_o(t_s)
+        opts = self._opts
+        if self._wave > 0:
+            g = 1.0 + self._wave * np.sin(2 * np.pi * t_s / self._wave_period_s)
+            opts = RenderOptions(opts.background, opts.noise_sigma, opts.blur_sigma_px, opts.gain * g, opts.bias)
+        rng = np.random.default_rng(self._seed * 1_000_003 + seq)
+        return render_planar(self._texture, self.info.K, c_T_o, self.info.width, self.info.height,
+                             opts, rng=rng, visible=visible)

@@ -1,0 +1,1 @@
+"""Benchmarks behind `vsd bench <name>`: each module exposes main(argv) -> int."""

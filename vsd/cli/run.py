@@ -1,0 +1,109 @@
+"""``vsd run``: the daemon."""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+
+from vsd.errors import ConfigError, DriverNotFound, HardwareError
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("run", help="run the daemon (default: the embedded simulated arm, camera and target)")
+    p.add_argument("--config", help="TOML config file (default: the embedded simulated default)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--until-converged", action="store_true", help="stop once the goal is reached")
+    p.add_argument("--summary-json", metavar="FILE", help="write the summary as JSON")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value (TOML syntax), e.g. --set control.law=\"'pbvs'\"")
+    p.set_defaults(func=run)
+
+
+def parse_overrides(items: list[str]) -> dict:
+    import tomllib
+
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError("--set", f"expected KEY=VALUE, got {item!r}")
+        try:
+            v = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            v = value  # a bare word is a string
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = v
+    return out
+
+
+def progress_line(d) -> str:
+    st = d.controller.status
+    t = d.stats
+    lat = d.last_lateness_us if hasattr(d, "last_lateness_us") else None
+    err = "   -   " if st.feature_error_px != st.feature_error_px else f"{st.feature_error_px:7.2f}"
+    return (f"\r[{st.mode:11s}] err {err} px  cycles {t.cycles:7d}  missed {t.missed:4d}  "
+            f"max late {t.max_lateness_ns / 1000:8.1f} us  frames {d.frames:5d} (dropped {d.frames_dropped})")
+
+
+def format_summary(s: dict) -> str:
+    lines = [
+        f"converged:              {'yes' if s['converged'] else 'no'}",
+        f"time to converge:       {s['time_to_converge_s']} s" if s["converged"] else "time to converge:       -",
+        f"final feature error:    {s['final_feature_error_px']} px",
+        f"control cycles:         {s['cycles']}",
+        f"missed deadlines:       {s['missed_deadlines']}",
+        "lateness p50/p99/max:   {p50} / {p99} / {max} us".format(**s["lateness_us"]),
+        f"frames dropped:         {s['frames_dropped']} of {s['frames']}",
+    ]
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from vsd.config import load_config
+    from vsd.runtime.daemon import Daemon
+
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        cfg = load_config(args.config, parse_overrides(args.set))
+    except ConfigError as exc:
+        print(f"vsd: {exc}", file=sys.stderr)
+        return 2
+    daemon = Daemon(cfg)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        daemon.request_stop()
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        daemon.start()
+    except ConfigError as exc:
+        print(f"vsd: {exc}", file=sys.stderr)
+        daemon.shutdown()
+        return 2
+    except (HardwareError, DriverNotFound) as exc:
+        print(f"vsd: {exc}", file=sys.stderr)
+        daemon.shutdown()
+        return 1
+    tty = sys.stdout.isatty() if cfg.runtime.progress == "auto" else cfg.runtime.progress == "always"
+    on_tick = (lambda d: print(progress_line(d), end="", flush=True)) if tty else None
+    try:
+        daemon.wait(duration_s=args.duration, until_converged=args.until_converged, on_tick=on_tick)
+    finally:
+        daemon.shutdown()
+    if tty:
+        print()
+    summary = daemon.summary()
+    print(format_summary(summary))
+    if args.summary_json:
+        with open(args.summary_json, "w") as f:
+            json.dump(summary, f, indent=2)
+    return 0 if daemon.fault is None or args.duration else 1

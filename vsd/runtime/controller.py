@@ -1,0 +1,270 @@
+"""The control step: latest measurement + robot state -> limited robot command.  No I/O.
+
+One :meth:`ServoController.step` per control cycle (ros2_control's update, ruckig's one
+update per cycle).  In order:
+
+1. apply setpoint changes queued by other threads (a deque: appends are atomic, so the
+   control thread never takes a lock another thread could hold);
+2. freshness: a measurement older than ``target_lost_timeout_s`` (camera stalled, target
+   lost or hidden) means no servoing: the target velocity becomes zero and ruckig brings the
+   robot to rest within its acceleration and jerk limits;
+3. latency compensation: the measured points are moved from the frame's capture time to now
+   with the robot's own motion since then (pose history), so the law runs on current
+   features every cycle, not on a 30 Hz staircase;
+4. the law gives the camera twist v_c; start-up continuity (Mansard & Chaumette) subtracts
+   the jump at (re)start decaying with ``startup_time_constant_s``;
+5. v_c -> robot command space through the hand-eye pose (TCP twist in the base frame, or joint
+   velocities through the robot Jacobian), then the ruckig limiter.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from vsd.control.laws import Features, Goal, get_law
+from vsd.control.limiter import VelocityLimiter
+from vsd.control.pinv import pinv_rank
+from vsd.geometry.camera import pixels_to_normalized, project, transform_points
+from vsd.geometry.se3 import inv, twist_transform
+from vsd.interfaces import RobotInfo, RobotState
+from vsd.vision.measurement import Measurement
+
+MODES = ("servoing", "converged", "target_lost", "disabled", "stopped", "fault")
+
+
+@dataclass
+class StepStatus:
+    """What the last step did (read by telemetry; plain values)."""
+
+    mode: str = "disabled"
+    feature_error_px: float = float("nan")
+    measurement_age_s: float = float("nan")
+    gain: float = 0.0
+    rank: int = 0
+    limits_hit: bool = False
+
+
+class PoseHistory:
+    """The last ``capacity`` end-effector poses with their times (s), preallocated."""
+
+    def __init__(self, capacity: int = 1024):
+        self.t = np.full(capacity, -np.inf)
+        self.T = np.zeros((capacity, 4, 4))
+        self.n = 0
+        self.capacity = capacity
+
+    def push(self, t_s: float, b_T_e: np.ndarray) -> None:
+        i = self.n % self.capacity
+        self.t[i] = t_s
+        self.T[i] = b_T_e
+        self.n += 1
+
+    def at(self, t_s: float) -> np.ndarray | None:
+        """The newest pose recorded at or before ``t_s`` (None if older than the history)."""
+        if self.n == 0:
+            return None
+        newest = (self.n - 1) % self.capacity
+        for k in range(min(self.n, self.capacity)):
+            i = (newest - k) % self.capacity
+            if self.t[i] <= t_s:
+                return self.T[i]
+        return None
+
+
+class ServoController:
+    def __init__(self, cfg, info: RobotInfo, jacobian=None):
+        """``cfg``: validated Config; ``info``: the robot's RobotInfo; ``jacobian``: for
+        joint-velocity robots, a callable q -> (6,n) e_J_q."""
+        self.cfg = cfg
+        self.info = info
+        self.jacobian = jacobian
+        self.K = cfg.camera.K
+        self.points_o = cfg.target.points
+        self.e_T_c = cfg.robot.e_T_c
+        self.c_T_e = inv(cfg.robot.e_T_c)
+        self.e_V_c = twist_transform(cfg.robot.e_T_c)
+        self.c_V_e = twist_transform(self.c_T_e)
+        self.law_name = cfg.control.law
+        self.law = get_law(cfg.control.law)
+        self.gain = cfg.control.gain
+        self.adaptive = cfg.control.adaptive_gain
+        self.timeout_s = cfg.control.target_lost_timeout_s
+        self.tau_s = cfg.control.startup_time_constant_s
+        self.convergence_px = cfg.control.convergence_px
+        self.hold_s = cfg.control.convergence_hold_s
+        self.set_goal_pose(cfg.goal.cd_T_o)
+        lim = cfg.robot.limits
+        n = lim.velocity.size
+        self.n_axes = n
+        self.hard_limits = (np.minimum(lim.velocity, info.max_velocity),
+                            np.minimum(lim.acceleration, info.max_acceleration),
+                            np.minimum(lim.jerk, info.max_jerk))
+        self.limiter = VelocityLimiter(n, 1.0 / cfg.robot.rate_hz, *self.hard_limits)
+        self.pending: deque = deque(maxlen=256)
+        self.history = PoseHistory()
+        self.enabled = True
+        self.stopped = False
+        self.resting = False  # set when the daemon is shutting down
+        self.status = StepStatus()
+        self.converged_since_s: float | None = None
+        self.first_converged_s: float | None = None
+        self._servo_start_s: float | None = None
+        self._startup_offset = np.zeros(n)
+        self._last_meas: Measurement | None = None
+        self.last_target = np.zeros(n)
+
+    # -- goal -----------------------------------------------------------------------------
+    def set_goal_pose(self, cd_T_o: np.ndarray) -> None:
+        p_cd = transform_points(cd_T_o, self.points_o)
+        self.goal_px = project(self.K, p_cd)
+        self.goal = Goal(xy=pixels_to_normalized(self.K, self.goal_px), Z=p_cd[:, 2].copy(), cd_T_o=cd_T_o)
+
+    def set_goal_pixels(self, points_px: np.ndarray, Z: np.ndarray | None = None,
+                        cd_T_o: np.ndarray | None = None) -> None:
+        Z = self.goal.Z if Z is None else Z
+        self.goal_px = np.asarray(points_px, float).copy()
+        self.goal = Goal(xy=pixels_to_normalized(self.K, self.goal_px), Z=np.asarray(Z, float).copy(),
+                         cd_T_o=cd_T_o if cd_T_o is not None else self.goal.cd_T_o)
+        self.converged_since_s = None
+
+    # -- setpoints (called from other threads: queue, applied in step) --------------------
+    def submit(self, name: str, *args) -> None:
+        self.pending.append((name, args))
+
+    def _apply_pending(self, now_s: float) -> None:
+        while self.pending:
+            name, args = self.pending.popleft()
+            if name == "enable":
+                self.enabled, self.stopped = True, False
+                self._servo_start_s = None
+            elif name == "disable":
+                self.enabled = False
+            elif name == "stop":
+                self.enabled, self.stopped = False, True
+                self.limiter.reset()  # the driver's own halt() decelerates the robot
+            elif name == "law":
+                self.law_name, self.law = args[0], get_law(args[0])
+                self._servo_start_s = None
+            elif name == "gain":
+                self.gain, self.adaptive = args
+            elif name == "goal_pixels":
+                self.set_goal_pixels(*args)
+            elif name == "teach":
+                m = self._last_meas
+                if m is not None and m.valid:
+                    self.set_goal_pixels(m.points_px, m.Z, m.c_T_o)
+            elif name == "limits":
+                self.limiter.set_limits(*args)
+            elif name == "timeout":
+                self.timeout_s = args[0]
+
+    # -- the step -----------------------------------------------------------------------------
+    def current_gain(self, error_norm: float) -> float:
+        a = self.adaptive
+        if a is None:
+            return self.gain
+        d = a.lambda_0 - a.lambda_inf
+        if d <= 0:
+            return a.lambda_inf
+        return d * math.exp(-a.slope_0 * error_norm / d) + a.lambda_inf
+
+    def step(self, now_s: float, state: RobotState, meas: Measurement | None) -> np.ndarray:
+        """Returns the limited command (n,) for this cycle (view into the limiter; copy to keep)."""
+        self._apply_pending(now_s)
+        self.history.push(now_s, state.b_T_e)
+        st = self.status
+        if meas is not None:
+            self._last_meas = meas
+        fresh = meas is not None and meas.valid and (now_s - meas.capture_s) <= self.timeout_s
+        st.measurement_age_s = (now_s - meas.capture_s) if meas is not None else float("nan")
+        if meas is not None and meas.valid:
+            d = meas.points_px - self.goal_px
+            st.feature_error_px = float(np.sqrt(np.max(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])))
+        target = self.last_target
+        target[:] = 0.0
+        if self.resting:
+            st.mode = "stopped"
+        elif self.stopped:
+            st.mode = "stopped"
+        elif not self.enabled:
+            st.mode = "disabled"
+        elif not state.can_move:
+            st.mode = "fault"
+        elif not fresh:
+            st.mode = "target_lost"
+        else:
+            v_cmd = self._servo_command(now_s, state, meas)
+            if v_cmd is None:
+                st.mode = "target_lost"
+            else:
+                if self._servo_start_s is None:  # (re)start: remember the jump to remove
+                    self._servo_start_s = now_s
+                    self._startup_offset = v_cmd - self.limiter.velocity
+                if self.tau_s > 0:
+                    decay = math.exp(-(now_s - self._servo_start_s) / self.tau_s)
+                    target += v_cmd - self._startup_offset * decay
+                else:
+                    target += v_cmd
+                st.mode = "servoing"
+        if st.mode != "servoing":
+            self._servo_start_s = None
+        out = self.limiter.update(target)
+        st.limits_hit = self.limiter.limits_hit
+        self._track_convergence(now_s, fresh)
+        if st.mode == "servoing" and self.converged_since_s is not None:
+            st.mode = "converged"
+        return out
+
+    def _track_convergence(self, now_s: float, fresh: bool) -> None:
+        if fresh and self.status.feature_error_px <= self.convergence_px:
+            if self.converged_since_s is None:
+                self.converged_since_s = now_s
+            if self.first_converged_s is None and now_s - self.converged_since_s >= self.hold_s:
+                self.first_converged_s = now_s
+        else:
+            self.converged_since_s = None
+
+    @property
+    def converged(self) -> bool:
+        return self.first_converged_s is not None and self.converged_since_s is not None
+
+    def _servo_command(self, now_s: float, state: RobotState, meas: Measurement) -> np.ndarray | None:
+        xy = pixels_to_normalized(self.K, meas.points_px)
+        Z = meas.Z
+        c_T_o = meas.c_T_o
+        b_T_e_cap = self.history.at(meas.capture_s)
+        if b_T_e_cap is not None:
+            # c_now_T_c_cap = c_T_e inv(b_T_e_now) b_T_e_cap e_T_c: camera motion since capture.
+            M = self.c_T_e @ inv(state.b_T_e) @ b_T_e_cap @ self.e_T_c
+            P = np.column_stack([xy * Z[:, None], Z]) @ M[:3, :3].T + M[:3, 3]
+            if np.any(P[:, 2] <= 1e-3):
+                return None
+            Z = P[:, 2]
+            xy = P[:, :2] / Z[:, None]
+            if c_T_o is not None:
+                c_T_o = M @ c_T_o
+        c_J_q = None
+        if self.info.command_space == "joint_velocity":
+            c_J_q = np.matmul(self.c_V_e, self.jacobian(state.q))
+        features = Features(xy=xy, Z=Z, c_T_o=c_T_o, c_J_q=c_J_q)
+        err = float(np.linalg.norm((xy - self.goal.xy).reshape(-1)))
+        gain = self.current_gain(err)
+        self.status.gain = gain
+        out = self.law(features, self.goal, gain)
+        self.status.rank = out.rank
+        v_c = out.v_c
+        if not np.all(np.isfinite(v_c)):
+            return None
+        if self.info.command_space == "twist":
+            # Camera twist -> end-effector twist (at e's origin, in e) -> orientation of the base.
+            v_e = np.matmul(self.e_V_c, v_c)
+            R = state.b_T_e[:3, :3]
+            return np.concatenate([np.matmul(R, v_e[:3]), np.matmul(R, v_e[3:])])
+        if out.qdot is not None:
+            return out.qdot
+        J_pinv, _, _ = pinv_rank(c_J_q)
+        return np.matmul(J_pinv, v_c)

@@ -1,0 +1,131 @@
+"""Acquisition + processing, in a spawned process (default) or in threads of the daemon.
+
+Acquisition thread: ``camera.read()`` in a loop; each frame (already stamped and numbered by
+the driver) goes into a latest-wins slot, overwritten frames are counted as dropped.
+Processing loop: takes the newest frame, runs the Processor, writes the encoded Measurement
+into the shared-memory measurement slot.  The simulated camera gets the robot pose from the
+shared-memory pose slot the control thread writes.
+
+Why a process: Python-heavy vision glue holds the GIL and delays the control thread's
+wake-ups (DESIGN.md measurements: p99 94 -> 15 us, missed 0.14 % -> 0.01 %).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+
+import numpy as np
+
+from vsd.errors import Timeout
+from vsd.runtime.clock import MonotonicClock
+from vsd.runtime.slots import LatestSlot, SharedArraySlot
+from vsd.vision.measurement import encode, record_size
+
+POSE_RECORD = 17  # [stamp_s since t0, b_T_e (16)]
+
+
+def make_pose_source(pose_slot: SharedArraySlot):
+    """A pose source for simulated cameras: (stamp_s, b_T_e) from the control thread, or None."""
+
+    def source():
+        _, rec = pose_slot.read()
+        if rec[0] == 0.0 and not rec[1:].any():
+            return None
+        return rec[0], rec[1:].reshape(4, 4).copy()
+
+    return source
+
+
+class VisionPipeline:
+    """Runs until ``stop_event`` is set.  ``status`` (dict) is updated for diagnostics."""
+
+    def __init__(self, cfg, t0_ns: int, meas_slot: SharedArraySlot, pose_slot: SharedArraySlot,
+                 stop_event, error_slot=None):
+        from vsd.registry import DriverContext, camera_driver_class
+        from vsd.vision.processing import Processor
+
+        self.cfg = cfg
+        self.stop_event = stop_event
+        self.meas_slot = meas_slot
+        self.error_slot = error_slot
+        clock = MonotonicClock()
+        ctx = DriverContext(section="camera.options", clock_ns=clock.now_ns, config=cfg,
+                            pose_source=make_pose_source(pose_slot),
+                            extras={"clock": clock, "t0_ns": t0_ns})
+        self.camera = camera_driver_class(cfg.camera.driver).from_config(cfg.camera.options, ctx)
+        self.processor = Processor(cfg, self.camera.info, t0_ns)
+        self.frames = LatestSlot()
+        self.n_points = cfg.target.points.shape[0]
+        self.read_failures = 0
+        self._record = np.zeros(record_size(self.n_points))
+
+    def _acquire(self) -> None:
+        period = 1.0 / self.cfg.camera.fps
+        while not self.stop_event.is_set():
+            try:
+                frame = self.camera.read(timeout_s=max(0.5, 5 * period))
+            except Timeout:
+                self.read_failures += 1
+                time.sleep(0.01)
+                continue
+            except Exception:
+                self.read_failures += 1
+                if self.read_failures % 100 == 1:
+                    traceback.print_exc()
+                time.sleep(0.05)
+                continue
+            self.frames.put(frame)
+
+    def run(self) -> None:
+        self.camera.open()
+        acq = threading.Thread(target=self._acquire, name="vsd-acquisition", daemon=True)
+        acq.start()
+        first_seq = None
+        processed = 0
+        try:
+            while not self.stop_event.is_set():
+                frame = self.frames.take(timeout_s=0.1)
+                if frame is None:
+                    continue
+                if first_seq is None:
+                    first_seq = frame.seq
+                processed += 1
+                # Every frame the camera produced since the first one and that we did not process
+                # was dropped: by the driver (sequence gaps) or overwritten in the latest slot.
+                produced = frame.seq - first_seq + 1
+                m = self.processor.process(frame, frames=produced, dropped=produced - processed)
+                self.meas_slot.write(encode(m, self.n_points, self._record))
+        finally:
+            self.stop_event.set()
+            acq.join(timeout=2.0)
+            self.camera.close()
+
+
+def vision_process_main(raw_config: dict, source: str, t0_ns: int, meas_name: str, meas_n: int,
+                        pose_name: str, stop_event, ready_event, error_queue) -> None:
+    """Entry point of the spawned vision process."""
+    import cv2
+
+    cv2.setNumThreads(1)  # OpenCV's pool only slows small images next to a FIFO control loop
+    from vsd.config import parse_config
+
+    meas = pose = None
+    try:
+        cfg = parse_config(raw_config, source)
+        meas = SharedArraySlot(meas_n, name=meas_name)
+        pose = SharedArraySlot(POSE_RECORD, name=pose_name)
+        pipeline = VisionPipeline(cfg, t0_ns, meas, pose, stop_event)
+        ready_event.set()
+        pipeline.run()
+    except BaseException as exc:  # report to the parent, which decides
+        try:
+            error_queue.put(f"vision process: {type(exc).__name__}: {exc}")
+        except Exception:
+            pass
+        ready_event.set()
+    finally:
+        for slot in (meas, pose):
+            if slot is not None:
+                slot.close()

@@ -1,0 +1,150 @@
+"""The zenoh side of the daemon: one session, state/events publishers, status and setpoint
+queryables, the liveliness token.
+
+The session is configured explicitly (no implicit discovery): ``[zenoh]`` mode, listen and
+connect endpoints, multicast scouting (off by default), and an optional JSON5 file merged
+first (TLS, authentication, access control).  Callbacks run on zenoh's threads holding the
+GIL, so they only copy, validate and hand over; they never touch the robot.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Callable
+
+import zenoh
+
+from vsd.errors import ConfigError
+from vsd.telemetry import keys
+from vsd.telemetry.codec import dumps
+
+log = logging.getLogger("vsd.bus")
+
+
+def zenoh_config(zcfg) -> "zenoh.Config":
+    """Build a zenoh.Config from the validated ``[zenoh]`` section."""
+    if zcfg.config_file:
+        try:
+            conf = zenoh.Config.from_file(zcfg.config_file)
+        except Exception as exc:
+            raise ConfigError("zenoh.config_file", f"cannot load {zcfg.config_file}: {exc}") from None
+    else:
+        conf = zenoh.Config()
+    try:
+        conf.insert_json5("mode", json.dumps(zcfg.mode))
+        conf.insert_json5("listen/endpoints", json.dumps(zcfg.listen))
+        conf.insert_json5("connect/endpoints", json.dumps(zcfg.connect))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(zcfg.multicast_scouting))
+    except Exception as exc:
+        raise ConfigError("zenoh", f"invalid zenoh setting: {exc}") from None
+    return conf
+
+
+class TelemetryBus:
+    """``status_fn() -> dict`` answers status queries; ``setpoint_handler.handle(field,
+    payload: bytes, via) -> dict`` answers setpoints (None: every setpoint is rejected)."""
+
+    def __init__(self, zcfg, name: str, status_fn: Callable[[], dict], setpoint_handler=None):
+        self.zcfg = zcfg
+        self.name = name
+        self.status_fn = status_fn
+        self.setpoint_handler = setpoint_handler
+        self.session = None
+        self._decl = []
+        self.published = 0
+        self.rejected_setpoints = 0
+
+    def open(self) -> None:
+        try:
+            self.session = zenoh.open(zenoh_config(self.zcfg))
+        except ConfigError:
+            raise
+        except Exception as exc:
+            raise ConfigError("zenoh.listen", f"cannot open the zenoh session: {exc}") from None
+        s = self.session
+        enc = zenoh.Encoding.APPLICATION_JSON
+        self._state_pub = s.declare_publisher(keys.state(self.name), encoding=enc,
+                                              congestion_control=zenoh.CongestionControl.DROP)
+        self._events_pub = s.declare_publisher(keys.events(self.name), encoding=enc)
+        self._decl += [self._state_pub, self._events_pub]
+        self._decl.append(s.declare_queryable(keys.status(self.name), self._on_status))
+        self._decl.append(s.declare_queryable(keys.setpoint(self.name), self._on_setpoint_query))
+        self._decl.append(s.declare_subscriber(keys.setpoint(self.name), self._on_setpoint_put))
+        self._token = s.liveliness().declare_token(keys.alive(self.name))
+
+    # -- outgoing ---------------------------------------------------------------------------
+    def publish_state(self, state: dict) -> None:
+        self._state_pub.put(dumps(state))
+        self.published += 1
+
+    def publish_event(self, event: dict) -> None:
+        try:
+            self._events_pub.put(dumps(event))
+        except Exception:
+            log.exception("could not publish event")
+
+    # -- incoming ---------------------------------------------------------------------------
+    def _on_status(self, query) -> None:
+        try:
+            payload = dumps(self.status_fn())
+            query.reply(query.key_expr, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception as exc:
+            try:
+                query.reply_err(dumps({"error": f"{type(exc).__name__}: {exc}"}))
+            except Exception:
+                pass
+
+    def _field(self, key_expr) -> str:
+        prefix = keys.setpoint(self.name, "")
+        key = str(key_expr)
+        return key[len(prefix):] if key.startswith(prefix) else key
+
+    def _handle(self, field: str, payload: bytes, via: str) -> dict:
+        if self.setpoint_handler is None:
+            reply = {"applied": False, "field": field, "reason": "this daemon accepts no setpoints"}
+        else:
+            try:
+                reply = self.setpoint_handler.handle(field, payload, via)
+            except Exception as exc:  # the handler must not raise; never let it kill a zenoh thread
+                reply = {"applied": False, "field": field, "reason": f"internal error: {type(exc).__name__}: {exc}"}
+        if not reply.get("applied"):
+            self.rejected_setpoints += 1
+            self.publish_event({"event": "setpoint_rejected", "field": field, "via": via,
+                                "reason": reply.get("reason", "")})
+        return reply
+
+    def _on_setpoint_query(self, query) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            reply = self._handle(self._field(query.key_expr), payload, "query")
+            query.reply(query.key_expr, dumps(reply), encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception:
+            log.exception("setpoint query failed")
+
+    def _on_setpoint_put(self, sample) -> None:
+        try:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            self._handle(self._field(sample.key_expr), sample.payload.to_bytes(), "put")
+        except Exception:
+            log.exception("setpoint put failed")
+
+    def close(self) -> None:
+        if self.session is None:
+            return
+        try:
+            self._token.undeclare()
+        except Exception:
+            pass
+        for d in self._decl:
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        self._decl = []
+        try:
+            self.session.close()
+        except Exception:
+            pass
+        self.session = None
