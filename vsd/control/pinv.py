@@ -1,4 +1,15 @@
-"""Pseudo-inverse with a documented singular-value threshold and the rank reported."""
+"""Pseudo-inverse with a documented singular-value threshold and the rank reported.
+
+Threshold rule (the same as ``numpy.linalg.pinv(A, rcond)``): with ``s_1 >= s_2 >= ...`` the
+singular values of A, every ``s_i < rcond * s_1`` is treated as exactly zero, so the inverse
+does not act along that direction at all (instead of amplifying it by ``1/s_i``).  The rank
+reported is the number of singular values kept.  ``rcond`` is ``control.rcond`` in the
+daemon's config.  Consequence worth knowing: a law whose matrix is singular along the
+direction the error asks for (the course's symmetric case with the mean interaction
+matrix) commands nothing along it and stalls; it can only "escape" when rounding leaves a
+singular value above the threshold, i.e. when ``rcond`` is set below the relative size of
+that numerical residue.
+"""
 
 from __future__ import annotations
 
@@ -18,10 +29,23 @@ def pinv_rank(A: np.ndarray, rcond: float = RCOND) -> tuple[np.ndarray, int, flo
     Uses np.matmul (not np.dot) so the call does not release the GIL on small matrices.
     """
     U, s, Vt = np.linalg.svd(A, full_matrices=False)
-    if s.size == 0 or s[0] <= 0.0:
+    if s.size == 0 or not s[0] > 0.0:  # also catches NaN
         return np.zeros((A.shape[1], A.shape[0])), 0, float("inf")
     keep = s >= rcond * s[0]
     rank = int(np.count_nonzero(keep))
     s_inv = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
     A_pinv = np.matmul(Vt.T * s_inv, U.T)
     return A_pinv, rank, float(s[0] / s[rank - 1])
+
+
+def solve_pinv(A: np.ndarray, b: np.ndarray, rcond: float = RCOND) -> tuple[np.ndarray, int, float]:
+    """``A^+ b`` (least squares, minimum norm) with the threshold above, without forming A^+:
+    (m,n), (m,) -> ((n,), rank, condition)."""
+    U, s, Vt = np.linalg.svd(A, full_matrices=False)
+    if s.size == 0 or not s[0] > 0.0:
+        return np.zeros(A.shape[1]), 0, float("inf")
+    keep = s >= rcond * s[0]
+    rank = int(np.count_nonzero(keep))
+    s_inv = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
+    x = np.matmul(Vt.T, s_inv * np.matmul(b, U))
+    return x, rank, float(s[0] / s[rank - 1])

@@ -46,27 +46,30 @@ def rot_from_thetau(thetau: np.ndarray) -> np.ndarray:
 
 
 def thetau_from_rot(R: np.ndarray) -> np.ndarray:
-    """(3,3) rotation -> theta*u (3,), theta in [0, pi], robust near 0 and near pi.
+    """(3,3) rotation -> theta*u (3,), theta in [0, pi], accurate near 0 and near pi.
 
-    Near theta = pi the usual ``(R - R^T)/(2 sin theta)`` loses all precision, so the axis is
-    taken from the largest diagonal term of ``(R + I)/2 = u u^T`` (for theta -> pi) and its
-    sign fixed from the antisymmetric part where that still carries information.
+    theta = atan2(|a|, (tr R - 1)/2) with ``a = vee(R - R^T)/2 = sin(theta) u``.  For
+    theta <= 3pi/4 the axis is ``a / sin(theta)`` (the course's formula).  Beyond, sin(theta)
+    carries little information, so the axis comes from the symmetric part, which is exact
+    for every theta: ``(R + R^T)/2 = cos(theta) I + (1 - cos(theta)) u u^T``; the column with
+    the largest diagonal term of ``u u^T`` gives u up to sign, and the sign is fixed by
+    ``a`` (at exactly theta = pi both signs describe the same rotation).
     """
     R = np.asarray(R, dtype=float)
-    cos_theta = max(-1.0, min(1.0, (np.trace(R) - 1.0) * 0.5))
+    cos_theta = max(-1.0, min(1.0, (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5))
     a = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) * 0.5  # = sin(theta) u
-    sin_theta = float(np.linalg.norm(a))
+    sin_theta = math.sqrt(float(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]))
     theta = math.atan2(sin_theta, cos_theta)
     if theta < 1e-9:
         return a  # first order: theta u ~= a
-    if theta < math.pi - 1e-3:
+    if theta <= 0.75 * math.pi:
         return a * (theta / sin_theta)
-    # Near pi: u u^T = (R + I)/2 - (1-cos)/2 ... use B = (R + I)/2 ~= u u^T (exact at pi).
-    B = (R + np.eye(3)) * 0.5
-    i = int(np.argmax(np.diag(B)))
-    u = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
-    u /= np.linalg.norm(u)
-    if float(np.dot(u, a)) < 0.0:  # sin(theta) u = a fixes the sign when theta < pi
+    one_minus_cos = 1.0 - cos_theta
+    uuT = ((R + R.T) * 0.5 - cos_theta * np.eye(3)) / one_minus_cos
+    i = int(np.argmax(np.diag(uuT)))
+    u = uuT[:, i] / math.sqrt(max(uuT[i, i], 1e-300))
+    u /= math.sqrt(float(u @ u))
+    if float(u @ a) < 0.0:  # sin(theta) u = a fixes the sign while theta < pi
         u = -u
     return u * theta
 
@@ -87,6 +90,40 @@ def thetau_jacobian(thetau: np.ndarray) -> np.ndarray:
         return 1.0 if abs(x) < 1e-12 else math.sin(x) / x
 
     return np.eye(3) - (theta / 2.0) * U + (1.0 - sinc(theta) / sinc(theta / 2.0) ** 2) * (U @ U)
+
+
+def thetau_jacobian_body(thetau: np.ndarray) -> np.ndarray:
+    """(3,3) J such that d(theta u)/dt = J @ w_b for ``R = a_R_b`` and w_b the angular velocity
+    of frame b expressed in b (the case of theta u of ``c*_R_c`` and the camera's own w_c).
+
+    The course's :func:`thetau_jacobian` is derived from ``[w]x = dR/dt R^T`` (w in frame a);
+    with ``w_a = R w_b`` one gets ``J_course(theta u) R = J_course(-theta u)``, i.e.
+    ``I + theta/2 [u]x + (1 - sinc(theta)/sinc^2(theta/2)) [u]x^2``.  Both satisfy
+    ``J @ (theta u) = theta u``, so the laws' rotation ``w = -lambda theta u`` is the same.
+    Singular only at theta = 2 pi (theta u from :func:`thetau_from_rot` has theta <= pi).
+    """
+    return thetau_jacobian(-np.asarray(thetau, dtype=float))
+
+
+def transform_twist(a_T_b: np.ndarray, v_b: np.ndarray) -> np.ndarray:
+    """``twist_transform(a_T_b) @ v_b`` without building the (6,6): (4,4), (6,) -> (6,)."""
+    R = a_T_b[:3, :3]
+    w_a = np.matmul(R, v_b[3:])
+    return np.concatenate([np.matmul(R, v_b[:3]) + np.cross(a_T_b[:3, 3], w_a), w_a])
+
+
+def camera_twist_to_end_effector(e_T_c: np.ndarray, v_c: np.ndarray) -> np.ndarray:
+    """The camera's twist v_c (camera frame, velocity of the camera centre) -> the same rigid
+    motion as the end effector's twist in the end-effector frame (velocity of its origin),
+    through the hand-eye pose ``e_T_c``: ``v_e = e_V_c v_c``.  (6,) -> (6,)."""
+    return transform_twist(e_T_c, v_c)
+
+
+def camera_twist_in_base(b_T_e: np.ndarray, e_T_c: np.ndarray, v_c: np.ndarray) -> np.ndarray:
+    """The camera's twist v_c (camera frame) -> the end effector's twist in the robot base
+    frame with the velocity taken at the end-effector origin (UR ``speedL`` convention):
+    ``rotate_twist(b_R_e, e_V_c v_c)``.  (4,4), (4,4), (6,) -> (6,)."""
+    return rotate_twist(b_T_e[:3, :3], transform_twist(e_T_c, v_c))
 
 
 def rpy_to_rot(rpy_rad) -> np.ndarray:
