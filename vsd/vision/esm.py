@@ -1,0 +1,316 @@
+"""ESM homography tracking (efficient second-order minimization on SL(3), Benhimane & Malis).
+
+The course's algorithm: the template I* is related to the current image I by a homography
+``G`` in SL(3); each iteration warps I by the current estimate, forms the error
+``e = s(G) - s*`` and steps with the ESM Jacobian ``J_esm = 1/2 (J_I + J_I*) J_w J_G``
+(the mean of the current and template gradients, which approximates the second-order Taylor
+term), then composes ``G <- G exp(A(dz))`` with ``dz = -J_esm^+ e``.
+
+What makes it fast and wide-basined here (see shared/reference/esm-tracker-notes.md):
+
+* it works on a crop of the image around the current estimate (template box plus a margin);
+* coarse-to-fine on a Gaussian pyramid; the coarsest level is solved for a similarity only
+  (4 DOF, better conditioned) on slightly blurred images;
+* the normal equations come from separable image moments (:class:`vsd.vision.warp.MomentSystem`);
+* photometric normalisation: the warped patch is mapped to zero mean / unit standard deviation
+  like the template, and its gradient scaled by the same gain (invariance to gain and bias);
+* it stops when an update moves the template corners by less than ``coarse_stop_px`` (coarse
+  levels, level pixels) or ``stop_px`` (full resolution), within an iteration budget;
+* the quality is the ZNCC between the warped patch and the template (1 = identical).
+
+Coordinates: the public ``G`` maps template pixel coordinates (col, row) to image pixels.
+Images are (H, W) uint8 or float32 grey.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vsd.vision.warp import (
+    SIMILARITY_BASIS,
+    MomentSystem,
+    apply_homography,
+    central_gradients,
+    is_plausible_quad,
+    level_homography,
+    pyramid,
+    pyramid_levels_for,
+    sl3_exp_step,
+    template_corners,
+    translation,
+    warp_patch,
+)
+
+
+@dataclass
+class AlignResult:
+    """Outcome of one alignment.
+
+    ``G`` (3,3): template px -> image px.  ``iterations``: total over all pyramid levels.
+    ``zncc``: zero-mean normalised cross-correlation of the final warped patch with the template
+    (over the visible pixels), in [-1, 1].  ``converged``: the last full-resolution step was
+    below the stopping threshold.  ``visible_fraction``: share of template pixels that fell
+    inside the image.  ``corners_px`` (4,2): the template corners mapped by ``G``.
+    """
+
+    G: np.ndarray
+    iterations: int
+    zncc: float
+    converged: bool
+    visible_fraction: float
+    corners_px: np.ndarray
+    plausible: bool
+
+
+class _TemplateLevel:
+    """Precomputed template data at one pyramid level."""
+
+    def __init__(self, T: np.ndarray, centre: tuple[float, float], dof: int, photometric: bool):
+        self.h, self.w = T.shape
+        self.centre = centre
+        self.dof = dof
+        self.Tc = translation(-centre[0], -centre[1])  # patch px -> centred template coords
+        mean, std = cv2.meanStdDev(T)
+        self.mean = float(mean[0, 0])
+        self.std = max(float(std[0, 0]), 1e-6)
+        if photometric:
+            Tn = ((T - self.mean) / self.std).astype(np.float32)
+        else:
+            Tn = T.astype(np.float32)
+        self.Tn = np.ascontiguousarray(Tn)
+        self.Tn_interior = np.ascontiguousarray(Tn[1:-1, 1:-1])
+        gx, gy = central_gradients(self.Tn)
+        self.gx, self.gy = np.ascontiguousarray(gx), np.ascontiguousarray(gy)
+        self.moments = MomentSystem(self.w, self.h, centre)
+        # corners in centred coordinates, homogeneous (3,4), to measure step sizes
+        c = template_corners(self.w, self.h) - np.asarray(centre)
+        self.corners_h = np.vstack([c.T, np.ones(4)])
+        self.corners_xy = np.ascontiguousarray(c.T)
+        hi = self.h - 2
+        wi = self.w - 2
+        self.fields = np.empty((3, hi, wi), dtype=np.float32)   # gx, gy, e
+        self.weights = np.empty((5, hi, wi), dtype=np.float32)  # gx2, gxgy, gy2, gxe, gye
+        self.ones = None
+
+
+class ESM:
+    """ESM tracker for one planar template.
+
+    ``template``: (h, w) grey image (uint8 or float).  ``max_iterations``: budget per call, summed
+    over pyramid levels.  ``levels``: pyrDown steps (None: until the coarsest side is ~12 px).
+    ``coarse_similarity``: solve the coarsest level for 4 DOF only.  ``coarse_blur_sigma``:
+    Gaussian blur (level px) of the coarsest level.  ``photometric``: gain/bias normalisation.
+    ``stop_px`` / ``coarse_stop_px``: stopping thresholds on the corner motion of a step.
+    ``margin``: crop margin around the current estimate, as a fraction of the template size.
+    """
+
+    def __init__(self, template: np.ndarray, *, max_iterations: int = 50, levels: int | None = None,
+                 coarse_similarity: bool = True, coarse_blur_sigma: float = 1.0,
+                 photometric: bool = True, stop_px: float = 0.1, coarse_stop_px: float = 0.3,
+                 level_max_iterations: int = 15, margin: float = 0.45, min_margin_px: int = 12):
+        T = np.asarray(template)
+        if T.ndim != 2 or min(T.shape) < 8:
+            raise ValueError(f"template must be a 2-D grey image of at least 8x8 px, got shape {T.shape}")
+        if max_iterations < 1:
+            raise ValueError("max_iterations must be >= 1")
+        self.height, self.width = T.shape
+        self.max_iterations = int(max_iterations)
+        self.level_max_iterations = int(level_max_iterations)
+        self.n_levels = pyramid_levels_for(self.width, self.height) if levels is None else int(levels)
+        self.coarse_similarity = coarse_similarity
+        self.coarse_blur_sigma = float(coarse_blur_sigma)
+        self.photometric = photometric
+        self.stop_px = float(stop_px)
+        self.coarse_stop_px = float(coarse_stop_px)
+        self.margin = float(margin)
+        self.min_margin_px = int(min_margin_px)
+        self.centre0 = ((self.width - 1) / 2.0, (self.height - 1) / 2.0)
+        self._to_centred = translation(self.centre0[0], self.centre0[1])  # centred -> template px
+        self._from_centred = translation(-self.centre0[0], -self.centre0[1])
+        self.template = T.astype(np.float32)
+        pyr = pyramid(self.template, self.n_levels)
+        self.levels: list[_TemplateLevel] = []
+        for lev, Tl in enumerate(pyr):
+            f = 2.0 ** lev
+            coarsest = lev == self.n_levels and lev > 0
+            if coarsest and self.coarse_blur_sigma > 0:
+                Tl = cv2.GaussianBlur(Tl, (0, 0), self.coarse_blur_sigma)
+            dof = 4 if (coarsest and coarse_similarity) else 8
+            self.levels.append(_TemplateLevel(Tl, (self.centre0[0] / f, self.centre0[1] / f), dof, photometric))
+        self.corners_template = template_corners(self.width, self.height)
+
+    # -- public API -------------------------------------------------------------------------
+    def align(self, image: np.ndarray, G0: np.ndarray) -> AlignResult:
+        """Refine ``G0`` (3,3, template px -> image px) on ``image`` (H, W grey)."""
+        if image.ndim != 2:
+            raise ValueError("image must be grey (H, W)")
+        Gc = np.asarray(G0, dtype=float) @ self._to_centred  # centred template coords -> image px
+        crop, ox, oy, full_inside = self._crop(image, Gc)
+        if crop is None:
+            return self._result(G0, 0, -1.0, False, 0.0)
+        Gk = translation(-ox, -oy) @ Gc  # -> crop px
+        crop_pyr = pyramid(crop, self.n_levels)
+        budget = self.max_iterations
+        total = 0
+        converged = False
+        zncc = -1.0
+        visible = 1.0
+        for lev in range(self.n_levels, -1, -1):
+            L = self.levels[lev]
+            img = crop_pyr[lev]
+            if lev == self.n_levels and lev > 0 and self.coarse_blur_sigma > 0:
+                img = cv2.GaussianBlur(img, (0, 0), self.coarse_blur_sigma)
+            Gl = level_homography(Gk, lev)
+            finer_levels = lev
+            cap = budget - total - finer_levels
+            if lev > 0:
+                cap = min(cap, self.level_max_iterations)
+            stop = self.stop_px if lev == 0 else self.coarse_stop_px
+            n = 0
+            while n < cap:
+                Gl, step, zncc, visible = self._iterate(L, img, Gl, not full_inside, lev == 0)
+                n += 1
+                if not math.isfinite(step):
+                    return self._result(self._external(Gk, ox, oy), total + n, -1.0, False, visible)
+                if step < stop:
+                    if lev == 0:
+                        converged = True
+                    break
+            total += n
+            Gk = level_homography(Gl, -lev) if lev else Gl
+            if lev > 0 and not full_inside:
+                full_inside = self._inside(Gk, crop.shape)
+        return self._result(self._external(Gk, ox, oy), total, zncc, converged, visible)
+
+    def roi(self, image_shape, G0: np.ndarray) -> tuple[int, int, int, int]:
+        """The region of interest ``(x0, y0, x1, y1)`` (px, x1/y1 exclusive) that :meth:`align`
+        works on for an initial guess ``G0``: the template box plus the margin, clipped."""
+        Gc = np.asarray(G0, dtype=float) @ self._to_centred
+        box = self._crop_box(image_shape, Gc)
+        if box is None:
+            return (0, 0, 0, 0)
+        return box
+
+    # -- internals --------------------------------------------------------------------------
+    def _external(self, Gk: np.ndarray, ox: int, oy: int) -> np.ndarray:
+        G = translation(ox, oy) @ Gk @ self._from_centred
+        return G / G[2, 2]
+
+    def _result(self, G, iterations, zncc, converged, visible) -> AlignResult:
+        G = np.asarray(G, dtype=float)
+        corners = apply_homography(G, self.corners_template)
+        return AlignResult(G=G, iterations=int(iterations), zncc=float(zncc), converged=bool(converged),
+                           visible_fraction=float(visible), corners_px=corners,
+                           plausible=is_plausible_quad(corners))
+
+    def _crop_box(self, shape, Gc: np.ndarray):
+        corners = apply_homography(Gc, self.levels[0].corners_h[:2].T)
+        if not np.all(np.isfinite(corners)):
+            return None
+        H, W = shape[:2]
+        m = max(self.min_margin_px, self.margin * max(self.width, self.height))
+        step = 2 ** self.n_levels
+        x0 = (max(int(math.floor(corners[:, 0].min() - m)), 0) // step) * step
+        y0 = (max(int(math.floor(corners[:, 1].min() - m)), 0) // step) * step
+        x1 = min(int(math.ceil(corners[:, 0].max() + m)) + 1, W)
+        y1 = min(int(math.ceil(corners[:, 1].max() + m)) + 1, H)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return None
+        return x0, y0, x1, y1
+
+    def _crop(self, image: np.ndarray, Gc: np.ndarray):
+        """A float32 crop around the estimate: template box + margin, origin aligned to the
+        coarsest pyramid level.  Returns (crop, ox, oy, template fully inside the crop)."""
+        box = self._crop_box(image.shape, Gc)
+        if box is None:
+            return None, 0, 0, False
+        x0, y0, x1, y1 = box
+        crop = image[y0:y1, x0:x1].astype(np.float32)
+        inside = self._inside(translation(-x0, -y0) @ Gc, crop.shape)
+        return crop, x0, y0, inside
+
+    def _inside(self, Gk: np.ndarray, shape) -> bool:
+        c = apply_homography(Gk, self.levels[0].corners_h[:2].T)
+        h, w = shape
+        return bool(np.all(c[:, 0] >= 1.0) and np.all(c[:, 0] <= w - 2.0)
+                    and np.all(c[:, 1] >= 1.0) and np.all(c[:, 1] <= h - 2.0))
+
+    def _iterate(self, L: _TemplateLevel, img: np.ndarray, Gl: np.ndarray, need_mask: bool,
+                 want_zncc: bool = True):
+        """One ESM step at a level.  Returns (new Gl, corner motion of the step (level px),
+        ZNCC before the step, visible fraction)."""
+        M = Gl @ L.Tc
+        P = warp_patch(img, M, L.w, L.h)
+        mask = None
+        visible = 1.0
+        if need_mask:
+            ones = np.ones(img.shape, np.uint8)
+            mfull = cv2.warpPerspective(ones, M, (L.w, L.h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            visible = float(mfull.mean())
+            if visible < 0.999:
+                mask = mfull
+            if visible < 0.05:
+                return Gl, float("nan"), -1.0, visible
+        if self.photometric:
+            mean, std = cv2.meanStdDev(P, mask=mask)
+            k = 1.0 / max(float(std[0, 0]), 1e-6)
+            off = float(mean[0, 0]) * k
+        else:
+            k, off = 1.0, 0.0
+        X = L.fields
+        # ESM gradient: grad(k P) + grad(T*) = grad(k P + T*) (linearity); the 1/2 factors of
+        # the mean gradient and of the central difference are applied to the 8x8 system below.
+        S = cv2.addWeighted(P, k, L.Tn, 1.0, 0.0)
+        np.subtract(S[1:-1, 2:], S[1:-1, :-2], out=X[0])
+        np.subtract(S[2:, 1:-1], S[:-2, 1:-1], out=X[1])
+        X[2] = cv2.addWeighted(P[1:-1, 1:-1], k, L.Tn_interior, -1.0, -off)  # e = s(G) - s*
+        if mask is not None:
+            mi = mask[1:-1, 1:-1].astype(np.float32)
+            X *= mi
+            n_valid = max(float(mi.sum()), 1.0)
+        else:
+            n_valid = float(L.moments.n_pixels)
+        W = L.weights
+        np.multiply(X[0], X[0:2], out=W[0:2])
+        np.multiply(X[1], X[1], out=W[2])
+        np.multiply(X[0:2], X[2], out=W[3:5])
+        m = L.moments.moments(W)
+        if want_zncc:
+            e = X[2]
+            zncc = 1.0 - 0.5 * float(np.vdot(e, e)) / n_valid if self.photometric else -1.0
+        else:
+            zncc = -1.0
+        # Hs = 16 J_esm^T J_esm and g = 4 J_esm^T e (J_esm = X[0:2] / 4 J_w J_G), hence the -4.
+        if L.dof == 4:
+            Hs = L.moments.hessian_similarity(m[:3])
+            g = L.moments.gradient_similarity(m[3:])
+        else:
+            Hs = L.moments.hessian(m[:3])
+            g = L.moments.gradient(m[3:])
+        ok, sol = cv2.solve(Hs, g.reshape(-1, 1), flags=cv2.DECOMP_CHOLESKY)
+        if not ok:
+            return Gl, float("nan"), zncc, visible
+        sol = sol.ravel() * -4.0
+        dz = SIMILARITY_BASIS @ sol if L.dof == 4 else sol
+        E = sl3_exp_step(dz)
+        c = E @ L.corners_h
+        step = float(np.abs(c[:2] / c[2] - L.corners_xy).max())
+        return Gl @ E, step, zncc, visible
+
+
+def zncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Zero-mean normalised cross-correlation of two same-shape images (optional uint8 mask)."""
+    a = a.astype(np.float64)
+    b = b.astype(np.float64)
+    if mask is not None:
+        sel = mask.astype(bool)
+        a, b = a[sel], b[sel]
+    a = a - a.mean()
+    b = b - b.mean()
+    den = math.sqrt(float((a * a).sum() * (b * b).sum()))
+    return float((a * b).sum() / den) if den > 0 else 0.0
