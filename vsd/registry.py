@@ -13,7 +13,7 @@ import importlib
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from vsd.errors import DriverNotFound
+from vsd.errors import ConfigError, DriverNotFound
 
 ROBOT_DRIVERS: dict[str, str] = {
     "sim-arm": "vsd.sim_drivers.sim_arm:SimArm",
@@ -48,12 +48,15 @@ class DriverContext:
 
 
 def load(table: dict[str, str], name: str, what: str):
-    """Import and return the class registered as ``name`` in ``table``."""
+    """Import and return the class registered as ``name`` in ``table``.
+
+    An unknown name is a config error (``<what>.driver``); a known driver whose module (or
+    vendor library) cannot be imported is DriverNotFound (an installation problem)."""
     try:
         target = table[name]
     except KeyError:
         known = ", ".join(sorted(table))
-        raise DriverNotFound(f"no {what} driver named {name!r} (known: {known})") from None
+        raise ConfigError(f"{what}.driver", f"no {what} driver named {name!r} (known: {known})") from None
     module_name, _, attr = target.partition(":")
     try:
         module = importlib.import_module(module_name)

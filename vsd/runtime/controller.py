@@ -184,6 +184,8 @@ class ServoController:
         if meas is not None and meas.valid:
             d = meas.points_px - self.goal_px
             st.feature_error_px = float(np.sqrt(np.max(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])))
+        elif meas is not None:
+            st.feature_error_px = float("nan")  # target not seen: no error to report
         target = self.last_target
         target[:] = 0.0
         if self.resting:

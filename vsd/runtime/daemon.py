@@ -62,11 +62,14 @@ class Daemon:
     """``Daemon(cfg).start()``, then ``wait(...)``, then ``shutdown()``.  Thread-safe controls
     (enable/disable/stop/law/gain/goal/limits/timeout) go through the controller's queue."""
 
-    def __init__(self, cfg, clock=None, hooks=None):
+    def __init__(self, cfg, clock=None, record_commands: int = 0):
+        """``record_commands``: keep the last N commands sent, as rows [t_s, command...] in
+        ``command_log`` (preallocated; for tests and diagnostics)."""
         self.cfg = cfg
         self.clock = clock or MonotonicClock()
         self.t0_ns = self.clock.now_ns()
-        self.hooks = hooks or {}
+        self.command_log = np.zeros((record_commands, 1 + cfg.robot.limits.velocity.size)) if record_commands else None
+        self.commands_logged = 0
         self.stop_event = threading.Event()
         self._control_done = threading.Event()
         self.stats = TimingStats(capacity=1 << 18)
@@ -80,6 +83,8 @@ class Daemon:
         self.last_state = None
         self.last_meas = None
         self.last_cycle_end_ns = 0
+        self.control_start_s = 0.0
+        self._control_started = False
         self.stall_s = 0.0  # debug hook: make the control thread stall once (tests of the watchdog)
         self._threads: list[threading.Thread] = []
         self._vision_proc = None
@@ -120,6 +125,7 @@ class Daemon:
         if cfg.runtime.gc_mode == "freeze":
             gc.freeze()
         t = threading.Thread(target=self._control_loop, name="vsd-control", daemon=True)
+        self._control_started = True
         t.start()
         self._threads.append(t)
 
@@ -137,8 +143,12 @@ class Daemon:
                 args=(cfg.raw, cfg.source, self.t0_ns, self._meas_slot.name, self._meas_slot.n,
                       self._pose_slot.name, self._mp_stop, ready, self._errors))
             self._vision_proc.start()
-            if not ready.wait(timeout=30.0):
-                raise HardwareError("vision process did not start within 30 s")
+            t_end = time.monotonic() + 30.0
+            while not ready.wait(timeout=0.1):
+                if not self._vision_proc.is_alive():
+                    raise HardwareError(f"vision process exited during start-up (code {self._vision_proc.exitcode})")
+                if time.monotonic() > t_end:
+                    raise HardwareError("vision process did not start within 30 s")
             try:
                 msg = self._errors.get_nowait()
             except queue.Empty:
@@ -209,7 +219,7 @@ class Daemon:
         if self.controller is not None:
             self.controller.resting = True
         self.stop_event.set()
-        if not self._control_done.wait(timeout=rest_timeout_s + 2.0):
+        if self._control_started and not self._control_done.wait(timeout=rest_timeout_s + 2.0):
             log.error("control thread did not finish; halting the robot directly")
         self._close_robot()
         if getattr(self, "_mp_stop", None) is not None:
@@ -271,6 +281,7 @@ class Daemon:
         read_timeout_s = max(0.002, 2.0 / cfg.robot.rate_hz)
         fault_backoff_until = 0
         sched.start()
+        self.control_start_s = (self.clock.now_ns() - self.t0_ns) * 1e-9
         try:
             while True:
                 sched.wait()
@@ -302,6 +313,11 @@ class Daemon:
                             robot.halt()
                     else:
                         robot.write_command(RobotCommand(kind, cmd.copy()))
+                        if self.command_log is not None:
+                            row = self.command_log[self.commands_logged % self.command_log.shape[0]]
+                            row[0] = now_s
+                            row[1:] = cmd
+                            self.commands_logged += 1
                         if self.fault and state.can_move:
                             self._event({"event": "recovered", "reason": self.fault})
                             self.fault = None
@@ -378,7 +394,8 @@ class Daemon:
         timing = self.stats.summary(skip=min(50, self.stats.cycles))
         t_conv = None
         if ctl is not None and ctl.first_converged_s is not None:
-            t_conv = round(ctl.first_converged_s - ctl.hold_s, 3)
+            # From the first control cycle (not from process start: vision start-up is excluded).
+            t_conv = round(ctl.first_converged_s - ctl.hold_s - self.control_start_s, 3)
         return {
             "converged": bool(ctl is not None and ctl.first_converged_s is not None),
             "time_to_converge_s": t_conv,
@@ -391,7 +408,7 @@ class Daemon:
             "frames": int(self.frames),
             "law": ctl.law_name if ctl else None,
             "realtime": {"fifo": self.realtime.fifo, "memory_locked": self.realtime.memory_locked,
-                         "cpu_dma_latency": self.realtime.dma_latency_fd is not None},
+                         "cpu_dma_latency": self.realtime.dma_latency_held},
         }
 
     def status(self) -> dict:

@@ -23,6 +23,7 @@ class RealtimeReport:
     priority: int = 0
     memory_locked: bool = False
     dma_latency_fd: int | None = None
+    dma_latency_held: bool = False
     warnings: list[str] = field(default_factory=list)
 
     def close(self) -> None:
@@ -63,6 +64,7 @@ def make_current_thread_realtime(priority: int, lock_memory: bool, cpu_dma_laten
             fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
             os.write(fd, struct.pack("i", 0))
             rep.dma_latency_fd = fd
+            rep.dma_latency_held = True
         except OSError as exc:
             rep.warnings.append(f"/dev/cpu_dma_latency not held ({exc.strerror}); idle wake-ups may be late")
     return rep

@@ -19,14 +19,23 @@ def polygon_winding(points: np.ndarray) -> float:
 
 
 def detect_dots(gray: np.ndarray, max_dots: int = 64, min_area_px: int = 6,
-                max_area_frac: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-    """Find dark compact blobs.  Returns ``(centroids (M,2) px, areas (M,))``, largest first.
+                max_area_frac: float = 0.05, min_contrast: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
+    """Find dark compact blobs on a bright surround.  Returns ``(centroids (M,2) px, areas (M,))``,
+    largest first.
 
     Otsu's threshold splits dark (dots, and a dark background) from bright (the target); the
     background is rejected because it touches the image border or is not compact.  Blobs
     touching the border are rejected too: a half-visible dot would give a biased centroid.
+    ``min_contrast`` (grey levels): a blob must be that much darker than its own surround, and
+    the image's two Otsu classes that far apart -- otherwise Otsu has only split sensor noise
+    (target hidden or out of view) and nothing is returned.
     """
-    _, mask = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+    thresh, mask = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+    dark = mask > 0
+    if not dark.any() or dark.all():
+        return np.zeros((0, 2)), np.zeros(0)
+    if float(gray[~dark].mean()) - float(gray[dark].mean()) < min_contrast:
+        return np.zeros((0, 2)), np.zeros(0)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     h, w = gray.shape[:2]
     max_area = max_area_frac * h * w
@@ -44,6 +53,8 @@ def detect_dots(gray: np.ndarray, max_dots: int = 64, min_area_px: int = 6,
         roi = gray[y0:y1, x0:x1].astype(np.float32)
         sel = cv2.dilate((labels[y0:y1, x0:x1] == i).astype(np.uint8), np.ones((5, 5), np.uint8))
         bright = float(np.percentile(roi[sel == 0], 75)) if np.any(sel == 0) else float(roi.max())
+        if bright - float(roi[sel > 0].min()) < min_contrast or bright <= thresh:
+            continue  # not a dark dot on the bright target
         wgt = np.clip(bright - roi, 0, None) * sel
         m = cv2.moments(wgt)
         if m["m00"] <= 0:
