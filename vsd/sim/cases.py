@@ -216,6 +216,7 @@ def parse_case(root_table: dict, name: str = "file") -> Case:
     max_iterations = srv.int("max_iterations", 400, lo=1, hi=1_000_000)
     srv.finish()
     root.finish()
-    return Case(name=name, width=width, height=height, K=K, points_w=points_w, w_T_c0=w_T_c0,
-                w_T_cd=w_T_cd, desired_uv=desired_uv, gain=gain, dt=dt,
+    # poses are validated to 1e-4; the loop wants them exactly rigid
+    return Case(name=name, width=width, height=height, K=K, points_w=points_w,
+                w_T_c0=_orthonormalize(w_T_c0), w_T_cd=_orthonormalize(w_T_cd), desired_uv=desired_uv, gain=gain, dt=dt,
                 max_iterations=max_iterations)

@@ -1,0 +1,139 @@
+"""``vsd sim``: the closed loop offline, no realtime pacing, with JSON and the course's plots.
+
+    vsd sim --law LAW (--case CASE | --case-file FILE) [--gain G] [--dt S]
+            [--max-iterations N] [--json FILE] [--plot FILE] [--render]
+    vsd sim --compare (--case CASE | --case-file FILE) --plot FILE [--json FILE]
+
+Exit codes: 0 the simulation ran (whether the law converged is in the output), 2 usage or
+case-file error (one line naming the key).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from vsd.control.laws import CAMERA_LAWS, LAWS
+from vsd.errors import ConfigError
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "sim", help="offline closed-loop simulation of a control law (JSON, plots)",
+        description="Run a control law in closed loop on a simulated camera, without realtime "
+                    "pacing: the course's cases (general, symmetric) or a case file.")
+    p.add_argument("--law", choices=sorted(LAWS), help="control law to run")
+    p.add_argument("--compare", action="store_true",
+                   help="run every camera law on the case, side by side (needs --plot or --json)")
+    p.add_argument("--laws", default=None,
+                   help="with --compare: comma-separated subset of laws (default: all camera laws)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--case", choices=("general", "symmetric"), help="a built-in course case")
+    src.add_argument("--case-file", metavar="FILE", help="a case file (TOML; format in the README)")
+    p.add_argument("--gain", type=float, default=None, help="lambda [1/s] (default: the case's)")
+    p.add_argument("--dt", type=float, default=None,
+                   help="seconds a command is applied per iteration (default: the case's)")
+    p.add_argument("--max-iterations", type=int, default=None, help="iteration budget")
+    p.add_argument("--delay", type=int, default=0, metavar="N",
+                   help="measurement delay in iterations (the law sees the image N iterations old)")
+    p.add_argument("--delay-aware", action="store_true",
+                   help="clamp the gain to the oscillation-free bound for dt and the delay")
+    p.add_argument("--adaptive-gain", type=float, nargs=3, metavar=("L0", "LINF", "SLOPE0"),
+                   default=None, help="adaptive gain lambda(||e||_inf) instead of --gain")
+    p.add_argument("--startup-tau", type=float, default=0.0, metavar="S",
+                   help="start-up continuity time constant [s] (0: off, the course's setting)")
+    p.add_argument("--rcond", type=float, default=None,
+                   help="pseudo-inverse threshold (relative singular value; default 1e-6)")
+    p.add_argument("--tolerance-px", type=float, default=1.0,
+                   help="convergence: every point within this many pixels of its goal")
+    p.add_argument("--render", action="store_true",
+                   help="rendered camera and the real dot tracker instead of the ideal camera")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON ('-' = stdout)")
+    p.add_argument("--plot", metavar="FILE", help="write the three-panel plot (PNG/SVG/PDF)")
+    p.set_defaults(func=run)
+    return p
+
+
+def _usage(msg: str) -> int:
+    print(f"vsd sim: {msg}", file=sys.stderr)
+    return 2
+
+
+def run(args: argparse.Namespace) -> int:
+    from vsd.control.pinv import RCOND
+    from vsd.sim.cases import builtin_case, load_case_file
+    from vsd.sim.closed_loop import GainSchedule, simulate
+
+    if args.compare == bool(args.law):
+        return _usage("give exactly one of --law LAW or --compare")
+    if args.compare and not (args.plot or args.json):
+        return _usage("--compare needs --plot FILE or --json FILE")
+    for name, value, lo in (("--gain", args.gain, 0.0), ("--dt", args.dt, 0.0),
+                            ("--rcond", args.rcond, 0.0), ("--tolerance-px", args.tolerance_px, 0.0)):
+        if value is not None and not value > lo:
+            return _usage(f"{name} must be > {lo:g}, got {value}")
+    if args.max_iterations is not None and args.max_iterations < 1:
+        return _usage(f"--max-iterations must be >= 1, got {args.max_iterations}")
+    if args.delay < 0:
+        return _usage(f"--delay must be >= 0, got {args.delay}")
+    if args.startup_tau < 0:
+        return _usage(f"--startup-tau must be >= 0, got {args.startup_tau}")
+    if args.adaptive_gain is not None:
+        l0, linf, slope = args.adaptive_gain
+        if not (l0 >= linf > 0 and slope >= 0):
+            return _usage("--adaptive-gain needs L0 >= LINF > 0 and SLOPE0 >= 0")
+    try:
+        case = builtin_case(args.case) if args.case else load_case_file(args.case_file)
+    except ConfigError as exc:
+        return _usage(f"{args.case_file}: {exc.key}: {exc.problem}")
+
+    if args.compare:
+        laws = list(CAMERA_LAWS) if not args.laws else [n.strip() for n in args.laws.split(",") if n.strip()]
+        unknown = [n for n in laws if n not in LAWS]
+        if unknown:
+            return _usage(f"--laws: unknown law {unknown[0]!r} (known: {', '.join(sorted(LAWS))})")
+    else:
+        laws = [args.law]
+
+    schedule = GainSchedule(gain=case.gain if args.gain is None else args.gain,
+                            adaptive=tuple(args.adaptive_gain) if args.adaptive_gain else None,
+                            delay_aware=args.delay_aware,
+                            startup_time_constant_s=args.startup_tau)
+    measurer_factory = None
+    if args.render:
+        try:
+            from vsd.sim.render import rendered_measurer
+        except ImportError as exc:  # the renderer or tracker is not available in this build
+            return _usage(f"--render is not available: {exc}")
+        measurer_factory = rendered_measurer
+
+    results = []
+    for law in laws:
+        measurer = measurer_factory(case) if measurer_factory else None
+        r = simulate(case, law, gain=schedule, dt=args.dt, max_iterations=args.max_iterations,
+                     delay_iterations=args.delay, rcond=args.rcond or RCOND,
+                     tolerance_px=args.tolerance_px, measurer=measurer)
+        results.append(r)
+        print(f"{r.law:12s} {r.case}: {r.stop_reason:21s} iterations {r.iterations:5d}  "
+              f"final error {r.final_feature_error_px:9.3g} px  max distance "
+              f"{r.max_camera_distance_m:8.3g} m  min depth {r.min_point_depth_m:7.3g} m"
+              + (f"  ({r.message})" if r.message else ""), file=sys.stderr if args.json == "-" else sys.stdout)
+
+    if args.json:
+        doc = ({"case": case.name, "runs": [r.to_json() for r in results]} if args.compare
+               else results[0].to_json())
+        doc_text = json.dumps(doc, allow_nan=False)
+        if args.json == "-":
+            sys.stdout.write(doc_text + "\n")
+        else:
+            Path(args.json).write_text(doc_text + "\n")
+    if args.plot:
+        from vsd.sim.plot import plot_compare, plot_run
+
+        if args.compare:
+            plot_compare(results, args.plot, case.name)
+        else:
+            plot_run(results[0], args.plot)
+    return 0

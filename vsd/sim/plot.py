@@ -1,0 +1,163 @@
+"""The course's three panels for a run: camera trajectory in 3-D, feature trajectories in the
+image, feature error versus iteration; and the side-by-side comparison of several laws.
+
+Matplotlib with the Agg backend (no display needed).  Long excursions (a camera retreating
+to infinity, points behind the camera) are cut at a box around the scene; the panel title
+says what happened.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from vsd.sim.closed_loop import SimResult
+
+_OUTCOME = {
+    "converged": "converged",
+    "stalled": "stalled",
+    "crossed-target-plane": "through the target plane",
+    "diverged": "diverged",
+    "max-iterations": "no convergence",
+    "law-error": "law error",
+    "target-lost": "target lost",
+}
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def outcome_text(r: SimResult) -> str:
+    """A short line: what the run did."""
+    text = f"{_OUTCOME.get(r.stop_reason, r.stop_reason)}, {r.iterations} it"
+    if r.stop_reason == "stalled" and r.rank:
+        text += f", rank {r.rank[-1]}"
+    if r.stop_reason == "diverged" and r.max_camera_distance_m > 0:
+        text += f", {r.max_camera_distance_m:.3g} m away"
+    return text
+
+
+def _scene_box(r: SimResult) -> tuple[np.ndarray, np.ndarray]:
+    pts = np.array(r.points_w)
+    start = np.array(r.camera_positions[0])
+    goal = np.array(r.w_T_cd)[:3, 3]
+    allp = np.vstack([pts, start, goal])
+    centre = 0.5 * (allp.min(axis=0) + allp.max(axis=0))
+    half = 0.5 * float((allp.max(axis=0) - allp.min(axis=0)).max()) * 1.5 + 0.1
+    return centre - half, centre + half
+
+
+def _clip_path(P: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Positions outside the box become NaN (matplotlib 3-D does not clip)."""
+    P = P.copy()
+    P[np.any((P < lo) | (P > hi), axis=1)] = np.nan
+    return P
+
+
+def _draw_camera(ax, w_R_c: np.ndarray, p: np.ndarray, size: float, color: str) -> None:
+    """A small pyramid: the camera centre and its viewing direction (z)."""
+    corners = np.array([[-1, -0.75, 1.5], [1, -0.75, 1.5], [1, 0.75, 1.5], [-1, 0.75, 1.5]]) * size
+    cw = corners @ w_R_c.T + p
+    for c in cw:
+        ax.plot(*zip(p, c), color=color, lw=0.8)
+    loop = np.vstack([cw, cw[:1]])
+    ax.plot(loop[:, 0], loop[:, 1], loop[:, 2], color=color, lw=0.8)
+
+
+def draw_panels(axes, r: SimResult, title: str | None = None, colors=None) -> None:
+    """Fill three axes (3-D, image, error) with one run."""
+    ax3d, axim, axerr = axes
+    lo, hi = _scene_box(r)
+    size = 0.06 * float((hi - lo).max())
+    # 3-D: target, camera path, start and goal cameras
+    pts = np.array(r.points_w)
+    loop = np.vstack([pts, pts[:1]])
+    ax3d.plot(loop[:, 0], loop[:, 1], loop[:, 2], "k-", lw=1.5)
+    ax3d.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c="k", s=8)
+    P = np.array(r.camera_positions)
+    Pc = _clip_path(P, lo, hi)
+    ax3d.plot(Pc[:, 0], Pc[:, 1], Pc[:, 2], "b-", lw=1.2)
+    _draw_camera(ax3d, np.array(r.camera_axes[0]), P[0], size, "tab:red")
+    wd = np.array(r.w_T_cd)
+    _draw_camera(ax3d, wd[:3, :3], wd[:3, 3], size, "tab:green")
+    if np.all(np.isfinite(Pc[-1])):
+        _draw_camera(ax3d, np.array(r.camera_axes[-1]), P[-1], size * 0.7, "tab:blue")
+    ax3d.set_xlim(lo[0], hi[0])
+    ax3d.set_ylim(lo[1], hi[1])
+    ax3d.set_zlim(lo[2], hi[2])
+    ax3d.set_xlabel("x [m]", fontsize=7)
+    ax3d.set_ylabel("y [m]", fontsize=7)
+    ax3d.set_zlabel("z [m]", fontsize=7)
+    ax3d.tick_params(labelsize=6)
+    # image: point trajectories
+    w, h = r.width, r.height
+    axim.add_patch(_rect(w, h))
+    traj = [np.array(f) for f in r.image_points if len(f)]
+    if traj:
+        T = np.stack(traj)  # (k, N, 2)
+        for i in range(T.shape[1]):
+            c = None if colors is None else colors[i % len(colors)]
+            axim.plot(T[:, i, 0], T[:, i, 1], "-", lw=1.0, color=c)
+            axim.plot(T[0, i, 0], T[0, i, 1], "o", ms=3, color="tab:red")
+    D = np.array(r.desired_uv)
+    axim.plot(D[:, 0], D[:, 1], "x", ms=5, color="tab:green", mew=1.5)
+    axim.set_xlim(-0.5 * w, 1.5 * w)
+    axim.set_ylim(1.5 * h, -0.5 * h)  # image y down
+    axim.set_aspect("equal")
+    axim.set_xlabel("u [px]", fontsize=7)
+    axim.set_ylabel("v [px]", fontsize=7)
+    axim.tick_params(labelsize=6)
+    # error versus iteration
+    err = np.array([e if e is not None and math.isfinite(e) else np.nan for e in r.feature_error_px])
+    axerr.semilogy(np.arange(err.size), np.maximum(err, 1e-3), "b-" if err.size > 3 else "bo-",
+                   lw=1.2, ms=4)
+    axerr.axhline(1.0, color="0.5", lw=0.8, ls="--")
+    axerr.set_xlabel("iteration", fontsize=7)
+    axerr.set_ylabel("max feature error [px]", fontsize=7)
+    axerr.tick_params(labelsize=6)
+    axerr.grid(True, which="both", lw=0.3)
+    ax3d.set_title(title if title is not None else f"{r.law}: {outcome_text(r)}", fontsize=9)
+
+
+def _rect(w: int, h: int):
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((0, 0), w, h, fill=False, ec="0.3", lw=1.0)
+
+
+def plot_run(r: SimResult, path: str | Path) -> None:
+    """One run: the three panels side by side, saved to ``path`` (PNG, SVG, PDF by suffix)."""
+    plt = _pyplot()
+    fig = plt.figure(figsize=(13, 4.2))
+    axes = (fig.add_subplot(1, 3, 1, projection="3d"), fig.add_subplot(1, 3, 2),
+            fig.add_subplot(1, 3, 3))
+    draw_panels(axes, r)
+    axes[1].set_title("feature trajectories", fontsize=9)
+    axes[2].set_title(f"error (case {r.case}, gain {r.gain:g}, dt {r.dt:g} s)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_compare(results: list[SimResult], path: str | Path, case_name: str) -> None:
+    """Every run side by side: one column per law, the three panels as rows."""
+    plt = _pyplot()
+    n = len(results)
+    fig = plt.figure(figsize=(2.9 * n, 8.6))
+    for j, r in enumerate(results):
+        axes = (fig.add_subplot(3, n, j + 1, projection="3d"), fig.add_subplot(3, n, n + j + 1),
+                fig.add_subplot(3, n, 2 * n + j + 1))
+        draw_panels(axes, r, title=f"{r.law}\n{outcome_text(r)}")
+    fig.suptitle(f"case {case_name}: camera trajectory (start red, goal green), "
+                 f"image trajectories (goal x), max feature error", fontsize=11)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
