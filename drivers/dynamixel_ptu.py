@@ -309,6 +309,8 @@ class DynamixelPTU:
                 for dxl_id in ids:
                     data, result, error = self._ph.readRx(self._port, dxl_id, 8)
                     if result != sdk.COMM_SUCCESS:
+                        last = self._fail(f"{JOINTS_BY_ID(self, dxl_id)} (ID {dxl_id}): sync read", result)
+                        out = None
                         break
                     if error & 0x7F or len(data) != 8:
                         result = sdk.COMM_RX_CORRUPT if len(data) != 8 else sdk.COMM_SUCCESS

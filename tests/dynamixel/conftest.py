@@ -1,0 +1,41 @@
+import shutil
+import tempfile
+import time
+
+import pytest
+
+from vsd.registry import DriverContext
+from vsd.sim_drivers.dynamixel_emulator.launcher import EmulatorProcess
+
+
+@pytest.fixture
+def link():
+    d = tempfile.mkdtemp(prefix="vsd-dxl-")  # short path: AF_UNIX names are limited to 108 bytes
+    try:
+        yield f"{d}/ttyDXL"
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+@pytest.fixture
+def emulator(link, request):
+    marker = request.node.get_closest_marker("emulator_args")
+    args = list(marker.args) if marker else []
+    emu = EmulatorProcess(link, (1, 2), args)
+    try:
+        yield emu
+    finally:
+        emu.stop()
+
+
+def make_ptu(port, **options):
+    from vsd.drivers.dynamixel_ptu import DynamixelPTU
+
+    # 5 ms latency allowance (reply timeout ~12 ms): the emulator is a user process on a shared
+    # 2-core machine; a real FTDI adapter with latency_timer 1 uses the 1 ms default
+    options = {"port": port, "latency_timer_ms": 5.0, **options}
+    return DynamixelPTU.from_config(options, DriverContext("robot.options", time.monotonic_ns))
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "emulator_args(*args): extra command-line arguments of the emulator")

@@ -1,0 +1,276 @@
+"""The pan-tilt driver through the real dynamixel-sdk into the emulated servo chain (pty)."""
+
+import math
+import time
+
+import dynamixel_sdk as sdk
+import numpy as np
+import pytest
+
+from vsd.drivers import dynamixel_control_table as ct
+from vsd.errors import ConfigError, HardwareError, Timeout
+from vsd.geometry import ptu as kin
+from vsd.interfaces import RobotCommand
+
+from .conftest import make_ptu
+
+pytestmark = pytest.mark.timeout(30)
+
+
+def jv(pan, tilt):
+    return RobotCommand("joint_velocity", np.array([pan, tilt], float))
+
+
+def drive(ptu, v, seconds, period_s=0.01):
+    """Command ``v`` at 100 Hz for ``seconds``, like the daemon; returns the last state."""
+    end = time.monotonic() + seconds
+    state = ptu.read_state(0.05)
+    while time.monotonic() < end:
+        state = ptu.read_state(0.05)
+        if v is not None:
+            ptu.write_command(jv(*v))
+        time.sleep(period_s)
+    return state
+
+
+def test_open_configures_servos_from_factory_defaults(emulator):
+    ctl = emulator.control()
+    ctl.call(op="poke", id=1, name="Velocity Limit", value=30)  # 0.72 rad/s, below the 1.0 default
+    ctl.call(op="poke", id=2, name="Min Position Limit", value=1024)
+    ctl.call(op="poke", id=2, name="Max Position Limit", value=3072)
+    ptu = make_ptu(emulator.link, max_velocity_rad_s=[1.0, 1.0], profile_acceleration_rad_s2=[6.0, 6.0])
+    assert ptu.info.max_velocity.tolist() == [1.0, 1.0]  # the configured default before open
+    try:
+        ptu.open()
+        servos = {s["id"]: s for s in ctl.status()["servos"]}
+        for s in servos.values():
+            assert s["baud"] == 1_000_000 and s["operating_mode"] == 1 and s["torque"]
+            assert s["return_delay_time"] == 0 and s["bus_watchdog"] == 5
+            assert s["profile_acceleration"] == round(6.0 / ct.ACCELERATION_UNIT_RAD_S2)
+        assert ptu.info.max_velocity[0] == pytest.approx(30 * ct.VELOCITY_UNIT_RAD_S)
+        assert ptu.info.max_velocity[1] == 1.0
+        assert ptu.info.joint_position_limits_rad[1] == pytest.approx([-math.pi / 2, math.pi / 2])
+        assert ptu.info.command_space == "joint_velocity" and ptu.info.kind == "ptu"
+        assert any("57600" in e["message"] for e in ptu.pop_events())
+    finally:
+        ptu.close()
+    s = ctl.servo(1)
+    assert not s["torque"] and s["bus_watchdog"] == 0
+    ptu.close()  # idempotent
+
+
+def test_moves_and_reports_state(emulator):
+    ptu = make_ptu(emulator.link, tilt_offset_m=[0.0, 0.0, 0.05], e_offset_m=[0.03, 0.0, 0.0])
+    ptu.open()
+    try:
+        s0 = ptu.read_state(0.05)
+        s = drive(ptu, (0.4, -0.2), 0.5)
+        moved = s.q - s0.q
+        assert moved[0] == pytest.approx(0.4 * 0.5, rel=0.25)
+        assert moved[1] == pytest.approx(-0.2 * 0.5, rel=0.25)
+        assert s.dq == pytest.approx([0.4, -0.2], abs=0.03)
+        assert s.mode == "running" and s.stamp_ns > s0.stamp_ns
+        assert np.allclose(s.b_T_e, kin.forward(s.q, ptu.settings.geometry))
+        assert ptu.jacobian(s.q).shape == (6, 2)
+        ptu.halt()
+        s = drive(ptu, None, 0.3)
+        assert np.all(np.abs(s.dq) < 0.03)
+    finally:
+        ptu.close()
+
+
+def test_velocity_and_position_limits(emulator):
+    ptu = make_ptu(emulator.link, max_velocity_rad_s=[0.5, 0.5], position_limits_deg=[[-8, 8], [-30, 30]],
+                   limit_margin_deg=1.0)
+    ptu.open()
+    try:
+        s = drive(ptu, (3.0, 0.0), 1.0)  # asks 3 rad/s: clamped to 0.5, stops before +8 deg
+        assert abs(s.dq[0]) < 0.05
+        assert math.radians(4.0) < s.q[0] <= math.radians(8.0)
+        assert emulator.control().servo(1)["goal_velocity"] * ct.VELOCITY_UNIT_RAD_S <= 0.5 + 1e-9
+        s = drive(ptu, (-0.5, 0.0), 0.3)  # moving away from the bound is allowed
+        assert s.q[0] < math.radians(3.0)
+        with pytest.raises(ValueError):
+            ptu.write_command(jv(float("nan"), 0.0))
+        with pytest.raises(ValueError):
+            ptu.write_command(RobotCommand("twist", np.zeros(6)))
+    finally:
+        ptu.close()
+
+
+def test_bus_watchdog_stops_motion_when_commands_stop(emulator):
+    ptu = make_ptu(emulator.link, bus_watchdog_ms=100)
+    ptu.open()
+    try:
+        drive(ptu, (0.6, 0.0), 0.3)
+        assert emulator.control().servo(1)["present_velocity"] > 15
+        time.sleep(0.35)  # the host goes silent (a stalled daemon)
+        s = emulator.control().servo(1)
+        assert s["bus_watchdog"] == -1 and abs(s["velocity_units"]) < 1.0
+        state = ptu.read_state(0.05)
+        events = ptu.pop_events()
+        assert any(e["kind"] == "watchdog" for e in events)
+        assert state.mode == "running" and ptu.counters["watchdog_trips"] == 1
+        s = emulator.control().servo(1)
+        assert s["bus_watchdog"] == 5 and s["goal_velocity"] == 0  # re-armed, old goal not resumed
+        s = drive(ptu, (0.3, 0.0), 0.3)
+        assert s.dq[0] == pytest.approx(0.3, abs=0.05)
+    finally:
+        ptu.close()
+
+
+@pytest.mark.parametrize("bit", sorted(ct.HW_ERROR_BITS))
+def test_every_hardware_error_becomes_an_event_and_recovers(emulator, bit):
+    ptu = make_ptu(emulator.link)
+    ptu.open()
+    try:
+        drive(ptu, (0.3, 0.0), 0.1)
+        emulator.control().call(op="hardware_error", id=2, bits=1 << bit)
+        state = ptu.read_state(0.05)
+        assert state.mode == "fault" and not state.can_move
+        name = ct.HW_ERROR_BITS[bit]
+        assert any(name in f and f.startswith("tilt") for f in state.faults)
+        events = [e for e in ptu.pop_events() if e["kind"] == "hardware_error"]
+        assert len(events) == 1 and name in events[0]["message"] and events[0]["joint"] == "tilt"
+        with pytest.raises(HardwareError, match="reenable"):
+            ptu.write_command(jv(0.1, 0.1))
+        ptu.reenable()
+        assert emulator.control().servo(2)["hardware_error"] == 0
+        assert any(e["kind"] == "recovered" for e in ptu.pop_events())
+        s = drive(ptu, (0.0, 0.3), 0.3)
+        assert s.mode == "running" and s.dq[1] == pytest.approx(0.3, abs=0.05)
+    finally:
+        ptu.close()
+
+
+def test_persistent_hardware_error_fails_recovery_clearly(emulator):
+    ptu = make_ptu(emulator.link)
+    ptu.open()
+    try:
+        emulator.control().call(op="condition", id=1, temperature_c=95.0)  # above the 80 C limit
+        state = ptu.read_state(0.05)
+        assert state.mode == "fault" and any("overheating" in f for f in state.faults)
+        with pytest.raises(HardwareError, match="overheating error persists"):
+            ptu.reenable()
+        emulator.control().call(op="condition", id=1, temperature_c=40.0)
+        ptu.reenable()
+        assert ptu.read_state(0.05).mode == "running"
+    finally:
+        ptu.close()
+
+
+def test_hardware_error_at_start_is_rebooted(emulator):
+    emulator.control().call(op="hardware_error", id=1, bits=1 << 5)
+    ptu = make_ptu(emulator.link)
+    ptu.open()
+    try:
+        assert ptu.read_state(0.05).mode == "running"
+        assert ptu.counters["reboots"] == 1
+    finally:
+        ptu.close()
+
+
+def test_no_reply_is_retried_then_raises_timeout(emulator):
+    ptu = make_ptu(emulator.link, retries=2)
+    ptu.open()
+    try:
+        ctl = emulator.control()
+        ctl.call(op="faults", id=2, no_reply_count=1)
+        assert ptu.read_state(0.05).mode == "running"  # one lost reply: retried
+        assert ptu.counters["rx_timeouts"] == 1 and ptu.counters["retries"] >= 1
+        ctl.call(op="faults", id=2, no_reply_rate=1.0)
+        t = time.monotonic()
+        with pytest.raises(Timeout, match="tilt"):
+            ptu.read_state(0.05)
+        assert time.monotonic() - t < 0.1  # bounded: 3 attempts of a few ms, no 36 ms busy-waits
+        ctl.call(op="clear_faults")
+        assert ptu.read_state(0.05).mode == "running"
+    finally:
+        ptu.close()
+
+
+def test_corrupted_replies_never_crash_or_leak_bad_data(emulator):
+    ptu = make_ptu(emulator.link, retries=2)
+    ptu.open()
+    try:
+        truth = ptu.read_state(0.05).q
+        emulator.control().call(op="faults", id=None, corrupt_rate=0.3)
+        ok = failed = 0
+        for _ in range(60):
+            try:
+                s = ptu.read_state(0.05)
+                assert np.allclose(s.q, truth, atol=0.01)  # a corrupted packet is never taken as data
+                ok += 1
+            except HardwareError:
+                failed += 1
+        assert ok > 20 and ptu.counters["rx_corrupt"] > 5
+        emulator.control().call(op="clear_faults")
+        assert ptu.read_state(0.05).mode == "running"
+    finally:
+        ptu.close()
+
+
+def test_slow_reply_beyond_timeout_is_a_timeout(emulator):
+    ptu = make_ptu(emulator.link, retries=0)
+    ptu.open()
+    try:
+        emulator.control().call(op="faults", id=1, slow_reply_ms=30)
+        with pytest.raises(Timeout):
+            ptu.read_state(0.05)
+        emulator.control().call(op="faults", id=1, slow_reply_ms=1)
+        time.sleep(0.05)
+        assert ptu.read_state(0.05).mode == "running"
+    finally:
+        ptu.close()
+
+
+def test_stuffing_guard_sends_what_the_sdk_cannot(emulator):
+    """Homing Offset -131073 is FF FF FD FF on the wire: the SDK sends it unstuffed (the emulator,
+    a strict receiver, drops it); the driver detects the pattern and stuffs it."""
+    port = sdk.PortHandler(emulator.link)
+    ph = sdk.PacketHandler(2.0)
+    assert port.openPort() and port.setBaudRate(57600)
+    result, _ = ph.write4ByteTxRx(port, 1, 20, -131073 & 0xFFFFFFFF)
+    port.closePort()
+    assert result == sdk.COMM_RX_TIMEOUT
+    assert emulator.control().status()["counters"]["stuffing_errors"] == 1
+    ptu = make_ptu(emulator.link)
+    ptu.open()
+    try:
+        ptu._write(1, ct.ADDR_TORQUE_ENABLE, 1, 0, "Torque Enable")
+        ptu._write(1, 20, 4, -131073, "Homing Offset")
+        assert ptu.counters["stuffed_tx"] == 1
+        got = emulator.control().call(op="read", id=1, address=20, length=4)["data"]
+        assert int.from_bytes(bytes(got), "little", signed=True) == -131073
+        assert emulator.control().status()["counters"]["stuffing_errors"] == 1
+    finally:
+        ptu.close()
+
+
+@pytest.mark.emulator_args("--model", "XL430-W250")
+def test_wrong_model_is_one_clear_error(emulator):
+    ptu = make_ptu(emulator.link)
+    with pytest.raises(HardwareError, match=r"model 1060 \(XL430-W250\), expected XM430-W350 \(1020\)"):
+        ptu.open()
+    ptu.close()
+
+
+def test_missing_adapter_and_second_owner(emulator, link):
+    with pytest.raises(HardwareError, match="cannot open /nonexistent/ttyUSB9"):
+        make_ptu("/nonexistent/ttyUSB9").open()
+    a = make_ptu(emulator.link)
+    a.open()
+    try:
+        with pytest.raises(HardwareError, match="in use"):
+            make_ptu(emulator.link).open()
+    finally:
+        a.close()
+
+
+def test_config_errors_name_the_key():
+    with pytest.raises(ConfigError, match=r"robot.options.ids"):
+        make_ptu("/dev/null", ids=[1, 1])
+    with pytest.raises(ConfigError, match=r"robot.options.bus_watchdog_ms"):
+        make_ptu("/dev/null", bus_watchdog_ms=30)
+    with pytest.raises(ConfigError, match=r"robot.options.bogus"):
+        make_ptu("/dev/null", bogus=1)
