@@ -10,14 +10,17 @@ Protocol (one run measures everything it compares):
   a scale change of exactly P % (random sign), a translation of exactly N px in a random
   direction, plus independent Gaussian per-corner displacements of sigma 0.1 N px.  Level ``sigmaNpx``: Gaussian per-corner
   displacements of sigma N px only (Baker-Matthews style).  ``+photo``: the frame's intensities
-  are changed by a gain in [0.7, 1.3] and a bias in [-30, 30] (clipped to uint8).
+  are changed by a gain in [0.7, 1.2] and a bias in [-30, 30] (narrowed so nothing saturates:
+  the reference is kept in [40, 200] grey levels, so this is a pure gain and bias change).
 * Every method gets the same template, the same region of interest (ESM's crop: the initial
   template box plus a margin), the same initial guess and the same iteration budget; ECC uses
   OpenCV's default stopping criteria otherwise (epsilon 1e-3 for findTransformECC, OpenCV's
   ECCParameters defaults for findTransformECCMultiScale).
 * Corner error: mean Euclidean distance of the 4 template corners to the truth (px);
   converged when < 1 px.  Time: wall time of the per-frame call (ESM's template set-up is done
-  once per template, as in tracking, and reported separately as ``esm_setup_ms``).
+  once per template, as in tracking, and reported separately as ``esm_setup_ms``).  The CPU is
+  shared, so each method's call is repeated ``--repeat`` times per trial (interleaved with the
+  other methods) and the fastest kept; results come from the first call.
 """
 
 from __future__ import annotations
@@ -70,6 +73,12 @@ class Trial:
     G_true: np.ndarray     # truth
 
 
+def reference_image(seed: int) -> np.ndarray:
+    """The 640x480 reference, grey levels in [40, 200] (headroom for the gain/bias change)."""
+    img = natural_image(FRAME_W, FRAME_H, seed=seed).astype(np.float32)
+    return np.rint(40.0 + (img - 20.0) * (160.0 / 215.0)).clip(0, 255).astype(np.uint8)
+
+
 def make_trial(rng: np.random.Generator, ref: np.ndarray, tsize: int, level: Level) -> Trial:
     """One seeded trial (see the module docstring)."""
     H, W = ref.shape
@@ -88,9 +97,10 @@ def make_trial(rng: np.random.Generator, ref: np.ndarray, tsize: int, level: Lev
     H_frame = homography_from_corners(square, true_corners)  # reference px -> frame px
     frame = cv2.warpPerspective(ref, H_frame, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     if level.photo:
-        gain = rng.uniform(0.7, 1.3)
-        bias = rng.uniform(-30.0, 30.0)
-        frame = np.clip(frame.astype(np.float32) * gain + bias, 0, 255).astype(np.uint8)
+        gain = rng.uniform(0.7, 1.2)
+        lo, hi = max(-30.0, -40.0 * gain), min(30.0, 255.0 - 200.0 * gain)
+        bias = rng.uniform(lo, hi)
+        frame = np.clip(np.rint(frame.astype(np.float32) * gain + bias), 0, 255).astype(np.uint8)
     G0 = translation(x0, y0)
     return Trial(frame, template, G0, H_frame @ G0)
 
@@ -107,6 +117,15 @@ def run_esm(esm: ESM, trial: Trial):
     r = esm.align(trial.frame, trial.G0)
     dt = time.perf_counter() - t0
     return r.G, r.iterations, dt
+
+
+def _best_of(fn, repeat: int):
+    """Call ``fn`` ``repeat`` times; its first result with the smallest of the times."""
+    first = fn()
+    best = first[-1]
+    for _ in range(repeat - 1):
+        best = min(best, fn()[-1])
+    return first[:-1] + (best,)
 
 
 def run_ecc(trial: Trial, roi, budget: int, multiscale: bool, nlevels: int):
@@ -145,11 +164,11 @@ def summarize(errors, iterations, times_s) -> dict:
 
 
 def run(trials: int = 50, sizes=(100, 200), levels: list[Level] | None = None, seed: int = 1,
-        budget: int = 50, multiscale: bool = True, progress=None) -> dict:
+        budget: int = 50, multiscale: bool = True, repeat: int = 3, progress=None) -> dict:
     cv2.setNumThreads(1)
     levels = default_levels() if levels is None else levels
     has_ms = multiscale and hasattr(cv2, "findTransformECCMultiScale")
-    ref = natural_image(FRAME_W, FRAME_H, seed=seed)
+    ref = reference_image(seed)
     out_levels = []
     for tsize in sizes:
         for li, level in enumerate(levels):
@@ -161,7 +180,7 @@ def run(trials: int = 50, sizes=(100, 200), levels: list[Level] | None = None, s
                 t0 = time.perf_counter()
                 esm = ESM(trial.template, max_iterations=budget)
                 setup.append(time.perf_counter() - t0)
-                G, it, dt = run_esm(esm, trial)
+                G, it, dt = _best_of(lambda: run_esm(esm, trial), repeat)
                 res["esm"]["err"].append(corner_error(G, trial.G_true, tsize))
                 res["esm"]["it"].append(it)
                 res["esm"]["t"].append(dt)
@@ -169,7 +188,7 @@ def run(trials: int = 50, sizes=(100, 200), levels: list[Level] | None = None, s
                 for key, ms in (("ecc", False), ("ecc_multiscale", True)):
                     if ms and not has_ms:
                         continue
-                    G, ok, dt = run_ecc(trial, roi, budget, ms, esm.n_levels + 1)
+                    G, ok, dt = _best_of(lambda: run_ecc(trial, roi, budget, ms, esm.n_levels + 1), repeat)
                     res[key]["err"].append(corner_error(G, trial.G_true, tsize) if ok else float("inf"))
                     res[key]["t"].append(dt)
             entry = {"level": level.name, "template_px": tsize, "trials": trials,
@@ -189,6 +208,7 @@ def run(trials: int = 50, sizes=(100, 200), levels: list[Level] | None = None, s
         "frame": [FRAME_W, FRAME_H],
         "trials_per_level": trials,
         "iteration_budget": budget,
+        "timing_repeat": repeat,
         "seed": seed,
         "opencv": cv2.__version__,
         "numpy": np.__version__,
@@ -270,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[100, 200], help="template sides (px)")
     ap.add_argument("--budget", type=int, default=50, help="iteration budget for every method")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3, help="timed calls per trial and method (fastest kept)")
     ap.add_argument("--levels", nargs="+", help="only these level names (e.g. 20px/20deg/10pct sigma8px+photo)")
     ap.add_argument("--no-multiscale", action="store_true", help="skip cv2.findTransformECCMultiScale")
     args = ap.parse_args(argv)
@@ -282,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         levels = [known[n] for n in args.levels]
     result = run(trials=args.trials, sizes=tuple(args.sizes), levels=levels, seed=args.seed,
-                 budget=args.budget, multiscale=not args.no_multiscale,
+                 budget=args.budget, multiscale=not args.no_multiscale, repeat=max(1, args.repeat),
                  progress=lambda e: print(f"  {e['level']}@{e['template_px']} done", file=sys.stderr, flush=True))
     print(format_table(result))
     if args.json:

@@ -32,6 +32,7 @@ import numpy as np
 
 from vsd.vision.warp import (
     SIMILARITY_BASIS,
+    SL3_GENERATORS,
     MomentSystem,
     apply_homography,
     central_gradients,
@@ -77,23 +78,28 @@ class _TemplateLevel:
         mean, std = cv2.meanStdDev(T)
         self.mean = float(mean[0, 0])
         self.std = max(float(std[0, 0]), 1e-6)
-        if photometric:
-            Tn = ((T - self.mean) / self.std).astype(np.float32)
-        else:
-            Tn = T.astype(np.float32)
-        self.Tn = np.ascontiguousarray(Tn)
-        self.Tn_interior = np.ascontiguousarray(Tn[1:-1, 1:-1])
-        gx, gy = central_gradients(self.Tn)
-        self.gx, self.gy = np.ascontiguousarray(gx), np.ascontiguousarray(gy)
+        self.T = np.ascontiguousarray(T, dtype=np.float32)
+        self.T_interior = np.ascontiguousarray(self.T[1:-1, 1:-1])
+        # photometric map of the template, s* = kT T - offT (zero mean, unit std when enabled)
+        self.kT = 1.0 / self.std if photometric else 1.0
+        self.offT = self.mean * self.kT if photometric else 0.0
         self.moments = MomentSystem(self.w, self.h, centre)
         # corners in centred coordinates, homogeneous (3,4), to measure step sizes
         c = template_corners(self.w, self.h) - np.asarray(centre)
         self.corners_h = np.vstack([c.T, np.ones(4)])
         self.corners_xy = np.ascontiguousarray(c.T)
+        # first-order corner motion of a step: (8 displacements) = corner_jac @ dz
+        cj = np.zeros((8, 8))
+        for k, (x, y) in enumerate(c):
+            for i, Ai in enumerate(SL3_GENERATORS):
+                a, b, cc = Ai @ np.array([x, y, 1.0])
+                cj[2 * k, i] = a - x * cc
+                cj[2 * k + 1, i] = b - y * cc
+        self.corner_jac = cj
         hi = self.h - 2
         wi = self.w - 2
-        self.fields = np.empty((3, hi, wi), dtype=np.float32)   # gx, gy, e
-        self.weights = np.empty((5, hi, wi), dtype=np.float32)  # gx2, gxgy, gy2, gxe, gye
+        self.fields = np.full((3, hi, wi), 0.0, dtype=np.float32)   # gx, gy, e (touched now)
+        self.weights = np.full((5, hi, wi), 0.0, dtype=np.float32)  # gx2, gxgy, gy2, gxe, gye
         self.ones = None
 
 
@@ -110,7 +116,7 @@ class ESM:
 
     def __init__(self, template: np.ndarray, *, max_iterations: int = 50, levels: int | None = None,
                  coarse_similarity: bool = True, coarse_blur_sigma: float = 1.0,
-                 photometric: bool = True, stop_px: float = 0.1, coarse_stop_px: float = 0.3,
+                 photometric: bool = True, stop_px: float = 0.1, coarse_stop_px: float = 0.5,
                  level_max_iterations: int = 15, margin: float = 0.45, min_margin_px: int = 12):
         T = np.asarray(template)
         if T.ndim != 2 or min(T.shape) < 8:
@@ -256,21 +262,27 @@ class ESM:
                 mask = mfull
             if visible < 0.05:
                 return Gl, float("nan"), -1.0, visible
+        kT, offT = L.kT, L.offT
         if self.photometric:
             mean, std = cv2.meanStdDev(P, mask=mask)
             k = 1.0 / max(float(std[0, 0]), 1e-6)
             off = float(mean[0, 0]) * k
+            if mask is not None:  # normalise the template over the same visible pixels
+                mean, std = cv2.meanStdDev(L.T, mask=mask)
+                kT = 1.0 / max(float(std[0, 0]), 1e-6)
+                offT = float(mean[0, 0]) * kT
         else:
             k, off = 1.0, 0.0
         X = L.fields
-        # ESM gradient: grad(k P) + grad(T*) = grad(k P + T*) (linearity); the 1/2 factors of
-        # the mean gradient and of the central difference are applied to the 8x8 system below.
-        S = cv2.addWeighted(P, k, L.Tn, 1.0, 0.0)
+        # ESM gradient: grad(k P) + grad(kT T*) = grad(k P + kT T*) (linearity); the 1/2 factors
+        # of the mean gradient and of the central difference are applied to the 8x8 system below.
+        S = cv2.addWeighted(P, k, L.T, kT, 0.0)
         np.subtract(S[1:-1, 2:], S[1:-1, :-2], out=X[0])
         np.subtract(S[2:, 1:-1], S[:-2, 1:-1], out=X[1])
-        X[2] = cv2.addWeighted(P[1:-1, 1:-1], k, L.Tn_interior, -1.0, -off)  # e = s(G) - s*
+        X[2] = cv2.addWeighted(P[1:-1, 1:-1], k, L.T_interior, -kT, offT - off)  # e = s(G) - s*
         if mask is not None:
-            mi = mask[1:-1, 1:-1].astype(np.float32)
+            # valid where the pixel and its 4 neighbours (used by the gradient) are visible
+            mi = cv2.erode(mask, np.ones((3, 3), np.uint8))[1:-1, 1:-1].astype(np.float32)
             X *= mi
             n_valid = max(float(mi.sum()), 1.0)
         else:
@@ -297,10 +309,8 @@ class ESM:
             return Gl, float("nan"), zncc, visible
         sol = sol.ravel() * -4.0
         dz = SIMILARITY_BASIS @ sol if L.dof == 4 else sol
-        E = sl3_exp_step(dz)
-        c = E @ L.corners_h
-        step = float(np.abs(c[:2] / c[2] - L.corners_xy).max())
-        return Gl @ E, step, zncc, visible
+        step = float(np.abs(L.corner_jac @ dz).max())
+        return Gl @ sl3_exp_step(dz, L.moments.radius), step, zncc, visible
 
 
 def zncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:

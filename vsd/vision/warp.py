@@ -92,14 +92,22 @@ def sl3_exp(z: np.ndarray) -> np.ndarray:
     return expm3(sl3_algebra(z))
 
 
-def sl3_exp_step(z) -> np.ndarray:
-    """Fast ``exp(A(z))`` for tracker steps: degree-4 Taylor (Horner) for small steps
-    (max |z_i| <= 0.05, relative error < 1e-8), :func:`expm3` otherwise."""
+def sl3_exp_step(z, radius: float = 1.0) -> np.ndarray:
+    """Fast ``exp(A(z))`` for tracker steps.
+
+    ``radius``: the template's size scale (px) in the coordinates z acts on; the step is judged
+    small on the conjugated algebra ``S^-1 A S`` (S = diag(r, r, 1)), which has the same
+    exponential up to conjugation but unit-free entries.  Small steps (all conjugated entries
+    <= 0.02) use a degree-3 Taylor polynomial (relative error < 1e-7), others :func:`expm3`.
+    """
     z1, z2, z3, z4, z5, z6, z7, z8 = z.tolist() if isinstance(z, np.ndarray) else z
     A = np.array([[z5, z3, z1], [z4, -z5 - z6, z2], [z7, z8, z6]])
-    if max(abs(z1), abs(z2), abs(z3), abs(z4), abs(z5), abs(z6), abs(z7), abs(z8)) > 0.05:
+    ir = 1.0 / radius
+    if max(abs(z1) * ir, abs(z2) * ir, abs(z3), abs(z4), abs(z5), abs(z6), abs(z7) * radius,
+           abs(z8) * radius) > 0.02:
         return expm3(A)
-    return _I3 + A @ (_I3 + (0.5 * A) @ (_I3 + (A / 3.0) @ (_I3 + 0.25 * A)))
+    A2 = A @ A
+    return _I3 + A + A2 @ (0.5 * _I3 + A / 6.0)
 
 
 def sl3_log(G: np.ndarray) -> np.ndarray:
@@ -265,9 +273,9 @@ class MomentSystem:
         return L
 
     def moments(self, weights: np.ndarray) -> np.ndarray:
-        """(k, h, w) float32 weight images -> (k, 25) float64 moments (scaled coordinates)."""
+        """(k, h, w) float32 weight images -> (k, 25) float32 moments (scaled coordinates)."""
         m = np.matmul(np.matmul(self.VyT, weights), self.Vx)
-        return m.reshape(weights.shape[0], -1).astype(np.float64)
+        return m.reshape(weights.shape[0], -1)
 
     def hessian(self, m_xx_xy_yy: np.ndarray) -> np.ndarray:
         """(3, 25) moments -> (8, 8) J^T J."""
