@@ -19,12 +19,24 @@ def point_interaction_matrix(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
 
     Row pair i:  [-1/Z, 0, x/Z, x y, -(1 + x^2), y]
                  [0, -1/Z, y/Z, 1 + y^2, -x y, -x]
+
+    Up to 8 points the rows are built from Python floats (one array allocation: about half
+    the cost of a dozen strided numpy assignments on 4 points); beyond, vectorized.
     """
+    n = xy.shape[0]
+    if n <= 8:
+        rows = []
+        for (x, y), z in zip(xy.tolist(), Z.tolist()):
+            iz = 1.0 / z
+            xy_ = x * y
+            rows.append((-iz, 0.0, x * iz, xy_, -1.0 - x * x, y))
+            rows.append((0.0, -iz, y * iz, 1.0 + y * y, -xy_, -x))
+        return np.array(rows, dtype=float).reshape(2 * n, 6)
     x = xy[:, 0]
     y = xy[:, 1]
     iz = 1.0 / Z
     xy_ = x * y
-    L = np.zeros((2 * xy.shape[0], 6))
+    L = np.zeros((2 * n, 6))
     L[0::2, 0] = -iz
     L[0::2, 2] = x * iz
     L[0::2, 3] = xy_
@@ -54,9 +66,13 @@ def xy_logz_jacobian(x: float, y: float, Z: float) -> np.ndarray:
 def polygon_area(xy: np.ndarray) -> float:
     """Area (normalized units^2, >= 0) of the polygon through the (N,2) points in the given
     order (shoelace formula).  The partitioned law's sigma."""
-    x = xy[:, 0]
-    y = xy[:, 1]
-    return 0.5 * abs(float(np.matmul(x, np.roll(y, -1)) - np.matmul(y, np.roll(x, -1))))
+    pts = xy.tolist()  # a handful of points: plain floats beat np.roll
+    acc = 0.0
+    x0, y0 = pts[-1]
+    for x1, y1 in pts:
+        acc += x0 * y1 - y0 * x1
+        x0, y0 = x1, y1
+    return 0.5 * abs(acc)
 
 
 def segment_angle(xy: np.ndarray, i: int = 0, j: int = 1) -> float:

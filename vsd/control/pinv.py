@@ -40,12 +40,15 @@ def pinv_rank(A: np.ndarray, rcond: float = RCOND) -> tuple[np.ndarray, int, flo
 
 def solve_pinv(A: np.ndarray, b: np.ndarray, rcond: float = RCOND) -> tuple[np.ndarray, int, float]:
     """``A^+ b`` (least squares, minimum norm) with the threshold above, without forming A^+:
-    (m,n), (m,) -> ((n,), rank, condition)."""
+    (m,n), (m,) -> ((n,), rank, condition).  The laws' hot path: one SVD, three small
+    matmuls (singular values come sorted, so the kept ones are a leading slice)."""
     U, s, Vt = np.linalg.svd(A, full_matrices=False)
-    if s.size == 0 or not s[0] > 0.0:
+    s_max = float(s[0]) if s.size else 0.0
+    if not s_max > 0.0:  # also catches NaN
         return np.zeros(A.shape[1]), 0, float("inf")
-    keep = s >= rcond * s[0]
-    rank = int(np.count_nonzero(keep))
-    s_inv = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
-    x = np.matmul(Vt.T, s_inv * np.matmul(b, U))
-    return x, rank, float(s[0] / s[rank - 1])
+    rank = int(np.count_nonzero(s >= rcond * s_max))
+    if rank == s.size:
+        x = np.matmul(np.matmul(b, U) / s, Vt)
+    else:
+        x = np.matmul(np.matmul(b, U[:, :rank]) / s[:rank], Vt[:rank])
+    return x, rank, s_max / float(s[rank - 1])
