@@ -408,9 +408,12 @@ class DynamixelPTU:
 
         emu = dict(self.settings.emulator)
         ids = emu.pop("ids", list(self.settings.ids))
+        if not isinstance(ids, list) or not all(isinstance(i, int) for i in ids):
+            raise ConfigError("robot.options.emulator.ids", f"must be a list of servo IDs, got {ids!r}")
         args = []
-        for k, v in emu.items():
-            args += [f"--{k.replace('_', '-')}", str(v)]
+        for k, v in emu.items():  # { initial_deg = ["1:6"], tau_ms = 12 } -> --initial-deg 1:6 --tau-ms 12
+            for item in (v if isinstance(v, list) else [v]):
+                args += [f"--{k.replace('_', '-')}", str(item)]
         self._emulator = EmulatorProcess(self.settings.port, ids, args)
 
     def _stop_emulator(self) -> None:
