@@ -49,7 +49,11 @@ def _scene_box(r: SimResult) -> tuple[np.ndarray, np.ndarray]:
     pts = np.array(r.points_w)
     start = np.array(r.camera_positions[0])
     goal = np.array(r.w_T_cd)[:3, 3]
-    allp = np.vstack([pts, start, goal])
+    P = np.array(r.camera_positions)
+    centroid = pts.mean(axis=0)
+    reach = 3.0 * float(np.linalg.norm(start - centroid))
+    near = P[np.linalg.norm(P - centroid, axis=1) < reach]  # show excursions, not escapes
+    allp = np.vstack([pts, start, goal, near])
     centre = 0.5 * (allp.min(axis=0) + allp.max(axis=0))
     half = 0.5 * float((allp.max(axis=0) - allp.min(axis=0)).max()) * 1.5 + 0.1
     return centre - half, centre + half
