@@ -45,7 +45,6 @@ def parse_overrides(items: list[str]) -> dict:
 def progress_line(d) -> str:
     st = d.controller.status
     t = d.stats
-    lat = d.last_lateness_us if hasattr(d, "last_lateness_us") else None
     err = "   -   " if st.feature_error_px != st.feature_error_px else f"{st.feature_error_px:7.2f}"
     return (f"\r[{st.mode:11s}] err {err} px  cycles {t.cycles:7d}  missed {t.missed:4d}  "
             f"max late {t.max_lateness_ns / 1000:8.1f} us  frames {d.frames:5d} (dropped {d.frames_dropped})")
@@ -64,11 +63,32 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+def status_text(d) -> str:
+    st = d.controller.status
+    err = "-" if st.feature_error_px != st.feature_error_px else f"{st.feature_error_px:.2f} px"
+    return (f"{st.mode}, law {d.controller.law_name}, error {err}, cycles {d.stats.cycles}, "
+            f"missed {d.stats.missed}, frames {d.frames} (dropped {d.frames_dropped})")
+
+
 def run(args) -> int:
     from vsd.config import load_config
+    from vsd.ops.journal import setup_logging
+    from vsd.ops.notify import SystemdNotifier
+    from vsd.ops.watchdog import WatchdogPinger
     from vsd.runtime.daemon import Daemon
 
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+    # Logging from a helper thread: the control thread never blocks on a write to stderr.
+    logs = setup_logging("info")
+    # unset_environment: the vision child process must not talk to systemd for us.
+    notifier = SystemdNotifier.from_env(unset_environment=True)
+    try:
+        return _run(args, load_config, Daemon, notifier, WatchdogPinger)
+    finally:
+        notifier.close()
+        logs.close()
+
+
+def _run(args, load_config, Daemon, notifier, WatchdogPinger) -> int:
     try:
         cfg = load_config(args.config, parse_overrides(args.set))
     except ConfigError as exc:
@@ -93,11 +113,22 @@ def run(args) -> int:
         print(f"vsd: {exc}", file=sys.stderr)
         daemon.shutdown()
         return 1
+    # WATCHDOG=1 only while the control loop cycles on time (see Daemon.loop_healthy).
+    pinger = WatchdogPinger(notifier, daemon.loop_healthy)
+    pinger.start()
+    notifier.ready(status_text(daemon))
     tty = sys.stdout.isatty() if cfg.runtime.progress == "auto" else cfg.runtime.progress == "always"
-    on_tick = (lambda d: print(progress_line(d), end="", flush=True)) if tty else None
+
+    def on_tick(d) -> None:
+        if tty:
+            print(progress_line(d), end="", flush=True)
+        notifier.status(status_text(d))
+
     try:
         daemon.wait(duration_s=args.duration, until_converged=args.until_converged, on_tick=on_tick)
     finally:
+        notifier.stopping("bringing the robot to rest")
+        pinger.stop()
         daemon.shutdown()
     if tty:
         print()
@@ -106,4 +137,4 @@ def run(args) -> int:
     if args.summary_json:
         with open(args.summary_json, "w") as f:
             json.dump(summary, f, indent=2)
-    return 0 if daemon.fault is None or args.duration else 1
+    return 0

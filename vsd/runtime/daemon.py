@@ -442,8 +442,9 @@ class Daemon:
             "uptime_s": (self.clock.now_ns() - self.t0_ns) * 1e-9,
         }
 
-    def loop_healthy(self, max_gap_s: float = 0.5) -> bool:
-        """True while the control thread is cycling (last cycle ended < max_gap_s ago)."""
+    def loop_healthy(self, max_gap_s: float = 0.1) -> bool:
+        """True while the control thread is alive and on time: its last cycle ended less than
+        ``max_gap_s`` ago (50 periods at 500 Hz).  Gates the systemd watchdog pings."""
         if self._control_done.is_set() or self.last_cycle_end_ns == 0:
             return False
         return (self.clock.now_ns() - self.last_cycle_end_ns) * 1e-9 < max_gap_s

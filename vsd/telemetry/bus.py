@@ -15,7 +15,7 @@ from typing import Callable
 
 import zenoh
 
-from vsd.errors import ConfigError
+from vsd.errors import ConfigError, HardwareError
 from vsd.telemetry import keys
 from vsd.telemetry.codec import dumps
 
@@ -61,7 +61,9 @@ class TelemetryBus:
         except ConfigError:
             raise
         except Exception as exc:
-            raise ConfigError("zenoh.listen", f"cannot open the zenoh session: {exc}") from None
+            # e.g. the port is taken: an environment problem (exit 1), not a config typo.
+            reason = str(exc).split(" at /")[0].replace("\n", " ")
+            raise HardwareError(f"zenoh: cannot open the session (listen {', '.join(self.zcfg.listen)}): {reason}") from None
         s = self.session
         enc = zenoh.Encoding.APPLICATION_JSON
         self._state_pub = s.declare_publisher(keys.state(self.name), encoding=enc,
