@@ -111,11 +111,13 @@ def checkerboard(inner_cols: int = 9, inner_rows: int = 6, square_m: float = 0.0
 
 
 def aruco_dictionary(name: str):
-    """An OpenCV predefined dictionary by name, e.g. "DICT_4X4_50" or "DICT_APRILTAG_36h11"."""
-    key = name if name.startswith("DICT_") else "DICT_" + name
-    if not hasattr(cv2.aruco, key):
-        raise ValueError(f"unknown ArUco/AprilTag dictionary {name!r}")
-    return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, key))
+    """An OpenCV predefined dictionary by name (case-insensitive, ``DICT_`` prefix optional),
+    e.g. "DICT_4X4_50" or "DICT_APRILTAG_36h11"."""
+    want = name.upper() if name.upper().startswith("DICT_") else "DICT_" + name.upper()
+    for attr in dir(cv2.aruco):
+        if attr.upper() == want:
+            return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, attr))
+    raise ValueError(f"unknown ArUco/AprilTag dictionary {name!r}")
 
 
 def aruco_marker(marker_id: int = 0, size_m: float = 0.09, dictionary: str = "DICT_4X4_50",
@@ -177,3 +179,41 @@ def dot_pattern(points_m: np.ndarray, dot_radius_m: float, size_m: float, px: in
         cv2.circle(img, (int(round(x * 2 ** shift)), int(round(y * 2 ** shift))), int(round(r * 2 ** shift)),
                    15, -1, cv2.LINE_AA, shift)
     return tex
+
+
+def target_marker_side_m(points_m: np.ndarray) -> float:
+    """Side of the ArUco marker whose 4 corners are the target's 4 points (a square centred on
+    o, in OpenCV corner order); ValueError when the points are not such a square."""
+    p = np.asarray(points_m, float)[:, :2]
+    if p.shape[0] != 4:
+        raise ValueError("an ArUco target needs exactly 4 points (the marker corners)")
+    side = float(p[1, 0] - p[0, 0])
+    ref = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * side / 2.0
+    if side <= 0 or not np.allclose(p, ref, atol=1e-6 + 1e-3 * side):
+        raise ValueError("ArUco target points must be the corners of a square centred on o, "
+                         "ordered top-left, top-right, bottom-right, bottom-left")
+    return side
+
+
+def target_texture(kind: str, points_m: np.ndarray, size_m: float, dot_radius_m: float = 0.006,
+                   px_per_m: float = 4000.0, seed: int = 0, dictionary: str = "DICT_4X4_50",
+                   marker_id: int = 0) -> PlanarTexture:
+    """The texture of a configured target (``vsd.config.TargetConfig`` fields), the same for the
+    simulated camera that renders it and the trackers that need a template of it.
+
+    * "texture": a photo-like procedural texture of side ``size_m`` (seeded).
+    * "aruco": marker ``marker_id`` of ``dictionary`` whose outer corners are the 4 target points,
+      on a white quiet zone filling ``size_m`` (at least a quarter of the marker side).
+    * "dots": dark discs of radius ``dot_radius_m`` at the points on a white square.
+    """
+    px = max(32, int(round(size_m * px_per_m)))
+    if kind == "texture":
+        return textured_target(size_m, px, seed)
+    if kind == "aruco":
+        side = target_marker_side_m(points_m)
+        marker_px = max(24, int(round(side * px_per_m)))
+        quiet = max(0.25, (size_m - side) / (2.0 * side))
+        return aruco_marker(marker_id, side, dictionary, marker_px, quiet)
+    if kind == "dots":
+        return dot_pattern(points_m, dot_radius_m, size_m, px)
+    raise ValueError(f"unknown target kind {kind!r}")
