@@ -93,6 +93,11 @@ class RobotDriver(Protocol):
 
     def halt(self) -> None: ...
 
+    # Joint-velocity robots (command_space "joint_velocity", e.g. a pan-tilt unit) also provide
+    #   def jacobian(self, q: np.ndarray) -> np.ndarray
+    # the (6,n) Jacobian e_J_q mapping joint velocities to the end-effector twist in the
+    # end-effector frame e; the daemon turns it into the camera Jacobian with the hand-eye pose.
+
 
 @dataclass(frozen=True)
 class CameraInfo:
