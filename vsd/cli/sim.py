@@ -111,7 +111,10 @@ def run(args: argparse.Namespace) -> int:
 
     results = []
     for law in laws:
-        measurer = measurer_factory(case) if measurer_factory else None
+        try:
+            measurer = measurer_factory(case) if measurer_factory else None
+        except ValueError as exc:
+            return _usage(str(exc))
         r = simulate(case, law, gain=schedule, dt=args.dt, max_iterations=args.max_iterations,
                      delay_iterations=args.delay, rcond=args.rcond or RCOND,
                      tolerance_px=args.tolerance_px, measurer=measurer)

@@ -1,0 +1,86 @@
+"""``vsd sim --render``: the rendered camera and the real dot tracker in the offline loop.
+
+Instead of the exact projection, every iteration renders the target as the simulated camera
+of the daemon does (:mod:`vsd.sim_drivers.render`: a printed dot target warped through the
+pinhole model, blur and sensor noise), finds and orders the dots with the daemon's own
+tracker (:mod:`vsd.vision.blobs`), and estimates the pose and depths by PnP
+(:mod:`vsd.vision.pose`, IPPE).  The laws then see measured features, like in the daemon.
+
+The case's points must be coplanar (a printed target): they are drawn as black dots on a
+white square, the first one larger so the order survives any rotation (the symmetric case).
+Dot radius: 7 % of the smallest distance between points; the square extends 60 % beyond
+the points.  Sensor: noise sigma 2 grey levels, blur 0.7 px (the daemon's defaults), noise
+seeded per iteration.  A target the tracker cannot find (a dot out of the image, behind the
+camera, too small) stops the run with ``target-lost``; convergence is judged on the true
+projection, as in the ideal loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vsd.geometry.camera import pixels_to_normalized
+from vsd.geometry.se3 import hom, inv
+from vsd.sim.cases import Case
+from vsd.sim.closed_loop import Measurement
+from vsd.sim_drivers.render import RenderOptions, dots_texture, render_planar
+from vsd.vision.blobs import detect_dots, order_dots, polygon_winding
+from vsd.vision.pose import point_depths, pose_from_points
+
+TEXTURE_SIZE_PX = 1600
+
+
+def target_frame(points_w: np.ndarray) -> np.ndarray:
+    """w_T_o of a frame o centred on the points with its z axis normal to their plane;
+    ValueError when the points are not coplanar (within 0.1 % of their extent)."""
+    centroid = points_w.mean(axis=0)
+    _u, s, Vt = np.linalg.svd(points_w - centroid)
+    if s[2] > 1e-3 * s[0]:
+        raise ValueError("--render needs coplanar target points (a printed target)")
+    x, z = Vt[0], Vt[2]
+    y = np.cross(z, x)
+    return hom(np.column_stack([x, y, z]), centroid)
+
+
+class RenderedCamera:
+    """A :class:`vsd.sim.closed_loop.Measurer` rendering the case's target and tracking it."""
+
+    def __init__(self, case: Case, seed: int = 0, opts: RenderOptions | None = None):
+        self.case = case
+        self.w_T_o = target_frame(case.points_w)
+        self.points_o = (case.points_w - self.w_T_o[:3, 3]) @ self.w_T_o[:3, :3]
+        self.points_o[:, 2] = 0.0
+        d = np.linalg.norm(self.points_o[:, None, :] - self.points_o[None, :, :], axis=2)
+        spacing = float(d[d > 0].min())
+        size_m = 2.0 * float(np.abs(self.points_o[:, :2]).max()) * 1.6
+        self.texture = dots_texture(self.points_o, 0.07 * spacing, size_m,
+                                    px_per_m=TEXTURE_SIZE_PX / size_m)
+        self.opts = opts or RenderOptions(noise_sigma=2.0, blur_sigma_px=0.7)
+        self.winding = polygon_winding(case.desired_uv)
+        self.seed = seed
+        self.last_image: np.ndarray | None = None
+
+    def measure(self, w_T_c: np.ndarray, iteration: int) -> Measurement | None:
+        c_T_o = inv(w_T_c) @ self.w_T_o
+        img = render_planar(self.texture, self.case.K, c_T_o, self.case.width, self.case.height,
+                            self.opts, rng=np.random.default_rng(self.seed + iteration))
+        self.last_image = img
+        cents, areas = detect_dots(img)
+        uv = order_dots(cents, areas, self.points_o.shape[0], self.winding)
+        if uv is None:
+            return None
+        pose = pose_from_points(self.points_o, uv, self.case.K)
+        if pose is None:
+            return None
+        c_T_o_est, _rms = pose
+        Z = point_depths(c_T_o_est, self.points_o)
+        if not np.all(Z > 0):
+            return None
+        # the laws' object frame is the world (goal cd_T_o = cd_T_w)
+        return Measurement(xy=pixels_to_normalized(self.case.K, uv), Z=Z,
+                           c_T_o=c_T_o_est @ inv(self.w_T_o), uv=uv)
+
+
+def rendered_measurer(case: Case) -> RenderedCamera:
+    """The factory `vsd sim --render` uses (ValueError for a non-planar target)."""
+    return RenderedCamera(case)
