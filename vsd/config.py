@@ -91,6 +91,8 @@ class ControlConfig:
     convergence_hold_s: float
     startup_time_constant_s: float
     rcond: float
+    delay_aware: bool  # clamp the gain to the delay-aware oscillation-free bound
+    predict: bool  # move measured features to "now" with the robot's own motion
 
 
 @dataclass(frozen=True)
@@ -256,6 +258,8 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
         convergence_hold_s=k.float("convergence_hold_s", 0.3, lo=0.0, hi=60.0),
         startup_time_constant_s=k.float("startup_time_constant_s", 0.1, lo=0.0, hi=10.0),
         rcond=k.float("rcond", 1e-6, lo=0.0, lo_open=True, hi=0.5),
+        delay_aware=k.bool("delay_aware", True),
+        predict=k.bool("predict", True),
     )
     k.finish()
     _check_law(control.law)

@@ -98,8 +98,8 @@ def test_hidden_target_brings_the_robot_smoothly_to_rest_and_servoing_resumes(ru
     lost_times = [m["t_s"] for m in states if m["mode"] == "target_lost"]
     assert min(lost_times) >= HIDE[0] and min(lost_times) < HIDE[0] + timeout + 0.2
     # Recovery: servoing again after the target reappears, and converged at the end.
-    after = [m["mode"] for m in states if m["t_s"] > HIDE[1] + 0.5]
-    assert after and after[-1] in ("servoing", "converged")
+    after = [m["mode"] for m in states if m["t_s"] > HIDE[1] + 0.5 and m["mode"] != "stopped"]  # stopped: shutdown
+    assert after and set(after) <= {"servoing", "converged"}
     assert d.controller.converged
 
 

@@ -19,12 +19,12 @@ update per cycle).  In order:
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
+from vsd.control.gains import StartupBlend, adaptive_gain, clamp_gain, error_measure
 from vsd.control.laws import Features, Goal, get_law
 from vsd.control.limiter import VelocityLimiter
 from vsd.control.pinv import pinv_rank
@@ -44,6 +44,8 @@ class StepStatus:
     feature_error_px: float = float("nan")
     measurement_age_s: float = float("nan")
     gain: float = 0.0
+    gain_bound: float = float("inf")
+    gain_clamped: bool = False
     rank: int = 0
     limits_hit: bool = False
 
@@ -93,7 +95,6 @@ class ServoController:
         self.gain = cfg.control.gain
         self.adaptive = cfg.control.adaptive_gain
         self.timeout_s = cfg.control.target_lost_timeout_s
-        self.tau_s = cfg.control.startup_time_constant_s
         self.convergence_px = cfg.control.convergence_px
         self.hold_s = cfg.control.convergence_hold_s
         self.set_goal_pose(cfg.goal.cd_T_o)
@@ -112,8 +113,14 @@ class ServoController:
         self.status = StepStatus()
         self.converged_since_s: float | None = None
         self.first_converged_s: float | None = None
-        self._servo_start_s: float | None = None
-        self._startup_offset = np.zeros(n)
+        self._servoing = False
+        self.blend = StartupBlend(cfg.control.startup_time_constant_s, n)
+        self.delay_aware = cfg.control.delay_aware
+        self.predict = cfg.control.predict
+        self.rcond = cfg.control.rcond
+        self.period_s = 1.0 / cfg.robot.rate_hz
+        self._delay_s = 0.0  # filtered effective feedback delay (s), for the gain bound
+        self._error_x = 0.0  # ||e||_inf of the previous cycle's law error (adaptive gain)
         self._last_meas: Measurement | None = None
         self.last_target = np.zeros(n)
 
@@ -140,7 +147,7 @@ class ServoController:
             name, args = self.pending.popleft()
             if name == "enable":
                 self.enabled, self.stopped = True, False
-                self._servo_start_s = None
+                self._servoing = False
             elif name == "disable":
                 self.enabled = False
             elif name == "stop":
@@ -148,7 +155,7 @@ class ServoController:
                 self.limiter.reset()  # the driver's own halt() decelerates the robot
             elif name == "law":
                 self.law_name, self.law = args[0], get_law(args[0])
-                self._servo_start_s = None
+                self._servoing = False  # blend from the current command into the new law
             elif name == "gain":
                 self.gain, self.adaptive = args
             elif name == "goal_pixels":
@@ -163,14 +170,18 @@ class ServoController:
                 self.timeout_s = args[0]
 
     # -- the step -----------------------------------------------------------------------------
-    def current_gain(self, error_norm: float) -> float:
+    def current_gain(self, error_x: float) -> float:
+        """The gain for this cycle: fixed or adaptive in ``error_x`` (= ||e||_inf), clamped to
+        the delay-aware oscillation-free bound for the control period and the feedback delay."""
         a = self.adaptive
-        if a is None:
-            return self.gain
-        d = a.lambda_0 - a.lambda_inf
-        if d <= 0:
-            return a.lambda_inf
-        return d * math.exp(-a.slope_0 * error_norm / d) + a.lambda_inf
+        lam = self.gain if a is None else adaptive_gain(error_x, a.lambda_0, a.lambda_inf, a.slope_0)
+        st = self.status
+        if self.delay_aware:
+            dec = clamp_gain(lam, self.period_s, self._delay_s)
+            st.gain_bound, st.gain_clamped = dec.bound, dec.clamped
+            return dec.gain
+        st.gain_bound, st.gain_clamped = float("inf"), False
+        return lam
 
     def step(self, now_s: float, state: RobotState, meas: Measurement | None) -> np.ndarray:
         """Returns the limited command (n,) for this cycle (view into the limiter; copy to keep)."""
@@ -203,17 +214,13 @@ class ServoController:
             if v_cmd is None:
                 st.mode = "target_lost"
             else:
-                if self._servo_start_s is None:  # (re)start: remember the jump to remove
-                    self._servo_start_s = now_s
-                    self._startup_offset = v_cmd - self.limiter.velocity
-                if self.tau_s > 0:
-                    decay = math.exp(-(now_s - self._servo_start_s) / self.tau_s)
-                    target += v_cmd - self._startup_offset * decay
-                else:
-                    target += v_cmd
+                if not self._servoing:  # (re)start: join the law from the current command
+                    self.blend.start(self.limiter.velocity)
+                    self._servoing = True
+                target += self.blend.apply(v_cmd, now_s)
                 st.mode = "servoing"
         if st.mode != "servoing":
-            self._servo_start_s = None
+            self._servoing = False
         out = self.limiter.update(target)
         st.limits_hit = self.limiter.limits_hit
         self._track_convergence(now_s, fresh)
@@ -238,7 +245,11 @@ class ServoController:
         xy = pixels_to_normalized(self.K, meas.points_px)
         Z = meas.Z
         c_T_o = meas.c_T_o
-        b_T_e_cap = self.history.at(meas.capture_s)
+        b_T_e_cap = self.history.at(meas.capture_s) if self.predict else None
+        # Effective feedback delay: with prediction only the command's own hold (one period)
+        # remains; without it, the measurement's age.  Filtered: the age saw-tooths between frames.
+        delay = self.period_s if b_T_e_cap is not None else max(self.period_s, now_s - meas.capture_s)
+        self._delay_s += 0.02 * (delay - self._delay_s)
         if b_T_e_cap is not None:
             # c_now_T_c_cap = c_T_e inv(b_T_e_now) b_T_e_cap e_T_c: camera motion since capture.
             M = self.c_T_e @ inv(state.b_T_e) @ b_T_e_cap @ self.e_T_c
@@ -253,10 +264,13 @@ class ServoController:
         if self.info.command_space == "joint_velocity":
             c_J_q = np.matmul(self.c_V_e, self.jacobian(state.q))
         features = Features(xy=xy, Z=Z, c_T_o=c_T_o, c_J_q=c_J_q)
-        err = float(np.linalg.norm((xy - self.goal.xy).reshape(-1)))
-        gain = self.current_gain(err)
+        gain = self.current_gain(self._error_x)
         self.status.gain = gain
-        out = self.law(features, self.goal, gain)
+        try:
+            out = self.law(features, self.goal, gain, self.rcond)
+        except ValueError:  # the law refused its input (e.g. a point at zero depth)
+            return None
+        self._error_x = error_measure(out.error)
         self.status.rank = out.rank
         v_c = out.v_c
         if not np.all(np.isfinite(v_c)):

@@ -51,6 +51,8 @@ class Snapshot:
     command: list
     limits_hit: bool
     gain: float
+    gain_bound: float
+    gain_clamped: bool
     rank: int
     lateness_us: float
     compute_us: float
@@ -343,7 +345,7 @@ class Daemon:
                         t_s=now_s, cycle=self.stats.cycles, mode=mode, law=ctl.law_name,
                         feature_error_px=st.feature_error_px, measurement_age_s=st.measurement_age_s,
                         command=ctl.limiter.velocity.tolist(), limits_hit=st.limits_hit, gain=st.gain,
-                        rank=st.rank, lateness_us=sched.last_lateness_ns / 1000.0,
+                        gain_bound=st.gain_bound, gain_clamped=st.gain_clamped, rank=st.rank, lateness_us=sched.last_lateness_ns / 1000.0,
                         compute_us=compute_ns / 1000.0, missed=self.stats.missed,
                         b_T_e=self.last_state.b_T_e.reshape(-1).tolist() if self.last_state is not None else []))
                 if rest_deadline is not None:
@@ -460,6 +462,7 @@ def state_message(s: Snapshot, daemon: Daemon) -> dict:
         "feature_error_px": s.feature_error_px, "measurement_age_s": s.measurement_age_s,
         "command": s.command, "command_space": daemon.robot.info.command_space,
         "limits_hit": s.limits_hit, "gain": s.gain, "rank": s.rank,
+        "gain_bound": s.gain_bound, "gain_clamped": s.gain_clamped,
         "timing": {"lateness_us": s.lateness_us, "compute_us": s.compute_us, "missed": s.missed},
         "b_T_e": s.b_T_e, "frames": daemon.frames, "frames_dropped": daemon.frames_dropped,
     }
