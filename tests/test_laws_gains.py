@@ -148,3 +148,15 @@ def test_startup_command_is_continuous_in_closed_loop():
     assert np.linalg.norm(c_smooth[0]) < 1e-12
     assert jump_smooth < 0.1 * jump_raw
     assert smooth.converged
+
+
+def test_adaptive_gain_in_closed_loop_rises_towards_lambda_0_near_the_goal():
+    case = builtin_case("general")
+    sched = GainSchedule(gain=1.0, adaptive=(2.0, 0.5, 20.0))
+    r = simulate(case, "ibvs", gain=sched, max_iterations=600)
+    assert r.converged
+    g = np.array(r.gain_used)
+    assert g[0] < 0.7 and g[-1] > 1.9          # low far away, high near the goal
+    assert np.all(np.diff(g[20:]) >= -1e-9)    # rising as the error falls
+    fixed = simulate(case, "ibvs", gain=0.5, max_iterations=600)
+    assert r.iterations < fixed.iterations     # faster than the far-away gain alone
