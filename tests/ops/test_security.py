@@ -163,3 +163,20 @@ def test_user_password_and_acl(tmp_path, capsys):
                 s.close()
         rc = daemon.stop()
     assert rc == 0, daemon.stderr()[-2000:]
+
+
+@pytest.mark.timeout(60)
+def test_tls_config_refuses_a_plain_tcp_listener(tmp_path):
+    """protocols = ["tls"]: a tcp/ listen endpoint added by mistake stops the daemon at start-up
+    with one line, instead of opening a way around the certificates."""
+    import subprocess
+    import sys
+
+    etc = install(tmp_path)
+    make_pki(etc)
+    r = subprocess.run([sys.executable, "-m", "vsd.cli.main", "run", "--duration", "5",
+                        "--set", f"zenoh.listen=['tcp/127.0.0.1:{free_port()}']",
+                        "--set", f"zenoh.config_file='{etc}/zenoh/daemon-tls-acl.json5'"],
+                       capture_output=True, text=True, timeout=30, stdin=subprocess.DEVNULL)
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert r.returncode != 0 and len(lines) == 1 and "tcp" in lines[0], r.stderr
