@@ -4,8 +4,9 @@ Timing model: frames are exposed on a fixed grid of 1/fps; frame k is exposed at
 ``t_k = t0 + k / fps`` using the camera pose at that instant (read from ``pose_source``), and
 becomes available ``exposure_delay_s`` later (readout + transfer).  ``Frame.stamp_ns`` is the
 exposure time, so a consumer sees the true capture-to-use latency.  Noise is seeded per frame
-(``seed + seq``), so a run is reproducible.  Occlusion windows ``hide_target`` (seconds since
-the daemon started, ``[[start, end], ...]``) hide the target, to test loss and recovery.
+(``seed + seq``), so a run is reproducible.  Occlusion windows ``hide_target``
+(``[[start, end], ...]``, seconds since the control loop started -- so they are the same
+whatever the start-up took; never before it) hide the target, to test loss and recovery.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from vsd.sim_drivers.world import SimWorld
 class SimCamera:
     def __init__(self, info: CameraInfo, texture, world: SimWorld, e_T_c: np.ndarray, clock,
                  pose_source, opts: RenderOptions, exposure_delay_s: float, hide_windows: np.ndarray,
-                 t0_ns: int, seed: int, lighting_wave: float = 0.0, lighting_period_s: float = 5.0):
+                 t0_ns: int, seed: int, lighting_wave: float = 0.0, lighting_period_s: float = 5.0,
+                 control_start_s=None):
         self.info = info
         self._texture = texture
         self._world = world
@@ -38,6 +40,7 @@ class SimCamera:
         self._seed = seed
         self._wave = lighting_wave
         self._wave_period_s = lighting_period_s
+        self._control_start_s = control_start_s or (lambda: 0.0)
         self._next_seq = 0
         self._open = False
         self._last: Frame | None = None
@@ -69,7 +72,8 @@ class SimCamera:
         clock = context.extras["clock"]
         t0_ns = context.extras.get("t0_ns", clock.now_ns())
         return cls(info, texture, SimWorld.from_config(cfg), cfg.robot.e_T_c, clock,
-                   context.pose_source, opts, delay, hide, t0_ns, cfg.sim.seed, wave, wave_period)
+                   context.pose_source, opts, delay, hide, t0_ns, cfg.sim.seed, wave, wave_period,
+                   context.extras.get("control_start_s"))
 
     def open(self) -> None:
         self._open = True
@@ -116,7 +120,8 @@ class SimCamera:
 
     def _render(self, w_T_c: np.ndarray, t_exp_ns: int, seq: int) -> np.ndarray:
         t_s = (t_exp_ns - self._t0_ns) * 1e-9
-        visible = not any(a <= t_s < b for a, b in self._hide)
+        start = self._control_start_s()
+        visible = start is None or not any(a <= t_s - start < b for a, b in self._hide)
         c_T_o = inv(w_T_c) @ self._world.w_T_o(t_s)
         opts = self._opts
         if self._wave > 0:

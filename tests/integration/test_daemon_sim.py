@@ -13,7 +13,7 @@ from vsd.config import load_config
 from vsd.runtime.daemon import Daemon
 
 PORT = 17461
-HIDE = (1.5, 3.0)  # seconds after the daemon's t0: while the arm is moving fast
+HIDE = (1.5, 3.0)  # seconds after the control loop started: while the arm is moving fast
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def run():
             if replies:
                 break
             time.sleep(0.2)
-        d.wait(duration_s=max(0.0, 11.0 - (time.monotonic_ns() - d.t0_ns) * 1e-9))
+        d.wait(duration_s=9.0)
         d.shutdown()
         sub.undeclare()
         sub_ev.undeclare()
@@ -50,7 +50,10 @@ def run():
         s.close()
         d.shutdown()
     n = min(d.commands_logged, d.command_log.shape[0])
-    log = d.command_log[:n]
+    log = d.command_log[:n].copy()
+    log[:, 0] -= d.control_start_s  # times relative to the control loop's start, like HIDE
+    for m in states:
+        m["t_s"] -= d.control_start_s
     return {"daemon": d, "cfg": cfg, "states": states, "events": events, "status": replies, "log": log}
 
 

@@ -87,6 +87,7 @@ class Daemon:
         self.last_cycle_end_ns = 0
         self.control_start_s = 0.0
         self._control_started = False
+        self._control_running = False
         self.stall_s = 0.0  # debug hook: make the control thread stall once (tests of the watchdog)
         self._threads: list[threading.Thread] = []
         self._vision_proc = None
@@ -257,7 +258,8 @@ class Daemon:
     def _publish_pose(self, state) -> None:
         rec = self._pose_rec
         rec[0] = (state.stamp_ns - self.t0_ns) * 1e-9
-        rec[1:] = state.b_T_e.reshape(-1)
+        rec[1:17] = state.b_T_e.reshape(-1)
+        rec[17] = self.control_start_s if self._control_running else -1.0
         self._pose_slot.write(rec)
 
     def _event(self, ev: dict) -> None:
@@ -284,6 +286,7 @@ class Daemon:
         fault_backoff_until = 0
         sched.start()
         self.control_start_s = (self.clock.now_ns() - self.t0_ns) * 1e-9
+        self._control_running = True
         try:
             while True:
                 sched.wait()

@@ -23,7 +23,7 @@ from vsd.runtime.clock import MonotonicClock
 from vsd.runtime.slots import LatestSlot, SharedArraySlot
 from vsd.vision.measurement import encode, record_size
 
-POSE_RECORD = 17  # [stamp_s since t0, b_T_e (16)]
+POSE_RECORD = 18  # [stamp_s since t0, b_T_e (16), control loop start s since t0 (-1: not yet)]
 
 
 def make_pose_source(pose_slot: SharedArraySlot):
@@ -31,9 +31,19 @@ def make_pose_source(pose_slot: SharedArraySlot):
 
     def source():
         _, rec = pose_slot.read()
-        if rec[0] == 0.0 and not rec[1:].any():
+        if rec[0] == 0.0 and not rec[1:17].any():
             return None
-        return rec[0], rec[1:].reshape(4, 4).copy()
+        return rec[0], rec[1:17].reshape(4, 4).copy()
+
+    return source
+
+
+def make_servo_clock(pose_slot: SharedArraySlot):
+    """Seconds since the control loop started (None before), for simulated-world events."""
+
+    def source():
+        _, rec = pose_slot.read()
+        return None if rec[17] < 0 else rec[17]
 
     return source
 
@@ -53,7 +63,8 @@ class VisionPipeline:
         clock = MonotonicClock()
         ctx = DriverContext(section="camera.options", clock_ns=clock.now_ns, config=cfg,
                             pose_source=make_pose_source(pose_slot),
-                            extras={"clock": clock, "t0_ns": t0_ns})
+                            extras={"clock": clock, "t0_ns": t0_ns,
+                                    "control_start_s": make_servo_clock(pose_slot)})
         self.camera = camera_driver_class(cfg.camera.driver).from_config(cfg.camera.options, ctx)
         self.processor = Processor(cfg, self.camera.info, t0_ns)
         self.frames = LatestSlot()
