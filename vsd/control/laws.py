@@ -78,9 +78,16 @@ class Goal:
         return point_interaction_matrix(self.xy, self.Z)
 
     @cached_property
-    def L_pinv(self) -> tuple[np.ndarray, int, float]:
-        """(L*^+ (6,2N), rank, condition) with the default threshold RCOND."""
-        return pinv_rank(self.L, RCOND)
+    def _L_pinv_by_rcond(self) -> dict:
+        return {}
+
+    def L_pinv(self, rcond: float = RCOND) -> tuple[np.ndarray, int, float]:
+        """(L*^+ (6,2N), rank, condition) for threshold ``rcond``, computed once per value."""
+        cache = self._L_pinv_by_rcond
+        hit = cache.get(rcond)
+        if hit is None:
+            hit = cache[rcond] = pinv_rank(self.L, rcond)
+        return hit
 
     @cached_property
     def area(self) -> float:
@@ -156,10 +163,7 @@ def ibvs_desired(features: Features, goal: Goal, gain: float, rcond: float = RCO
     """The course's fixed-gain law: ``v_c = -lambda L*^+ e`` with L* = L(s*, Z*) at the goal,
     computed once per goal (no current depth needed)."""
     e = _point_error(features, goal)
-    if rcond == RCOND:
-        L_pinv, rank, cond = goal.L_pinv
-    else:
-        L_pinv, rank, cond = pinv_rank(goal.L, rcond)
+    L_pinv, rank, cond = goal.L_pinv(rcond)
     v = np.matmul(L_pinv, e)
     v *= -gain
     return LawOutput(v_c=v, error=e, rank=rank, info={"cond": cond})
