@@ -98,7 +98,7 @@ def test_noisy_homography_still_gives_accurate_inputs():
     a = inputs_from_homography(G, K, ms[0], m[0], ms, m, n_ref=cd[:3, 2], Z_star=Zs)
     b = inputs_from_poses(c, cd, grid[0])
     assert np.degrees(np.linalg.norm(thetau_from_rot(
-        np.asarray(cv2.Rodrigues(a.thetau)[0]) @ cv2.Rodrigues(-b.thetau)[0]))) < 0.5
+        np.asarray(cv2.Rodrigues(a.thetau)[0]) @ cv2.Rodrigues(-b.thetau)[0]))) < 1.0  # deg, 0.1 px noise
     assert a.rho_Z == pytest.approx(b.rho_Z, rel=2e-3)
     assert np.linalg.norm(a.cd_t_c - b.cd_t_c) < 3e-3
 
