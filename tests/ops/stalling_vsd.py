@@ -1,0 +1,31 @@
+"""Test launcher: ``python -m tests.ops.stalling_vsd <vsd args>`` runs the real ``vsd`` command
+line with the daemon's stall debug hook (``Daemon.stall_s``) armed: VSD_TEST_STALL_AT_S seconds
+after start-up the control thread stalls once for VSD_TEST_STALL_S seconds."""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+
+
+def main() -> int:
+    from vsd.cli.main import main as vsd_main
+    from vsd.runtime import daemon as daemon_module
+
+    at_s = float(os.environ["VSD_TEST_STALL_AT_S"])
+    stall_s = float(os.environ["VSD_TEST_STALL_S"])
+    original_start = daemon_module.Daemon.start
+
+    def start(self) -> None:
+        original_start(self)
+        timer = threading.Timer(at_s, lambda: setattr(self, "stall_s", stall_s))
+        timer.daemon = True
+        timer.start()
+
+    daemon_module.Daemon.start = start
+    return vsd_main(sys.argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
