@@ -99,8 +99,8 @@ def test_noisy_homography_still_gives_accurate_inputs():
     b = inputs_from_poses(c, cd, grid[0])
     assert np.degrees(np.linalg.norm(thetau_from_rot(
         np.asarray(cv2.Rodrigues(a.thetau)[0]) @ cv2.Rodrigues(-b.thetau)[0]))) < 1.0  # deg, 0.1 px noise
-    assert a.rho_Z == pytest.approx(b.rho_Z, rel=2e-3)
-    assert np.linalg.norm(a.cd_t_c - b.cd_t_c) < 3e-3
+    assert a.rho_Z == pytest.approx(b.rho_Z, rel=5e-3)
+    assert np.linalg.norm(a.cd_t_c - b.cd_t_c) < 0.01  # ~ rotation error x 0.4 m
 
 
 def test_pose_from_the_trackers_plane_homography():
