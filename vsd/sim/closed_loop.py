@@ -95,6 +95,7 @@ class SimResult:
     dt: float
     gain: float
     delay_iterations: int
+    max_iterations: int = 0
     converged: bool = False
     stop_reason: str = "max-iterations"
     message: str = ""
@@ -132,7 +133,7 @@ class SimResult:
             "law": self.law, "case": self.case, "converged": self.converged,
             "stop_reason": self.stop_reason, "message": self.message,
             "iterations": self.iterations, "dt_s": self.dt, "gain": self.gain,
-            "delay_iterations": self.delay_iterations,
+            "delay_iterations": self.delay_iterations, "max_iterations": self.max_iterations,
             "final_feature_error_px": self.final_feature_error_px,
             "max_camera_distance_m": self.max_camera_distance_m,
             "min_point_depth_m": self.min_point_depth_m,
@@ -199,7 +200,8 @@ def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None
     blend.start(None)
     history: deque[Measurement] = deque(maxlen=delay_iterations + 1)
     res = SimResult(law=law_name, case=case.name, dt=dt, gain=schedule.gain,
-                    delay_iterations=delay_iterations, desired_uv=case.desired_uv.tolist(),
+                    delay_iterations=delay_iterations, max_iterations=max_iterations,
+                    desired_uv=case.desired_uv.tolist(),
                     width=case.width, height=case.height, points_w=case.points_w.tolist(),
                     w_T_cd=case.w_T_cd.tolist())
     if schedule.delay_aware:

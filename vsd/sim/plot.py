@@ -123,6 +123,11 @@ def draw_panels(axes, r: SimResult, title: str | None = None, colors=None) -> No
     err = np.array([e if e is not None and math.isfinite(e) else np.nan for e in r.feature_error_px])
     axerr.semilogy(np.arange(err.size), np.maximum(err, 1e-3), "b-" if err.size > 3 else "bo-",
                    lw=1.2, ms=4)
+    if r.stop_reason == "stalled" and err.size:
+        # nothing changes after a zero command: show the error held over the budget
+        axerr.plot([err.size - 1, max(r.max_iterations, err.size)], [err[-1], err[-1]], "b:", lw=1.2)
+        axerr.text(0.5, 0.5, f"stalled (rank {r.rank[-1] if r.rank else '?'})", color="b",
+                   transform=axerr.transAxes, ha="center", fontsize=8)
     axerr.axhline(1.0, color="0.5", lw=0.8, ls="--")
     axerr.set_xlabel("iteration", fontsize=7)
     axerr.set_ylabel("max feature error [px]", fontsize=7)
