@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import signal
@@ -137,4 +138,8 @@ def _run(args, load_config, Daemon, notifier, WatchdogPinger) -> int:
     if args.summary_json:
         with open(args.summary_json, "w") as f:
             json.dump(summary, f, indent=2)
+    # Free the daemon (and its ruckig objects) before interpreter exit: nanobind reports
+    # objects still alive at finalisation as leaks on stderr.
+    del daemon
+    gc.collect()
     return 0
