@@ -43,12 +43,27 @@ def parse_overrides(items: list[str]) -> dict:
     return out
 
 
-def progress_line(d) -> str:
-    st = d.controller.status
-    t = d.stats
-    err = "   -   " if st.feature_error_px != st.feature_error_px else f"{st.feature_error_px:7.2f}"
-    return (f"\r[{st.mode:11s}] err {err} px  cycles {t.cycles:7d}  missed {t.missed:4d}  "
-            f"max late {t.max_lateness_ns / 1000:8.1f} us  frames {d.frames:5d} (dropped {d.frames_dropped})")
+class Progress:
+    """The live progress line: mode, feature error, control and camera rates, lateness."""
+
+    def __init__(self):
+        self._last = None
+
+    def line(self, d) -> str:
+        import time as _time
+
+        now = _time.monotonic()
+        st, t = d.controller.status, d.stats
+        ctl_hz = cam_hz = 0.0
+        if self._last is not None:
+            t0, cycles0, frames0 = self._last
+            dt = max(now - t0, 1e-6)
+            ctl_hz, cam_hz = (t.cycles - cycles0) / dt, (d.frames - frames0) / dt
+        self._last = (now, t.cycles, d.frames)
+        err = "    -  " if st.feature_error_px != st.feature_error_px else f"{st.feature_error_px:7.2f}"
+        return (f"\r[{st.mode:11s}] error {err} px | control {ctl_hz:5.0f} Hz, late "
+                f"{d.sched_lateness_us():7.1f} us, missed {t.missed} | camera {cam_hz:4.1f} fps, "
+                f"dropped {d.frames_dropped}   ")
 
 
 def format_summary(s: dict) -> str:
@@ -120,9 +135,11 @@ def _run(args, load_config, Daemon, notifier, WatchdogPinger) -> int:
     notifier.ready(status_text(daemon))
     tty = sys.stdout.isatty() if cfg.runtime.progress == "auto" else cfg.runtime.progress == "always"
 
+    progress = Progress()
+
     def on_tick(d) -> None:
         if tty:
-            print(progress_line(d), end="", flush=True)
+            print(progress.line(d), end="", flush=True)
         notifier.status(status_text(d))
 
     try:
@@ -139,7 +156,9 @@ def _run(args, load_config, Daemon, notifier, WatchdogPinger) -> int:
         with open(args.summary_json, "w") as f:
             json.dump(summary, f, indent=2)
     # Free the daemon (and its ruckig objects) before interpreter exit: nanobind reports
-    # objects still alive at finalisation as leaks on stderr.
-    del daemon
+    # objects still alive at finalisation as leaks on stderr.  The signal handlers hold it too.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    del daemon, on_signal, on_tick
     gc.collect()
     return 0

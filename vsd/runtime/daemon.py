@@ -447,6 +447,15 @@ class Daemon:
             "uptime_s": (self.clock.now_ns() - self.t0_ns) * 1e-9,
         }
 
+    def sched_lateness_us(self) -> float:
+        """p99 lateness (us) over the last ~1000 cycles (cheap: read from the timing ring)."""
+        n = min(self.stats.cycles, self.stats.capacity)
+        if n == 0:
+            return 0.0
+        i = self.stats.cycles % self.stats.capacity
+        window = self.stats.lateness_ns[max(0, i - 1000):i] if i >= 1 else self.stats.lateness_ns[:n]
+        return float(np.percentile(window, 99)) / 1000.0 if window.size else 0.0
+
     def loop_healthy(self, max_gap_s: float = 0.1) -> bool:
         """True while the control thread is alive and on time: its last cycle ended less than
         ``max_gap_s`` ago (50 periods at 500 Hz).  Gates the systemd watchdog pings."""
