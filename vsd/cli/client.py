@@ -87,9 +87,6 @@ def open_session(args):
     """A zenoh client session to ``args.connect`` (ClientError when it cannot connect)."""
     import zenoh
 
-    if args.timeout <= 0 or not math.isfinite(args.timeout):
-        raise ClientError("--timeout must be a positive number of seconds", EXIT_USAGE)
-    _check_chunk(args.name, "--name")
     try:
         conf = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
     except Exception as exc:
@@ -155,9 +152,21 @@ def cmd_watch(args) -> int:
     return _run(args, _watch)
 
 
+def check_arguments(args) -> None:
+    """Usage errors (exit 2) before any connection is attempted."""
+    if not args.timeout > 0 or not math.isfinite(args.timeout):
+        raise ClientError("--timeout must be a positive number of seconds", EXIT_USAGE)
+    _check_chunk(args.name, "--name")
+    if getattr(args, "field", None) is not None:
+        _check_chunk(args.field, "FIELD")
+    if hasattr(args, "count") and (args.count < 0 or args.duration < 0 or not args.rate > 0):
+        raise ClientError("--count and --duration must be >= 0 and --rate > 0", EXIT_USAGE)
+
+
 def _run(args, fn) -> int:
     session = None
     try:
+        check_arguments(args)
         session = open_session(args)
         return fn(session, args)
     except ClientError as exc:
@@ -196,7 +205,6 @@ def _status(session, args) -> int:
 def _set(session, args) -> int:
     from vsd.telemetry import keys
 
-    _check_chunk(args.field, "FIELD")
     replies = query(session, keys.setpoint(args.name, args.field), args.value.encode(), args.timeout)
     if not replies:
         raise _no_answer(session, args, f"setpoint {args.field}")
@@ -225,8 +233,6 @@ def _set(session, args) -> int:
 def _watch(session, args) -> int:
     from vsd.telemetry import keys
 
-    if args.count < 0 or args.duration < 0 or not args.rate > 0:
-        raise ClientError("--count and --duration must be >= 0 and --rate > 0", EXIT_USAGE)
     if not daemon_alive(session, args.name, args.timeout):
         raise ClientError(f"no vsd daemon named {args.name!r} is alive at {args.connect}")
     done = threading.Event()
