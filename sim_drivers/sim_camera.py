@@ -17,8 +17,26 @@ from vsd.config_reader import Section, check_array
 from vsd.errors import ConfigError, HardwareError, Timeout
 from vsd.geometry.se3 import inv
 from vsd.interfaces import CameraInfo, Frame
-from vsd.sim_drivers.render import RenderOptions, dots_texture, render_planar
+from vsd.sim_drivers.render import PlanarTexture, RenderOptions, dots_texture, render_planar
 from vsd.sim_drivers.world import SimWorld
+
+
+def target_render_texture(target, seed: int = 0) -> PlanarTexture:
+    """The printed target as the renderer needs it, for every ``target.kind``.
+
+    "dots" uses the renderer's dot pattern (its first dot is larger, so the dot tracker can
+    order the points); "texture" and "aruco" come from :mod:`vsd.sim_drivers.textures`, the same
+    textures the trackers build their templates from.
+    """
+    if target.kind == "dots":
+        return dots_texture(target.points, target.dot_radius_m, target.size_m)
+    from vsd.sim_drivers.textures import target_texture
+
+    try:
+        tex = target_texture(target.kind, target.points, target.size_m, target.dot_radius_m, seed=seed)
+    except ValueError as exc:
+        raise ConfigError("target.points", str(exc)) from None
+    return PlanarTexture(tex.image, tex.px_per_m[0])
 
 
 class SimCamera:
@@ -64,9 +82,7 @@ class SimCamera:
         s.finish()
         if context.pose_source is None:
             raise ConfigError("camera.driver", "the simulated camera needs a simulated or emulated robot pose")
-        if cfg.target.kind != "dots":
-            raise ConfigError("target.kind", f"the simulated camera renders 'dots' targets here, got {cfg.target.kind!r}")
-        texture = dots_texture(cfg.target.points, cfg.target.dot_radius_m, cfg.target.size_m)
+        texture = target_render_texture(cfg.target, cfg.sim.seed)
         c = cfg.camera
         info = CameraInfo(width=c.width, height=c.height, fps=c.fps, K=c.K, dist=c.dist)
         clock = context.extras["clock"]
