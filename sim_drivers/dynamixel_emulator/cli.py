@@ -58,13 +58,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--slow-ms", type=float, default=0.0, help="extra delay before every status packet (ms)")
     g.add_argument("--hw-error", type=_id_value, action="append", default=[], metavar="ID:BITS",
                    help="raise Hardware Error Status bits at start (e.g. 1:32 = overload on ID 1)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run the emulator SCHED_FIFO at priority N (1..99; 0 = normal scheduling), so that it "
+                        "answers like hardware next to a realtime daemon")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
 
 
 def run(args: argparse.Namespace) -> int:
     from vsd.drivers.dynamixel_control_table import POSITION_UNIT_RAD
     from vsd.sim_drivers.dynamixel_emulator.chain import Chain, Faults
-    from vsd.sim_drivers.dynamixel_emulator.server import PtyEmulator
+    from vsd.sim_drivers.dynamixel_emulator.server import PtyEmulator, make_realtime
 
     if not 0 <= args.return_delay_us <= 508:
         print(f"vsd emulate dynamixel: --return-delay-us must be in 0..508, got {args.return_delay_us}",
@@ -91,6 +94,12 @@ def run(args: argparse.Namespace) -> int:
         for key in (args.fault_ids or [-1]):
             chain.faults[key] = Faults(no_reply_rate=args.no_reply, corrupt_rate=args.corrupt,
                                        slow_reply_s=args.slow_ms / 1000.0)
+    if not 0 <= args.rt_priority <= 99:
+        print(f"vsd emulate dynamixel: --rt-priority must be in 0..99, got {args.rt_priority}", file=sys.stderr)
+        return 2
+    warning = make_realtime(args.rt_priority)
+    if warning:
+        print(f"vsd emulate dynamixel: warning: {warning}", file=sys.stderr, flush=True)
     try:
         emu = PtyEmulator(chain, args.link, args.control)
     except OSError as exc:

@@ -28,6 +28,19 @@ from vsd.sim_drivers.dynamixel_emulator.chain import Chain, Faults
 _SPEEDS = {getattr(termios, n): int(n[1:]) for n in dir(termios)
            if n.startswith("B") and n[1:].isdigit()}
 STEP_S = 0.002  # physics and watchdog tick when the bus is idle
+SPIN_S = 0.0015  # replies due sooner than this are sent by busy-waiting
+
+
+def make_realtime(priority: int) -> str | None:
+    """SCHED_FIFO for the emulator process (it stands in for hardware, which is never late on a
+    loaded PC); returns a warning when not permitted."""
+    if priority <= 0:
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return f"cannot use SCHED_FIFO {priority} ({exc}); running SCHED_OTHER"
+    return None
 
 
 class PtyEmulator:
@@ -117,9 +130,15 @@ class PtyEmulator:
             self._flush(time.monotonic())
 
     def _flush(self, now: float) -> None:
-        while self.pending and self.pending[0][0] <= now + 50e-6:
+        while self.pending:
+            due = self.pending[0][0]
+            if due > now + SPIN_S:
+                return
+            # due within SPIN_S (wire time, Return Delay): wait on the clock rather than sleep, a
+            # wake-up on a loaded machine can cost milliseconds and a real servo is never late
+            while now < due:
+                now = time.monotonic()
             _, data = self.pending.pop(0)
-            # a reply due in a few tens of microseconds: wait precisely rather than one more loop
             os.write(self.master, data)
 
     # ------------------------------------------------------------------ control
