@@ -10,7 +10,7 @@ What it does on ``open()`` (shared/reference/dynamixel-zenoh-systemd-notes.md, s
   * torque off, clears a tripped Bus Watchdog, reboots a servo that reports a hardware error,
     sets Return Delay Time, Velocity operating mode, Profile Acceleration, Goal Velocity 0,
     reads Velocity Limit and Min/Max Position Limit from the servos' own control table,
-    torque on, arms the Bus Watchdog (the hardware dead-man).
+    torque on.  The first motion command arms the Bus Watchdog (the hardware dead-man).
 Every cycle: ``read_state`` is one sync read of Present Velocity + Present Position (128..135)
 of both servos (the status error bytes are checked for the hardware Alert), ``write_command``
 one sync write of Goal Velocity (104).  Hardware errors become faults and events, recovered by
@@ -185,6 +185,7 @@ class DynamixelPTU:
         self._last_state: RobotState | None = None
         self._vel_limit_units = [1023, 1023]
         self._reboots = 0
+        self._armed: set[int] = set()
         self.counters = {"cycles": 0, "rx_timeouts": 0, "rx_corrupt": 0, "retries": 0, "stuffed_tx": 0,
                          "hardware_errors": 0, "watchdog_trips": 0, "reboots": 0, "limit_clamps": 0}
 
@@ -480,7 +481,7 @@ class DynamixelPTU:
                 raise Timeout(f"dynamixel: servos silent after switching to {st.baudrate} bps")
 
     def _configure(self, dxl_id: int, first: bool = False) -> None:
-        """Bring one servo to: velocity mode, our profile, goal 0, torque on, watchdog armed."""
+        """Bring one servo to: velocity mode, our profile, goal 0, torque on (watchdog disarmed)."""
         st = self.settings
         self._write(dxl_id, ct.ADDR_TORQUE_ENABLE, 1, 0, "Torque Enable")
         if self._read(dxl_id, ct.ADDR_BUS_WATCHDOG, 1, "Bus Watchdog", signed=True) != 0:
@@ -506,9 +507,18 @@ class DynamixelPTU:
         self._write(dxl_id, ct.ADDR_PROFILE_ACCELERATION, 4, min(acc_units, 32767), "Profile Acceleration")
         self._write(dxl_id, ct.ADDR_GOAL_VELOCITY, 4, 0, "Goal Velocity")
         self._write(dxl_id, ct.ADDR_TORQUE_ENABLE, 1, 1, "Torque Enable")
-        if st.bus_watchdog_ms:
-            self._write(dxl_id, ct.ADDR_BUS_WATCHDOG, 1, st.bus_watchdog_ms // 20, "Bus Watchdog")
+        self._armed.discard(dxl_id)  # armed by the first command (see _arm_watchdog)
         self._faults.pop(dxl_id, None)
+
+    def _arm_watchdog(self) -> None:
+        """Arm the Bus Watchdog on the first motion command, not at open: between open and the
+        first command the goal is 0 (nothing to guard), and a daemon's start-up (spawning its
+        vision process takes seconds) would otherwise trip it before the loop runs."""
+        st = self.settings
+        for dxl_id in st.ids:
+            if st.bus_watchdog_ms and dxl_id not in self._armed:
+                self._write(dxl_id, ct.ADDR_BUS_WATCHDOG, 1, st.bus_watchdog_ms // 20, "Bus Watchdog")
+            self._armed.add(dxl_id)
 
     def _update_limits(self) -> None:
         st = self.settings
@@ -620,12 +630,13 @@ class DynamixelPTU:
         """If the bus was silent longer than the Bus Watchdog period, the servos have stopped:
         read 98 and, when tripped, re-arm it safely (goal 0 first) and report it."""
         st = self.settings
-        if not st.bus_watchdog_ms or self._last_tx_ns == 0:
+        if not st.bus_watchdog_ms or self._last_tx_ns == 0 or not self._armed:
             return
         gap_ms = (time.monotonic_ns() - self._last_tx_ns) / 1e6
         if gap_ms < 0.8 * st.bus_watchdog_ms:
             return
-        tripped = [i for i in st.ids if self._read(i, ct.ADDR_BUS_WATCHDOG, 1, "Bus Watchdog", signed=True) == -1]
+        tripped = [i for i in st.ids if i in self._armed
+                   and self._read(i, ct.ADDR_BUS_WATCHDOG, 1, "Bus Watchdog", signed=True) == -1]
         if not tripped:
             return
         self.counters["watchdog_trips"] += 1
@@ -655,6 +666,8 @@ class DynamixelPTU:
                 raise HardwareError(f"dynamixel: {'; '.join(self.faults)}; call reenable()")
             if mode != "running":
                 raise SafetyStop(f"dynamixel: {mode}")
+            if len(self._armed) != 2:
+                self._arm_watchdog()
             v = self._limit(v)
             st = self.settings
             units = []

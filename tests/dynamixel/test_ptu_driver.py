@@ -45,8 +45,10 @@ def test_open_configures_servos_from_factory_defaults(emulator):
         servos = {s["id"]: s for s in ctl.status()["servos"]}
         for s in servos.values():
             assert s["baud"] == 1_000_000 and s["operating_mode"] == 1 and s["torque"]
-            assert s["return_delay_time"] == 0 and s["bus_watchdog"] == 5
+            assert s["return_delay_time"] == 0 and s["bus_watchdog"] == 0  # armed by the first command
             assert s["profile_acceleration"] == round(6.0 / ct.ACCELERATION_UNIT_RAD_S2)
+        ptu.write_command(jv(0.0, 0.0))
+        assert all(s["bus_watchdog"] == 5 for s in ctl.status()["servos"])
         assert ptu.info.max_velocity[0] == pytest.approx(30 * ct.VELOCITY_UNIT_RAD_S)
         assert ptu.info.max_velocity[1] == 1.0
         assert ptu.info.joint_position_limits_rad[1] == pytest.approx([-math.pi / 2, math.pi / 2])
