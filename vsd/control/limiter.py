@@ -96,6 +96,11 @@ class VelocityLimiter:
         self.acceleration[:] = dv / self.dt_s
         self.reset(self.velocity, np.zeros(self.n))
 
+    def release(self) -> None:
+        """Drop the ruckig objects (after the last update).  nanobind reports ruckig objects
+        still alive at interpreter exit as leaks; a long-lived owner calls this when done."""
+        self._otg = self._inp = self._out = None
+
     @property
     def at_rest(self) -> bool:
         return bool(np.all(np.abs(self.velocity) < 1e-9) and np.all(np.abs(self.acceleration) < 1e-9))

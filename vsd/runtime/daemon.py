@@ -244,6 +244,8 @@ class Daemon:
                 slot.close()
         self._meas_slot = self._pose_slot = None
         self.realtime.close()
+        if self.controller is not None and self._control_done.is_set():
+            self.controller.limiter.release()
         if self.cfg.runtime.gc_mode == "freeze":
             gc.unfreeze()
 
