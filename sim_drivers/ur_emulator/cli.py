@@ -13,6 +13,7 @@ import argparse
 import math
 import signal
 import sys
+import threading
 
 import numpy as np
 
@@ -44,6 +45,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-echo-registers", action="store_true",
                    help="do not echo applied speedL targets in output registers 12/13")
     p.add_argument("--duration", type=float, default=None, help="exit after this many seconds")
+    p.add_argument("--parent-pid", type=int, default=None,
+                   help="exit when this process is gone (set by the test/driver launcher)")
 
 
 def parse_fault(spec: str) -> tuple[float, str, dict]:
@@ -121,6 +124,8 @@ def run(args) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     emu.start()
+    if args.parent_pid:
+        threading.Thread(target=_watch_parent, args=(args.parent_pid, emu), daemon=True).start()
     q_deg = ", ".join(f"{math.degrees(x):.2f}" for x in q0)
     print(f"ur-emulator: {model} controller {emu.ctrl.version.polyscope} at {args.address} "
           f"({emu.ctrl.rate_hz:g} Hz), q0 = [{q_deg}] deg, fault port {opts.fault_port}",
@@ -131,6 +136,23 @@ def run(args) -> int:
     finally:
         emu.close()
     return 0
+
+
+def _watch_parent(pid: int, emu) -> None:
+    """Stop when the launching process is gone, so a killed test run leaves no emulator bound."""
+    import os
+
+    while not emu.wait(0.5):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            emu._stop.set()
+            return
+        except PermissionError:
+            pass
+        if os.getppid() != pid:
+            emu._stop.set()
+            return
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,646 @@
+"""Universal Robots arm through ur-rtde (RTDEControlInterface + RTDEReceiveInterface).
+
+Commands: a base-frame TCP twist ``[vx, vy, vz, wx, wy, wz]`` (m/s, rad/s; the linear
+velocity of the TCP point) sent with ``speedL`` every control cycle (``command = "servol"``
+integrates it into a servoL target pose instead).  speedL latches the velocity on the robot,
+so the driver arms the RTDE watchdog at connect (``watchdog_hz``: the control script stops
+the program when no command arrives for 1/f s) and calls ``speedStop`` on every exit path.
+
+State: ``b_T_e`` is the robot's TCP pose (``actual_TCP_pose``, rotation vector), ``v_b``
+``actual_TCP_speed``, ``q``/``dq`` the joints.  ``mode`` follows robot mode, safety mode and
+program state: protective stop / emergency stop / program stopped / disconnected halt the arm
+(write_command raises SafetyStop or HardwareError) and motion comes back only through an
+explicit ``reenable()`` (unlock the protective stop on the dashboard, power on and release
+the brakes after an emergency stop has been released, re-upload the control script).
+
+Threads: ur-rtde's constructors hold the GIL and can block (ur-rtde-notes.md section 6), so
+they run in a helper thread with a deadline (``open``) or in the background supervisor
+thread that reconnects with exponential backoff -- never in ``write_command``.  A raw-socket
+probe of the RTDE port precedes every constructor so a dead or silent controller costs a
+bounded connect timeout, not a frozen interpreter.  (A controller that completes the
+handshake and then never streams would still freeze ur-rtde's constructor; that residual
+risk is ur-rtde's.)
+
+Options (``[robot.options]``): host (required), series "e-series" | "cb3", command,
+speedl_acceleration, speedl_time, stop_acceleration, servo_lookahead_s, servo_gain,
+watchdog_hz, connect_timeout_s, reconnect, reconnect_backoff_s [min, max],
+remote_control_check, upper_range_registers, reenable_timeout_s, start_emulator,
+emulator_args.  See configs/ur-eseries.toml.
+"""
+
+from __future__ import annotations
+
+import collections
+import ipaddress
+import logging
+import math
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from vsd.config_reader import Section
+from vsd.errors import ConfigError, HardwareError, SafetyStop, Timeout
+from vsd.geometry.se3 import exp_twist, hom, log_pose, rot_from_thetau
+from vsd.interfaces import RobotCommand, RobotInfo, RobotState
+
+log = logging.getLogger("vsd.drivers.ur")
+
+JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+CONTROL_RATE_HZ = {"e-series": 500.0, "cb3": 125.0}
+# UR's own caps (safety-system defaults): a config must not ask for more than the arm can do.
+_TCP_SPEED_CAP = np.array([1.0, 1.0, 1.0, math.pi, math.pi, math.pi])
+_DEFAULT_LIMITS = (np.array([0.25] * 3 + [1.0] * 3), np.array([1.0] * 3 + [3.0] * 3),
+                   np.array([20.0] * 3 + [60.0] * 3))
+
+# UR enumerations (ur-rtde-notes.md section 3)
+ROBOT_MODE_RUNNING, ROBOT_MODE_POWER_OFF, ROBOT_MODE_IDLE = 7, 3, 5
+SAFETY_NORMAL, SAFETY_REDUCED, SAFETY_PROTECTIVE, SAFETY_SAFEGUARD = 1, 2, 3, 5
+SAFETY_ESTOPS = (6, 7)
+RUNTIME_PLAYING = 2
+
+
+def mode_from_status(connected: bool, robot_mode: int, safety_mode: int, runtime_state: int,
+                     latch: str | None) -> tuple[str, tuple[str, ...]]:
+    """Map the robot's status to a vsd.interfaces.ROBOT_MODES entry and fault strings.
+
+    ``latch``: the reason the driver still refuses motion (cleared by ``reenable()``), or None.
+    """
+    if not connected:
+        return "disconnected", ("RTDE connection lost",)
+    if safety_mode in SAFETY_ESTOPS:
+        return "emergency_stop", (f"emergency stop (safety mode {safety_mode})",)
+    if safety_mode in (SAFETY_PROTECTIVE, SAFETY_SAFEGUARD, 12, 13):
+        return "protective_stop", (f"protective/safeguard stop (safety mode {safety_mode})",)
+    if safety_mode not in (SAFETY_NORMAL, SAFETY_REDUCED):
+        return "fault", (f"safety fault (safety mode {safety_mode})",)
+    if robot_mode != ROBOT_MODE_RUNNING:
+        return "idle", (f"robot not running (robot mode {robot_mode})",)
+    if runtime_state != RUNTIME_PLAYING:
+        return "program_stopped", (f"control script not running (runtime state {runtime_state})",)
+    if latch is not None:
+        return "idle", (f"re-enable required: {latch}",)
+    return "running", ()
+
+
+@dataclass(frozen=True)
+class URSettings:
+    host: str
+    series: str
+    command: str
+    speedl_acceleration: float
+    speedl_time: float
+    stop_acceleration: float
+    servo_lookahead_s: float
+    servo_gain: float
+    watchdog_hz: float
+    connect_timeout_s: float
+    reconnect: bool
+    backoff_min_s: float
+    backoff_max_s: float
+    remote_control_check: bool
+    upper_range_registers: bool
+    reenable_timeout_s: float
+    start_emulator: bool
+    emulator_args: tuple[str, ...]
+
+
+def parse_settings(options: dict, section: str, max_acceleration: np.ndarray) -> URSettings:
+    s = Section(options, section)
+    host = s.str("host")
+    if not host:
+        raise ConfigError(s.key("host"), "must name the robot (IP address or host name)")
+    backoff = s.vec("reconnect_backoff_s", 2, [0.2, 5.0], lo=0.01, hi=600.0)
+    if backoff[0] > backoff[1]:
+        raise ConfigError(s.key("reconnect_backoff_s"), "must be [min, max] with min <= max")
+    settings = URSettings(
+        host=host,
+        series=s.str("series", "e-series", choices=("e-series", "cb3")),
+        command=s.str("command", "speedl", choices=("speedl", "servol")),
+        speedl_acceleration=s.float("speedl_acceleration", float(np.max(max_acceleration)),
+                                    lo=0.0, lo_open=True, hi=40.0),
+        speedl_time=s.float("speedl_time", 0.0, lo=0.0, hi=1.0),
+        stop_acceleration=s.float("stop_acceleration", 4.0, lo=0.1, hi=40.0),
+        servo_lookahead_s=s.float("servo_lookahead_s", 0.1, lo=0.03, hi=0.2),
+        servo_gain=s.float("servo_gain", 300.0, lo=100.0, hi=2000.0),
+        watchdog_hz=s.float("watchdog_hz", 10.0, lo=1.0, hi=500.0),
+        connect_timeout_s=s.float("connect_timeout_s", 5.0, lo=0.1, hi=120.0),
+        reconnect=s.bool("reconnect", True),
+        backoff_min_s=float(backoff[0]),
+        backoff_max_s=float(backoff[1]),
+        remote_control_check=s.bool("remote_control_check", True),
+        upper_range_registers=s.bool("upper_range_registers", False),
+        reenable_timeout_s=s.float("reenable_timeout_s", 10.0, lo=0.1, hi=120.0),
+        start_emulator=s.bool("start_emulator", False),
+        emulator_args=tuple(s.str_list("emulator_args", [])),
+    )
+    s.finish()
+    if settings.start_emulator:
+        try:
+            loopback = ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            loopback = False
+        if not loopback:
+            raise ConfigError(s.key("start_emulator"), f"needs a loopback host (127.0.0.N), got {host!r}")
+    return settings
+
+
+def probe_rtde(host: str, timeout_s: float) -> None:
+    """Raw-socket check that an RTDE server answers the protocol request (HardwareError if not).
+
+    Keeps ur-rtde's GIL-holding constructors from being called against a dead controller.
+    """
+    try:
+        with socket.create_connection((host, 30004), timeout=timeout_s) as sock:
+            sock.sendall(struct.pack(">HBH", 5, ord("V"), 2))
+            reply = b""
+            while len(reply) < 4:
+                chunk = sock.recv(4 - len(reply))
+                if not chunk:
+                    break
+                reply += chunk
+    except OSError as exc:
+        raise HardwareError(f"ur: cannot reach the RTDE server at {host}:30004: {exc}") from None
+    if len(reply) < 4 or reply[2] != ord("V") or reply[3] != 1:
+        raise HardwareError(f"ur: {host}:30004 did not accept RTDE protocol version 2 (reply {reply!r})")
+
+
+class _Link:
+    """One connected pair of ur-rtde interfaces."""
+
+    def __init__(self, control, receive):
+        self.control = control
+        self.receive = receive
+
+    def connected(self) -> bool:
+        try:
+            return bool(self.receive.isConnected()) and bool(self.control.isConnected())
+        except Exception:
+            return False
+
+    def dispose(self) -> None:
+        """Disconnect both interfaces in parallel (each ur-rtde disconnect sleeps 0.5 s, with
+        the GIL released).  The objects themselves must not be destroyed while the daemon runs:
+        ur-rtde's destructor disconnects again and holds the GIL for those 0.5 s, freezing every
+        thread, so the driver keeps retired links until ``close()``."""
+        def _off(obj):
+            try:
+                obj.disconnect()
+            except Exception:
+                pass
+
+        threads = [threading.Thread(target=_off, args=(o,), daemon=True)
+                   for o in (self.control, self.receive) if o is not None]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=3.0)
+
+
+class URArm:
+    """RobotDriver for a UR e-Series or CB3 arm (see the module docstring)."""
+
+    def __init__(self, info: RobotInfo, settings: URSettings, clock_ns=time.monotonic_ns,
+                 config_source: str | None = None):
+        self.info = info
+        self.settings = settings
+        self._config_source = config_source  # handed to a started emulator for its start pose
+        self._clock_ns = clock_ns
+        self._period_ns = int(round(1e9 / info.control_rate_hz))
+        self._link: _Link | None = None
+        self._link_lock = threading.Lock()  # swaps of _link and ur-rtde control calls
+        self._latch: str | None = None
+        self._open = False
+        self._stop = threading.Event()
+        self._supervisor: threading.Thread | None = None
+        self._emulator = None
+        self._last_v = np.zeros(6)
+        self._last_cmd_ns = 0
+        self._servo_target: np.ndarray | None = None
+        self._last_ts = None
+        self._last_ts_ns = 0
+        self._last_state: RobotState | None = None
+        self._retired: list[_Link] = []  # disconnected links, destroyed in close() (see _Link.dispose)
+        self.events: collections.deque = collections.deque(maxlen=100)
+        self.counters = {"commands": 0, "clipped_velocity": 0, "clipped_acceleration": 0,
+                         "reconnects": 0, "disconnects": 0}
+
+    # -- construction ---------------------------------------------------------------------
+    @classmethod
+    def from_config(cls, options: dict, context) -> "URArm":
+        cfg = getattr(context, "config", None)
+        if cfg is not None:
+            lim = cfg.robot.limits
+            limits = (lim.velocity, lim.acceleration, lim.jerk)
+            if lim.velocity.shape != (6,):
+                raise ConfigError("robot.axes", "must be 6 for a UR arm (a base-frame TCP twist)")
+        else:
+            limits = _DEFAULT_LIMITS
+        over = np.nonzero(limits[0] > _TCP_SPEED_CAP)[0]
+        if over.size:
+            raise ConfigError("robot.limits.velocity",
+                              f"axis {int(over[0])} exceeds the UR's own cap {_TCP_SPEED_CAP[over[0]]:.3g}")
+        settings = parse_settings(options, context.section, limits[1])
+        rate = CONTROL_RATE_HZ[settings.series]
+        if cfg is not None and cfg.robot.rate_hz > rate:
+            raise ConfigError("robot.rate_hz", f"must be <= {rate:g} for a UR {settings.series} "
+                              f"(its control cycle), got {cfg.robot.rate_hz:g}")
+        info = RobotInfo(name="ur", kind="arm", command_space="twist", joint_names=JOINT_NAMES,
+                         control_rate_hz=rate, max_velocity=np.array(limits[0], float),
+                         max_acceleration=np.array(limits[1], float), max_jerk=np.array(limits[2], float),
+                         twist_frame="base",
+                         joint_position_limits_rad=np.tile([-2 * math.pi, 2 * math.pi], (6, 1)))
+        source = getattr(cfg, "source", None)
+        if source is not None and source.startswith("<"):
+            source = None  # the embedded default: the emulator's own default pose
+        return cls(info, settings, getattr(context, "clock_ns", time.monotonic_ns), source)
+
+    def _event(self, text: str) -> None:
+        self.events.append((self._clock_ns(), text))
+        log.warning("ur %s: %s", self.settings.host, text)
+
+    def _flags(self) -> int:
+        import rtde_control
+
+        F = rtde_control.RTDEControlInterface.Flags
+        flags = int(F.FLAG_UPLOAD_SCRIPT)
+        if self.settings.upper_range_registers:
+            flags |= int(F.FLAG_UPPER_RANGE_REGISTERS)
+        if not self.settings.remote_control_check:
+            flags |= int(F.FLAG_DISABLE_REMOTE_CONTROL_CHECK)
+        return flags
+
+    def _construct(self) -> _Link:
+        """Build and arm one link.  Blocking, holds the GIL inside ur-rtde: helper threads only."""
+        import rtde_control
+        import rtde_receive
+
+        st = self.settings
+        probe_rtde(st.host, min(st.connect_timeout_s, 2.0))
+        freq = CONTROL_RATE_HZ[st.series]
+        try:
+            receive = rtde_receive.RTDEReceiveInterface(st.host, freq, [], False, st.upper_range_registers, 0)
+        except RuntimeError as exc:
+            raise HardwareError(f"ur: RTDE receive interface to {st.host}: {exc}") from None
+        try:
+            control = rtde_control.RTDEControlInterface(st.host, freq, self._flags())
+        except (RuntimeError, ValueError) as exc:
+            try:
+                receive.disconnect()
+            except Exception:
+                pass
+            self._retired.append(_Link(None, receive))
+            raise HardwareError(f"ur: RTDE control interface to {st.host}: {exc}") from None
+        link = _Link(control, receive)
+        if not control.setWatchdog(st.watchdog_hz):
+            link.dispose()
+            raise HardwareError(f"ur: {st.host}: could not arm the RTDE watchdog (control script not running)")
+        return link
+
+    def _construct_bounded(self, timeout_s: float) -> _Link:
+        """``_construct`` in a helper thread with a deadline; a late success is disposed of."""
+        box: dict = {}
+        done = threading.Event()
+        abandoned = threading.Event()
+
+        def work():
+            try:
+                box["link"] = self._construct()
+            except Exception as exc:
+                box["error"] = exc
+            done.set()
+            if abandoned.is_set() and "link" in box:
+                box["link"].dispose()
+                self._retired.append(box.pop("link"))
+
+        threading.Thread(target=work, name="ur-connect", daemon=True).start()
+        if not done.wait(timeout_s):
+            abandoned.set()
+            if "link" in box:  # finished between the wait and the flag
+                box["link"].dispose()
+                self._retired.append(box.pop("link"))
+            raise Timeout(f"ur: connecting to {self.settings.host} took longer than {timeout_s:g} s")
+        if "error" in box:
+            err = box["error"]
+            raise err if isinstance(err, HardwareError) else HardwareError(f"ur: {err}")
+        return box["link"]
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def open(self) -> None:
+        if self._open:
+            return
+        st = self.settings
+        if st.start_emulator and self._emulator is None:
+            from vsd.sim_drivers.ur_emulator.process import EmulatorProcess
+
+            args = ["--controller-version", "5.11" if st.series == "e-series" else "3.15"]
+            if self._config_source and not {"--q", "--tcp-pose", "--config"} & set(st.emulator_args):
+                args += ["--config", self._config_source]
+            self._emulator = EmulatorProcess(st.host, [*args, *st.emulator_args])
+        try:
+            link = self._construct_bounded(st.connect_timeout_s)
+        except BaseException:
+            self._kill_emulator()
+            raise
+        with self._link_lock:
+            self._link = link
+        self._latch = None
+        self._last_v = np.zeros(6)
+        self._servo_target = None
+        self._last_ts = None
+        self._open = True
+        self._stop.clear()
+        self._supervisor = threading.Thread(target=self._supervise, name="ur-supervisor", daemon=True)
+        self._supervisor.start()
+        self._event(f"connected ({st.series}, {self.info.control_rate_hz:g} Hz, watchdog {st.watchdog_hz:g} Hz)")
+
+    def close(self) -> None:
+        if not self._open:
+            self._kill_emulator()
+            return
+        self.halt()
+        self._open = False
+        self._stop.set()
+        if self._supervisor is not None:
+            self._supervisor.join(timeout=5.0)
+        with self._link_lock:
+            link, self._link = self._link, None
+        if link is not None:
+            try:
+                if link.control.isProgramRunning():
+                    link.control.stopScript()  # the arm is at rest; leave no program behind
+            except Exception:
+                pass
+            link.dispose()
+            self._retired.append(link)
+        # Destroying ur-rtde objects costs 0.5 s each with the GIL held; the arm is at rest now.
+        self._retired.clear()
+        del link
+        self._kill_emulator()
+        self._event("closed")
+
+    def _kill_emulator(self) -> None:
+        if self._emulator is not None:
+            self._emulator.kill()
+            self._emulator = None
+
+    # -- supervisor: disconnect detection and reconnect with backoff --------------------
+    def _supervise(self) -> None:
+        st = self.settings
+        backoff = st.backoff_min_s
+        while not self._stop.wait(0.02):
+            link = self._link
+            if link is not None:
+                if link.connected():
+                    continue
+                with self._link_lock:
+                    self._link = None
+                self._latch = "connection lost"
+                self.counters["disconnects"] += 1
+                self._event("RTDE connection lost; reconnecting with backoff")
+                link.dispose()
+                self._retired.append(link)
+                backoff = st.backoff_min_s
+            if not st.reconnect:
+                continue
+            try:
+                new = self._construct_bounded(st.connect_timeout_s)
+            except HardwareError as exc:
+                self._event(f"reconnect failed ({exc}); next try in {backoff:.2g} s")
+                if self._stop.wait(backoff):
+                    return
+                backoff = min(backoff * 2.0, st.backoff_max_s)
+                continue
+            if self._stop.is_set():
+                new.dispose()
+                self._retired.append(new)
+                return
+            with self._link_lock:
+                self._link = new
+            self._last_ts = None
+            self.counters["reconnects"] += 1
+            self._event("reconnected; motion needs reenable()")
+
+    # -- state -----------------------------------------------------------------------------
+    def _status(self, link: _Link | None) -> tuple[str, tuple[str, ...]]:
+        if link is None:
+            return mode_from_status(False, 0, 0, 0, self._latch)
+        r = link.receive
+        return mode_from_status(True, r.getRobotMode(), r.getSafetyMode(), r.getRuntimeState(), self._latch)
+
+    def read_state(self, timeout_s: float = 0.1) -> RobotState:
+        """The newest state if younger than ``timeout_s``, else wait that long for one.
+
+        Raises Timeout when the stream is silent; a lost connection is reported as mode
+        "disconnected" with the last known pose (it is not a read failure, the supervisor is
+        already reconnecting).
+        """
+        if not self._open:
+            raise HardwareError("ur: read_state before open()")
+        link = self._link
+        if link is None:
+            return self._disconnected_state()
+        try:
+            r = link.receive
+            deadline = self._clock_ns() + int(timeout_s * 1e9)
+            while True:
+                ts = r.getTimestamp()
+                now = self._clock_ns()
+                if ts != self._last_ts:
+                    self._last_ts, self._last_ts_ns = ts, now
+                    break
+                if now - self._last_ts_ns < timeout_s * 1e9:
+                    break
+                if now >= deadline:
+                    if not link.connected():
+                        return self._disconnected_state()
+                    raise Timeout(f"ur: no RTDE data for {(now - self._last_ts_ns) * 1e-9:.3f} s")
+                time.sleep(0.0002)
+            pose = np.asarray(r.getActualTCPPose(), dtype=float)
+            speed = np.asarray(r.getActualTCPSpeed(), dtype=float)
+            q = np.asarray(r.getActualQ(), dtype=float)
+            dq = np.asarray(r.getActualQd(), dtype=float)
+            mode, faults = self._status(link)
+        except (RuntimeError, ValueError) as exc:
+            raise HardwareError(f"ur: reading state: {exc}") from None
+        state = RobotState(stamp_ns=self._last_ts_ns, q=q, dq=dq,
+                           b_T_e=hom(rot_from_thetau(pose[3:]), pose[:3]), v_b=speed,
+                           mode=mode, faults=faults)
+        self._last_state = state
+        return state
+
+    def _disconnected_state(self) -> RobotState:
+        last = self._last_state
+        mode, faults = mode_from_status(False, 0, 0, 0, self._latch)
+        if last is None:
+            return RobotState(stamp_ns=self._clock_ns(), q=np.zeros(6), dq=np.zeros(6), b_T_e=np.eye(4),
+                              v_b=np.zeros(6), mode=mode, faults=faults)
+        return RobotState(stamp_ns=last.stamp_ns, q=last.q, dq=np.zeros(6), b_T_e=last.b_T_e,
+                          v_b=np.zeros(6), mode=mode, faults=faults)
+
+    # -- commands ----------------------------------------------------------------------------
+    def _limited(self, v: np.ndarray, now_ns: int) -> np.ndarray:
+        """Hard limits: velocity (direction kept), and the change since the last command."""
+        info = self.info
+        ratio = float(np.max(np.abs(v) / info.max_velocity))
+        if ratio > 1.0:
+            v = v / ratio
+            self.counters["clipped_velocity"] += 1
+        dt_ns = min(max(now_ns - self._last_cmd_ns, self._period_ns), 4 * self._period_ns)
+        dv = v - self._last_v
+        step = info.max_acceleration * (dt_ns * 1e-9)
+        ratio = float(np.max(np.abs(dv) / step))
+        if ratio > 1.0:
+            v = self._last_v + dv / ratio
+            self.counters["clipped_acceleration"] += 1
+        return v
+
+    def _refuse(self, mode: str, faults: tuple[str, ...]) -> None:
+        text = f"ur: motion refused, robot {mode}: {'; '.join(faults)}"
+        if self._latch is None and mode != "running":
+            self._latch = mode.replace("_", " ")
+            self._event(f"{mode}: {'; '.join(faults)}; motion needs reenable()")
+        self._last_v = np.zeros(6)
+        self._servo_target = None
+        if mode in ("protective_stop", "emergency_stop"):
+            raise SafetyStop(text)
+        raise HardwareError(text)
+
+    def write_command(self, cmd: RobotCommand) -> None:
+        if not self._open:
+            raise HardwareError("ur: write_command before open()")
+        v = np.asarray(cmd.values, dtype=float)
+        if cmd.kind != "twist" or cmd.frame != "base" or v.shape != (6,) or not np.all(np.isfinite(v)):
+            self.halt()  # the latched speed must not outlive a bad command
+            raise ValueError(f"ur: takes 6 finite base-frame twist values, got {cmd.kind} "
+                             f"{v.shape} in frame {cmd.frame!r}")
+        link = self._link
+        if link is None:
+            self._refuse("disconnected", ("RTDE connection lost",))
+        try:
+            mode, faults = self._status(link)
+        except (RuntimeError, ValueError) as exc:
+            raise HardwareError(f"ur: reading status: {exc}") from None
+        if mode != "running":
+            self._refuse(mode, faults)
+        now = self._clock_ns()
+        v = self._limited(v, now)
+        st = self.settings
+        try:
+            if st.command == "speedl":
+                ok = link.control.speedL(v.tolist(), st.speedl_acceleration, st.speedl_time)
+            else:
+                ok = self._servo(link, v, now)
+        except (RuntimeError, ValueError) as exc:
+            raise HardwareError(f"ur: {st.command}: {exc}") from None
+        if not ok:
+            mode, faults = self._status(self._link)
+            self._refuse(mode if mode != "running" else "program_stopped",
+                         faults or (f"{st.command} refused by the control script",))
+        self._last_v = v
+        self._last_cmd_ns = now
+        self.counters["commands"] += 1
+
+    def _servo(self, link: _Link, v: np.ndarray, now_ns: int) -> bool:
+        """servoL mode: integrate the twist into a target pose held by the controller."""
+        period_s = self._period_ns * 1e-9
+        if self._servo_target is None:
+            pose = np.asarray(link.receive.getActualTCPPose(), dtype=float)
+            self._servo_target = hom(rot_from_thetau(pose[3:]), pose[:3])
+        T = self._servo_target
+        # speedL's convention: v at the TCP point, w about base axes -> rotate in place.
+        step = exp_twist(np.concatenate([np.zeros(3), T[:3, :3].T @ v[3:]]), period_s)
+        T = T @ step
+        T[:3, 3] += v[:3] * period_s
+        self._servo_target = T
+        p = log_pose(T)
+        return link.control.servoL(p.tolist(), 0.0, 0.0, period_s, self.settings.servo_lookahead_s,
+                                   self.settings.servo_gain)
+
+    def halt(self) -> None:
+        """speedStop (servoStop in servoL mode): decelerate at ``stop_acceleration``.  Never raises."""
+        self._last_v = np.zeros(6)
+        self._servo_target = None
+        link = self._link
+        if link is None:
+            return
+        try:
+            c = link.control
+            if c.isProgramRunning():
+                a = self.settings.stop_acceleration
+                if self.settings.command == "servol":
+                    c.servoStop(a)
+                else:
+                    c.speedStop(a)
+        except Exception as exc:  # halt never raises
+            log.warning("ur %s: halt: %s", self.settings.host, exc)
+
+    # -- re-enable ----------------------------------------------------------------------------
+    def reenable(self, timeout_s: float | None = None) -> None:
+        """Make the arm accept motion again after a stop, explicitly (ops/daemon call).
+
+        Protective stop: unlock on the dashboard (retried while the controller's 5 s rule
+        refuses), close the popup.  Emergency stop: only once released on the robot; then
+        power on and release the brakes.  Then re-upload the control script, wait until it
+        plays and re-arm the watchdog.  Raises SafetyStop / HardwareError / Timeout.
+        """
+        if not self._open:
+            raise HardwareError("ur: reenable before open()")
+        import dashboard_client
+
+        st = self.settings
+        deadline = time.monotonic() + (timeout_s if timeout_s is not None else st.reenable_timeout_s)
+        link = self._link
+        if link is None:
+            raise HardwareError(f"ur: {st.host} is not connected (reconnecting)")
+        r, c = link.receive, link.control
+        try:
+            if r.getSafetyMode() in SAFETY_ESTOPS or r.isEmergencyStopped():
+                raise SafetyStop("ur: emergency stop engaged: release it on the robot first")
+            db = dashboard_client.DashboardClient(st.host)
+            db.connect(2000)
+            try:
+                if r.getSafetyMode() == SAFETY_PROTECTIVE or r.isProtectiveStopped():
+                    while True:
+                        try:
+                            db.unlockProtectiveStop()
+                            break
+                        except RuntimeError as exc:  # "Cannot unlock ... until 5s after occurrence"
+                            if time.monotonic() > deadline:
+                                raise Timeout(f"ur: protective stop not released: {exc}") from None
+                            time.sleep(0.25)
+                    db.closeSafetyPopup()
+                    self._wait(lambda: r.getSafetyMode() == SAFETY_NORMAL, deadline, "safety mode NORMAL")
+                if r.getRobotMode() in (ROBOT_MODE_POWER_OFF, ROBOT_MODE_IDLE):
+                    db.powerOn()
+                    self._wait(lambda: r.getRobotMode() in (ROBOT_MODE_IDLE, ROBOT_MODE_RUNNING), deadline, "power on")
+                    db.brakeRelease()
+                    self._wait(lambda: r.getRobotMode() == ROBOT_MODE_RUNNING, deadline, "brake release")
+            finally:
+                try:
+                    db.disconnect()
+                except Exception:
+                    pass
+            with self._link_lock:
+                if not c.isProgramRunning():
+                    if not c.reuploadScript():
+                        raise HardwareError("ur: re-uploading the control script failed")
+                self._wait(c.isProgramRunning, deadline, "control script running")
+                if not c.setWatchdog(st.watchdog_hz):
+                    raise HardwareError("ur: could not re-arm the RTDE watchdog")
+        except RuntimeError as exc:
+            raise HardwareError(f"ur: reenable: {exc}") from None
+        self._latch = None
+        self._last_v = np.zeros(6)
+        self._servo_target = None
+        self._event("re-enabled")
+
+    @staticmethod
+    def _wait(pred, deadline: float, what: str) -> None:
+        while not pred():
+            if time.monotonic() > deadline:
+                raise Timeout(f"ur: timed out waiting for {what}")
+            time.sleep(0.01)
