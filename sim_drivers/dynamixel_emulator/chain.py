@@ -2,7 +2,8 @@
 scheduling (wire time at the bus baud rate, Return Delay Time) and fault injection.
 
 No I/O here: :meth:`Chain.receive` takes the bytes the host wrote and the host's baud rate and
-returns the replies as ``(send_at_s, bytes)``; the pty layer writes them when due.
+returns the replies as ``(send_at_s, bytes)``, ``send_at_s`` being when the last byte of the
+status packet would have arrived on a real bus; the pty layer writes them when due.
 """
 
 from __future__ import annotations
@@ -102,8 +103,10 @@ class Chain:
         replies: list[tuple[float, bytes]] = []
         for pkt in parser.feed(data):
             for delay_s, reply in self._handle(pkt, host_baud, now_s):
-                start = max(t, replies[-1][0] + len(replies[-1][1]) * byte_s if replies else t) + delay_s
-                replies.append((start, reply))
+                # a status starts after the previous one ended plus this servo's delay, and the
+                # host has it when its last byte arrived: it is sent at that instant, whole
+                start = max(t, replies[-1][0] if replies else t) + delay_s
+                replies.append((start + len(reply) * byte_s, reply))
         return replies
 
     def _handle(self, pkt, baud: int, now_s: float) -> list[tuple[float, bytes]]:

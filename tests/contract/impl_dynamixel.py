@@ -48,7 +48,7 @@ def make_emulated():
     emu = None
     try:
         link = f"{d}/ttyDXL"
-        emu = EmulatorProcess(link, (1, 2))
+        emu = EmulatorProcess(link, (1, 2), ["--rt-priority", "50"])
         options = dict(cfg.robot.options, port=link)
         options.pop("emulator", None)
         ctx = DriverContext(section="robot.options", clock_ns=time.monotonic_ns, config=cfg)

@@ -20,7 +20,8 @@ def link():
 @pytest.fixture
 def emulator(link, request):
     marker = request.node.get_closest_marker("emulator_args")
-    args = list(marker.args) if marker else []
+    # SCHED_FIFO like hardware (which a loaded PC cannot delay); falls back with a warning
+    args = ["--rt-priority", "50", *(marker.args if marker else ())]
     emu = EmulatorProcess(link, (1, 2), args)
     try:
         yield emu

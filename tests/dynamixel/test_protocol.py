@@ -188,8 +188,12 @@ def test_no_reply_at_wrong_baud_and_reply_timing():
     pkt = P.build_packet(1, P.INST_PING)
     assert chain.receive(pkt, 1_000_000, 0.0) == []
     (t, raw), = chain.receive(pkt, BAUD, 10.0)
-    # instruction wire time + return delay 500 us
-    assert t == pytest.approx(10.0 + len(pkt) * 10 / BAUD + 500e-6, rel=1e-6)
+    # instruction wire time + return delay 500 us + status wire time
+    assert t == pytest.approx(10.0 + (len(pkt) + len(raw)) * 10 / BAUD + 500e-6, rel=1e-9)
+    sync = bytes.fromhex(GOLDEN["sync read 128,8"])
+    chain2 = Chain([1, 2])
+    (t1, r1), (t2, r2) = chain2.receive(sync, BAUD, 0.0)
+    assert t2 == pytest.approx(t1 + 500e-6 + len(r2) * 10 / BAUD)  # one after the other
     chain.servo(1).write(68, b"\x00")  # Status Return Level 0: only ping answers
     assert _status(chain, 1, P.INST_WRITE, P.le_bytes(65, 2) + b"\x01", now=11) == []
     assert len(_status(chain, 1, P.INST_PING, now=11)) == 1
