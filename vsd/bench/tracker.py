@@ -82,7 +82,7 @@ def reference_image(seed: int) -> np.ndarray:
 def make_trial(rng: np.random.Generator, ref: np.ndarray, tsize: int, level: Level) -> Trial:
     """One seeded trial (see the module docstring)."""
     H, W = ref.shape
-    border = int(0.45 * tsize + 1.6 * max(level.px, 2.5 * level.corner_sigma_px) + 8)
+    border = int(0.25 * tsize + 1.6 * level.px + 3.0 * level.corner_sigma_px + 4)
     x0 = int(rng.integers(border, W - tsize - border))
     y0 = int(rng.integers(border, H - tsize - border))
     template = ref[y0:y0 + tsize, x0:x0 + tsize].copy()

@@ -11,6 +11,9 @@ What makes it fast and wide-basined here (see shared/reference/esm-tracker-notes
 * it works on a crop of the image around the current estimate (template box plus a margin);
 * coarse-to-fine on a Gaussian pyramid; the coarsest level is solved for a similarity only
   (4 DOF, better conditioned) on slightly blurred images;
+* a poor fit on the coarsest level (ZNCC below ``coarse_restart_zncc``: the ~13 px coarse
+  template fell into a false minimum) is retried from rotated (+-15, +-30 deg) and shifted
+  starts and the best-correlating one is kept -- only hard frames pay for it;
 * the normal equations come from separable image moments (:class:`vsd.vision.warp.MomentSystem`);
 * photometric normalisation: the warped patch is mapped to zero mean / unit standard deviation
   like the template, and its gradient scaled by the same gain (invariance to gain and bias);
@@ -112,12 +115,16 @@ class ESM:
     Gaussian blur (level px) of the coarsest level.  ``photometric``: gain/bias normalisation.
     ``stop_px`` / ``coarse_stop_px``: stopping thresholds on the corner motion of a step.
     ``margin``: crop margin around the current estimate, as a fraction of the template size.
+    ``affine_levels``: solve that many levels below the coarsest for an affine warp (6 DOF).
+    ``coarse_restart_zncc``: restart the coarsest level from other starts below this ZNCC
+    (0 disables).
     """
 
     def __init__(self, template: np.ndarray, *, max_iterations: int = 50, levels: int | None = None,
                  coarse_similarity: bool = True, coarse_blur_sigma: float = 1.0,
                  photometric: bool = True, stop_px: float = 0.1, coarse_stop_px: float = 0.5,
-                 level_max_iterations: int = 15, margin: float = 0.45, min_margin_px: int = 12):
+                 level_max_iterations: int = 15, margin: float = 0.45, min_margin_px: int = 12,
+                 affine_levels: int = 0, coarse_restart_zncc: float = 0.93):
         T = np.asarray(template)
         if T.ndim != 2 or min(T.shape) < 8:
             raise ValueError(f"template must be a 2-D grey image of at least 8x8 px, got shape {T.shape}")
@@ -125,6 +132,8 @@ class ESM:
             raise ValueError("max_iterations must be >= 1")
         self.height, self.width = T.shape
         self.max_iterations = int(max_iterations)
+        self.affine_levels = int(affine_levels)
+        self.coarse_restart_zncc = float(coarse_restart_zncc)
         self.level_max_iterations = int(level_max_iterations)
         self.n_levels = pyramid_levels_for(self.width, self.height) if levels is None else int(levels)
         self.coarse_similarity = coarse_similarity
@@ -146,6 +155,8 @@ class ESM:
             if coarsest and self.coarse_blur_sigma > 0:
                 Tl = cv2.GaussianBlur(Tl, (0, 0), self.coarse_blur_sigma)
             dof = 4 if (coarsest and coarse_similarity) else 8
+            if dof == 8 and lev > 0 and lev >= self.n_levels - self.affine_levels:
+                dof = 6
             self.levels.append(_TemplateLevel(Tl, (self.centre0[0] / f, self.centre0[1] / f), dof, photometric))
         self.corners_template = template_corners(self.width, self.height)
 
@@ -168,29 +179,68 @@ class ESM:
         for lev in range(self.n_levels, -1, -1):
             L = self.levels[lev]
             img = crop_pyr[lev]
-            if lev == self.n_levels and lev > 0 and self.coarse_blur_sigma > 0:
+            coarsest = lev == self.n_levels and lev > 0
+            if coarsest and self.coarse_blur_sigma > 0:
                 img = cv2.GaussianBlur(img, (0, 0), self.coarse_blur_sigma)
             Gl = level_homography(Gk, lev)
-            finer_levels = lev
-            cap = budget - total - finer_levels
+            cap = budget - total - lev  # keep one iteration for each finer level
             if lev > 0:
                 cap = min(cap, self.level_max_iterations)
             stop = self.stop_px if lev == 0 else self.coarse_stop_px
-            n = 0
-            while n < cap:
-                Gl, step, zncc, visible = self._iterate(L, img, Gl, not full_inside, lev == 0)
-                n += 1
-                if not math.isfinite(step):
-                    return self._result(self._external(Gk, ox, oy), total + n, -1.0, False, visible)
-                if step < stop:
-                    if lev == 0:
-                        converged = True
-                    break
+            Gl_start = Gl
+            Gl, n, ok, done, zncc, visible = self._run_level(L, img, Gl, cap, stop, not full_inside,
+                                                               lev == 0 or coarsest)
             total += n
+            if coarsest and self.coarse_restart_zncc > 0 and (not ok or zncc < self.coarse_restart_zncc):
+                # a poor coarse fit is a false minimum of the tiny coarse template: restart from
+                # rotated / shifted guesses and keep the best-correlating one
+                best = (zncc if ok else -2.0, Gl)
+                for R in self._restarts(L):
+                    cap = min(budget - total - lev, self.level_max_iterations)
+                    if cap <= 0:
+                        break
+                    G2, n2, ok2, _, z2, v2 = self._run_level(L, img, Gl_start @ R, cap, stop, not full_inside, True)
+                    total += n2
+                    if ok2 and z2 > best[0]:
+                        best = (z2, G2)
+                        if z2 >= self.coarse_restart_zncc:
+                            break
+                if best[0] > -2.0:
+                    Gl, ok = best[1], True
+            if not ok:
+                return self._result(self._external(Gk, ox, oy), total, -1.0, False, visible)
+            if lev == 0:
+                converged = done
             Gk = level_homography(Gl, -lev) if lev else Gl
             if lev > 0 and not full_inside:
                 full_inside = self._inside(Gk, crop.shape)
         return self._result(self._external(Gk, ox, oy), total, zncc, converged, visible)
+
+    def _run_level(self, L, img, Gl, cap, stop, need_mask, want_zncc):
+        """Iterate on one level.  Returns (Gl, iterations, finite, stopped on step, zncc, visible)."""
+        n = 0
+        zncc, visible = -1.0, 1.0
+        while n < cap:
+            G_new, step, zncc, visible = self._iterate(L, img, Gl, need_mask, want_zncc)
+            n += 1
+            if not math.isfinite(step):
+                return Gl, n, False, False, -1.0, visible
+            Gl = G_new
+            if step < stop:
+                return Gl, n, True, True, zncc, visible
+        return Gl, n, True, False, zncc, visible
+
+    def _restarts(self, L) -> list[np.ndarray]:
+        """Alternative starting offsets for the coarsest level (centred template coordinates):
+        rotations by +-15 and +-30 deg, then shifts by a third of the template size."""
+        out = []
+        for deg in (15.0, -15.0, 30.0, -30.0):
+            c, s_ = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+            out.append(np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]))
+        d = max(L.w, L.h) / 3.0
+        for dx, dy in ((d, 0.0), (-d, 0.0), (0.0, d), (0.0, -d)):
+            out.append(translation(dx, dy))
+        return out
 
     def roi(self, image_shape, G0: np.ndarray) -> tuple[int, int, int, int]:
         """The region of interest ``(x0, y0, x1, y1)`` (px, x1/y1 exclusive) that :meth:`align`
@@ -304,11 +354,19 @@ class ESM:
         else:
             Hs = L.moments.hessian(m[:3])
             g = L.moments.gradient(m[3:])
+            if L.dof == 6:  # affine: the first six generators
+                Hs = Hs[:6, :6]
+                g = g[:6]
         ok, sol = cv2.solve(Hs, g.reshape(-1, 1), flags=cv2.DECOMP_CHOLESKY)
         if not ok:
             return Gl, float("nan"), zncc, visible
         sol = sol.ravel() * -4.0
-        dz = SIMILARITY_BASIS @ sol if L.dof == 4 else sol
+        if L.dof == 4:
+            dz = SIMILARITY_BASIS @ sol
+        elif L.dof == 6:
+            dz = np.concatenate([sol, (0.0, 0.0)])
+        else:
+            dz = sol
         step = float(np.abs(L.corner_jac @ dz).max())
         return Gl @ sl3_exp_step(dz, L.moments.radius), step, zncc, visible
 
