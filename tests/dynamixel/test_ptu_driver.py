@@ -276,3 +276,25 @@ def test_config_errors_name_the_key():
         make_ptu("/dev/null", bus_watchdog_ms=30)
     with pytest.raises(ConfigError, match=r"robot.options.bogus"):
         make_ptu("/dev/null", bogus=1)
+
+
+@pytest.mark.emulator_args("--no-reply", "0.1", "--corrupt", "0.05", "--seed", "4")
+def test_faults_from_the_command_line_are_ridden_through(emulator):
+    """Lossy bus from the emulator's command line: 10 % lost and 5 % corrupted status packets."""
+    ptu = make_ptu(emulator.link, retries=3)
+    ptu.open()
+    try:
+        ok = 0
+        for _ in range(100):
+            try:
+                ptu.read_state(0.05)
+                ptu.write_command(jv(0.2, 0.0))
+                ok += 1
+            except HardwareError:
+                pass
+        assert ok >= 95
+        c = emulator.control().status()["counters"]
+        assert c["dropped_replies"] > 5 and c["corrupted_replies"] > 2
+        assert ptu.counters["rx_timeouts"] + ptu.counters["rx_corrupt"] > 7
+    finally:
+        ptu.close()
