@@ -173,7 +173,7 @@ class DynamixelPTU:
             name="dynamixel-ptu", kind="ptu", command_space="joint_velocity", joint_names=JOINTS,
             control_rate_hz=st.rate_hz, max_velocity=st.max_velocity_rad_s.copy(),
             max_acceleration=st.profile_acceleration_rad_s2.copy(), max_jerk=st.max_jerk_rad_s3.copy(),
-            twist_frame="e", joint_position_limits_rad=lim.copy())
+            joint_position_limits_rad=lim.copy())
         self._lock = threading.RLock()
         self._port: _PortHandler | None = None
         self._ph = sdk.PacketHandler(2.0)
@@ -477,7 +477,7 @@ class DynamixelPTU:
             self._event("config", f"servos moved from {found_at} to {st.baudrate} bps")
             self._set_host_baud(st.baudrate)
             time.sleep(0.01)
-            if self._ping_all() is None or len(self._ping_all() or {}) != 2:
+            if len(self._ping_all() or {}) != 2:
                 raise Timeout(f"dynamixel: servos silent after switching to {st.baudrate} bps")
 
     def _configure(self, dxl_id: int, first: bool = False) -> None:

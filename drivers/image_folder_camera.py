@@ -73,7 +73,7 @@ class ImageFolderCamera(CaptureCamera):
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if self.grey else cv2.IMREAD_COLOR)
         if image is None or image.shape[:2] != (self.info.height, self.info.width):
             return None
-        return image, self._name_stamp(path)
+        return image, self._name_stamp(path), None
 
     def _name_stamp(self, path: Path) -> int | None:
         if self.name_stamp_unit == "none":

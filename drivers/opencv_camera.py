@@ -3,7 +3,8 @@
 A capture thread grabs frames as the device produces them and keeps only the newest one
 (a latest-value slot: a slow consumer never builds a queue, and the frames it misses are counted
 as drops).  Every frame carries:
-  * ``stamp_ns``: ``time.monotonic_ns()`` (or the context clock) when ``grab()`` returned;
+  * ``stamp_ns``: the capture time on the context's monotonic clock: for V4L2 the kernel buffer
+    timestamp when it is on that clock (checked per frame), else the instant ``grab()`` returned;
   * ``device_stamp_ns``: the backend's own stamp, ``CAP_PROP_POS_MSEC`` (V4L2: the kernel buffer
     timestamp; GStreamer: the buffer PTS; files: the media time), None where the backend has none;
   * ``seq``: +1 per frame the device delivered, so a gap of k in what ``read`` returns means
@@ -46,8 +47,9 @@ class CaptureCamera:
     """The capture thread and latest-frame slot shared by the file/device backends.
 
     Subclasses implement ``_start()`` (open the device, raise HardwareError), ``_grab()`` ->
-    ``(image, device_stamp_ns)`` or None on a failed grab (raise EndOfStream at the end), and
-    ``_stop()``.  ``_pace_s`` (> 0) paces grabs at that period (files played as a live camera).
+    ``(image, device_stamp_ns, capture_ns or None)`` or None on a failed grab (raise EndOfStream
+    at the end), and ``_stop()``.  ``capture_ns`` replaces the grab-return stamp when the backend
+    knows better (a V4L2 buffer timestamp on the monotonic clock).  ``_pace_s`` (> 0) paces grabs at that period (files played as a live camera).
     """
 
     def __init__(self, info: CameraInfo, name: str, clock_ns=time.monotonic_ns, max_consecutive_failures: int = 30):
@@ -165,7 +167,9 @@ class CaptureCamera:
                             self._cond.notify_all()
                             return
                         continue
-                    image, device_stamp_ns = got
+                    image, device_stamp_ns, capture_ns = got
+                    if capture_ns is not None:
+                        stamp = capture_ns
                     self._counts["consecutive_failures"] = 0
                     self._counts["frames"] += 1
                     last = self._latest
@@ -211,6 +215,7 @@ class OpenCVCamera(CaptureCamera):
         self.loop = loop
         self._cap = None
         self._is_file = False
+        self._device_clock_monotonic = False
         self.applied: dict = {}
 
     @classmethod
@@ -271,6 +276,9 @@ class OpenCVCamera(CaptureCamera):
             self._cap = None
             raise
         self._pace_s = 1.0 / self._file_fps() if self._is_file and self.realtime else 0.0
+        # V4L2 buffer stamps (CAP_PROP_POS_MSEC) are CLOCK_MONOTONIC for UVC and most drivers: the
+        # better capture time when plausible on our clock (v4l2_capture_ns checks it per frame)
+        self._device_clock_monotonic = not self._is_file and cap.getBackendName() == "V4L2"
 
     def _file_fps(self) -> float:
         fps = self._cap.get(cv2.CAP_PROP_FPS)
@@ -325,12 +333,22 @@ class OpenCVCamera(CaptureCamera):
             return None  # a frame of the wrong size is a failed frame, never passed on
         device_ns = int(round(device_ms * 1e6)) if device_ms and np.isfinite(device_ms) and device_ms > 0 else (
             0 if self._is_file and device_ms == 0 else None)
-        return image, device_ns
+        capture_ns = None
+        if self._device_clock_monotonic and device_ns is not None:
+            capture_ns = v4l2_capture_ns(device_ns, self._clock_ns())
+        return image, device_ns, capture_ns
 
     def _stop(self) -> None:
         if self._cap is not None:
             self._cap.release()
             self._cap = None
+
+
+def v4l2_capture_ns(device_ns: int, now_ns: int, window_ns: int = 1_000_000_000) -> int | None:
+    """The V4L2 buffer stamp as the capture time if it is plausible on our monotonic clock
+    (not in the future, at most ``window_ns`` old); None otherwise (a driver on another clock)."""
+    age = now_ns - device_ns
+    return device_ns if 0 <= age <= window_ns else None
 
 
 def _camera_info(context) -> CameraInfo:

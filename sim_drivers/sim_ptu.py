@@ -62,7 +62,7 @@ class SimPTU:
         info = RobotInfo(name="sim-ptu", kind="ptu", command_space="joint_velocity", joint_names=("pan", "tilt"),
                          control_rate_hz=rate, max_velocity=np.asarray(vel, float),
                          max_acceleration=np.asarray(acc, float), max_jerk=np.asarray(jerk, float),
-                         twist_frame="e", joint_position_limits_rad=plim)
+                         joint_position_limits_rad=plim)
         return cls(info, geom, q0, context.clock_ns, watchdog_s)
 
     # -- driver interface ---------------------------------------------------------------

@@ -199,3 +199,12 @@ def test_read_times_out_and_read_before_open(tmp_path):
             slow.read(0.05)  # the next image is due 0.5 s later
     finally:
         slow.close()
+
+
+def test_v4l2_buffer_stamp_used_only_when_on_our_clock():
+    from vsd.drivers.opencv_camera import v4l2_capture_ns
+
+    now = 50_000_000_000
+    assert v4l2_capture_ns(now - 20_000_000, now) == now - 20_000_000  # 20 ms ago: the capture time
+    assert v4l2_capture_ns(now + 1_000_000, now) is None  # in the future: another clock
+    assert v4l2_capture_ns(1_700_000_000_000_000_000, now) is None  # wall-clock stamps
