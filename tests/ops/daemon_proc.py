@@ -80,7 +80,22 @@ class DaemonProcess:
                                      env=env, cwd=str(self.workdir))
         return self
 
-    def wait_ready(self, session, name: str = "sim", timeout_s: float = 20.0) -> dict:
+    def connect(self, endpoint: str, config_file: str | Path | None = None, timeout_s: float = 40.0):
+        """A client session to the daemon once it listens (it may take a while to start on a
+        loaded machine); raises if the daemon exits or never listens."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"daemon exited with {self.proc.returncode}: {self.stderr()[-2000:]}")
+            try:
+                return client_session(endpoint, config_file, timeout_s=1.0)
+            except zenoh.ZError:
+                if time.monotonic() > deadline:
+                    raise AssertionError(f"daemon not listening on {endpoint} after {timeout_s} s: "
+                                         f"{self.stderr()[-2000:]}") from None
+                time.sleep(0.2)
+
+    def wait_ready(self, session, name: str = "sim", timeout_s: float = 40.0) -> dict:
         """Poll the status queryable through ``session`` until the daemon answers."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:

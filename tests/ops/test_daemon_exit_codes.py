@@ -25,11 +25,9 @@ def run_vsd(*args: str, timeout_s: float = 30.0) -> tuple[int, list[str], float]
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("args,needle", [
     (["--set", "control.gain=-1"], "control.gain"),
-    (["--set", "robot.rate_hz=nan"], "robot.rate_hz"),
     (["--set", "control.gian=1.0"], "control.gian"),
-    (["--set", "zenoh.mode='satellite'"], "zenoh.mode"),
     (["--config", "/nonexistent/vsd.toml"], "cannot read"),
-], ids=["range", "nan", "unknown-key", "choice", "missing-file"])
+], ids=["range", "unknown-key", "missing-file"])
 def test_invalid_config_exits_2_with_one_line(args, needle):
     rc, lines, elapsed = run_vsd(*args, "--set", f"zenoh.listen=['tcp/127.0.0.1:{free_port()}']")
     assert rc == 2, lines

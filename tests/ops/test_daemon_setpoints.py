@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from tests.ops.daemon_proc import DaemonProcess, client_session, free_port, get_json
+from tests.ops.daemon_proc import DaemonProcess, free_port, get_json
 from vsd.cli.main import main as vsd_main
 
 pytestmark = pytest.mark.timeout(120)
@@ -27,7 +27,7 @@ def daemon(tmp_path_factory):
     d = DaemonProcess(work, [f"zenoh.listen=['{ep}']"], duration_s=110).start()
     session = None
     try:
-        session = client_session(ep)
+        session = d.connect(ep)
         d.wait_ready(session)
         d.endpoint, d.session = ep, session
         yield d
@@ -52,7 +52,7 @@ def setpoint(d, field: str, payload) -> dict:
     return reply
 
 
-def wait_for(d, predicate, timeout_s: float = 5.0) -> dict:
+def wait_for(d, predicate, timeout_s: float = 10.0) -> dict:
     deadline = time.monotonic() + timeout_s
     while True:
         st = status(d)
@@ -75,7 +75,7 @@ def rest(d) -> dict:
 
 def test_every_setpoint_over_raw_zenoh(daemon):
     d = daemon
-    st = wait_for(d, lambda s: s["mode"] == "converged", 15.0)
+    st = wait_for(d, lambda s: s["mode"] == "converged", 40.0)
     assert st["mode"] == "converged"
     goal0 = np.array(st["goal_px"])
 
@@ -130,7 +130,7 @@ def test_every_setpoint_over_raw_zenoh(daemon):
     assert setpoint(d, "enable", "true")["applied"]
     st = wait_for(d, lambda s: s["mode"] in ("servoing", "converged"))
     assert st["mode"] in ("servoing", "converged")
-    st = wait_for(d, lambda s: s["feature_error_px"] is not None and s["feature_error_px"] < 10, 15.0)
+    st = wait_for(d, lambda s: s["feature_error_px"] is not None and s["feature_error_px"] < 10, 30.0)
     assert st["feature_error_px"] < 10
     assert setpoint(d, "stop", "")["applied"]
     assert wait_for(d, lambda s: s["mode"] == "stopped")["mode"] == "stopped"

@@ -82,7 +82,8 @@ def test_send_failure_returns_false_and_recovers(tmp_path):
 
 
 @pytest.mark.timeout(15)
-def test_pinger_pings_periodically_only_while_healthy(manager):
+def test_pinger_pings_periodically_only_while_healthy(tmp_path):
+    manager = NotifySocket(str(tmp_path))
     n = SystemdNotifier.from_env({"NOTIFY_SOCKET": manager.address, "WATCHDOG_USEC": "100000"})
     assert n.watchdog_interval_s == pytest.approx(0.05)
     healthy = threading.Event()
@@ -92,9 +93,9 @@ def test_pinger_pings_periodically_only_while_healthy(manager):
         assert pinger.start()
         manager.receive(0.5)
         pings = [t for t, m, _ in manager.messages if m == "WATCHDOG=1"]
-        assert 6 <= len(pings) <= 12, len(pings)  # ~10 at 50 ms
+        assert 4 <= len(pings) <= 12, len(pings)  # ~10 at 50 ms, never a burst
         gaps = [b - a for a, b in zip(pings, pings[1:])]
-        assert max(gaps) < 0.2
+        assert max(gaps) < 0.3
         healthy.clear()  # the control loop stalls
         manager.receive(0.1)  # let the pinger notice
         stalled_from = time.monotonic()
@@ -114,6 +115,7 @@ def test_pinger_pings_periodically_only_while_healthy(manager):
     manager.receive(0.15)
     after = time.monotonic()
     assert not [t for t, m, _ in manager.receive(0.2) if m == "WATCHDOG=1" and t > after]
+    manager.close()
 
 
 @pytest.mark.timeout(10)

@@ -74,7 +74,7 @@ def test_tls_client_certificates_and_acl(tmp_path, capsys):
                                       f"zenoh.config_file='{etc}/zenoh/daemon-tls-acl.json5'"]).start()
     operator = viewer = None
     try:
-        operator = client_session(ep, op_cfg)
+        operator = daemon.connect(ep, op_cfg)
         daemon.wait_ready(operator)
         viewer = client_session(ep, view_cfg)
 
@@ -136,7 +136,7 @@ def test_user_password_and_acl(tmp_path, capsys):
     operator = viewer = None
     try:
         op_cfg, view_cfg = client_cfg("operator", "op-secret-1"), client_cfg("viewer", "view-secret-2")
-        operator = client_session(ep, op_cfg)
+        operator = daemon.connect(ep, op_cfg)
         daemon.wait_ready(operator)
         viewer = client_session(ep, view_cfg)
         assert cli("set", "target_lost_timeout_s", "0.5", "--connect", ep, "--zenoh-config", str(op_cfg)) == 0
