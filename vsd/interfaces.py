@@ -93,6 +93,11 @@ class RobotDriver(Protocol):
 
     def halt(self) -> None: ...
 
+    # Optional, for every driver:
+    #   def reenable(self) -> None      explicit recovery after a robot-side stop or fault
+    #                                   (may block for seconds; never called on the control thread)
+    #   def pop_events(self) -> list[dict]   driver events since the last call, each a JSON-
+    #                                   friendly dict with at least "event" and "reason"
     # Joint-velocity robots (command_space "joint_velocity", e.g. a pan-tilt unit) also provide
     #   def jacobian(self, q: np.ndarray) -> np.ndarray
     # the (6,n) Jacobian e_J_q mapping joint velocities to the end-effector twist in the

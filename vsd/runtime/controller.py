@@ -203,10 +203,10 @@ class ServoController:
             st.mode = "stopped"
         elif self.stopped:
             st.mode = "stopped"
-        elif not self.enabled:
-            st.mode = "disabled"
         elif not state.can_move:
             st.mode = "fault"
+        elif not self.enabled:
+            st.mode = "disabled"
         elif not fresh:
             st.mode = "target_lost"
         else:

@@ -7,6 +7,8 @@ nothing here touches the robot directly.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from vsd.config import AdaptiveGain
@@ -27,6 +29,26 @@ class Controls:
         return self._ctl.status.mode
 
     def enable(self) -> None:
+        """Servo again.  After a robot fault (protective stop, servo hardware error, ...) this is
+        the explicit re-enable: the driver's ``reenable()`` (dashboard unlock, servo reboot; it
+        may take seconds) runs in a helper thread, and servoing resumes once it succeeded."""
+        d = self._d
+        robot = d.robot
+        needs = d.fault is not None or (d.last_state is not None and not d.last_state.can_move)
+        if needs and hasattr(robot, "reenable"):
+            threading.Thread(target=self._reenable, name="vsd-reenable", daemon=True).start()
+        else:
+            self._ctl.submit("enable")
+
+    def _reenable(self) -> None:
+        d = self._d
+        try:
+            d.robot.reenable()
+        except Exception as exc:
+            d._event({"event": "reenable_failed", "reason": f"{type(exc).__name__}: {exc}"})
+            return
+        d.fault = None
+        d._event({"event": "reenabled"})
         self._ctl.submit("enable")
 
     def disable(self) -> None:

@@ -311,12 +311,13 @@ class Daemon:
                         meas = decode(rec)
                         self.last_meas = meas
                         self.frames, self.frames_dropped = meas.frames, meas.frames_dropped
-                    cmd = ctl.step(now_s, state, meas if new else meas)
-                    if not state.can_move and ctl.status.mode == "fault":
+                    cmd = ctl.step(now_s, state, meas)
+                    if not state.can_move:
                         if self.fault is None:
                             self.fault = f"robot mode {state.mode}"
                             self._event({"event": "fault", "source": "robot", "reason": self.fault,
                                          "faults": list(state.faults)})
+                            ctl.enabled = False  # motion again only after an explicit enable
                             robot.halt()
                     else:
                         robot.write_command(RobotCommand(kind, cmd.copy()))
@@ -325,9 +326,6 @@ class Daemon:
                             row[0] = now_s
                             row[1:] = cmd
                             self.commands_logged += 1
-                        if self.fault and state.can_move:
-                            self._event({"event": "recovered", "reason": self.fault})
-                            self.fault = None
                 except _Backoff:
                     pass
                 except (HardwareError, SafetyStop) as exc:
@@ -335,6 +333,7 @@ class Daemon:
                         self.fault = str(exc)
                         self._event({"event": "fault", "source": "robot", "reason": str(exc)})
                         log.error("robot fault: %s", exc)
+                    ctl.enabled = False  # motion again only after an explicit enable
                     robot.halt()
                     ctl.limiter.reset()
                     fault_backoff_until = now_ns + 50_000_000
@@ -375,7 +374,7 @@ class Daemon:
         while not self._control_done.is_set() or self.snapshots._dq:
             nxt += period
             snaps = self.snapshots.pop_all()
-            events = self.events.pop_all()
+            events = self.events.pop_all() + self._driver_events()
             if self.bus is not None:
                 try:
                     for ev in events:
@@ -394,6 +393,17 @@ class Daemon:
                 nxt = time.monotonic()
             if self._control_done.is_set() and not self.snapshots._dq:
                 break
+
+    def _driver_events(self) -> list[dict]:
+        """Events the robot driver reported (``pop_events()``, optional in the interface)."""
+        pop = getattr(self.robot, "pop_events", None)
+        if pop is None:
+            return []
+        try:
+            return [dict(ev, source=ev.get("source", "driver")) for ev in pop()]
+        except Exception:
+            log.exception("reading driver events failed")
+            return []
 
     # -- status ---------------------------------------------------------------------------------------
     def summary(self) -> dict:
