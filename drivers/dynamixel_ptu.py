@@ -186,6 +186,7 @@ class DynamixelPTU:
         self._vel_limit_units = [1023, 1023]
         self._reboots = 0
         self._armed: set[int] = set()
+        self._recovering = False
         self.counters = {"cycles": 0, "rx_timeouts": 0, "rx_corrupt": 0, "retries": 0, "stuffed_tx": 0,
                          "hardware_errors": 0, "watchdog_trips": 0, "reboots": 0, "limit_clamps": 0}
 
@@ -331,7 +332,7 @@ class DynamixelPTU:
 
     # ------------------------------------------------------------------ events and faults
     def _event(self, kind: str, message: str, dxl_id: int | None = None) -> None:
-        ev = {"stamp_ns": self._clock_ns(), "kind": kind, "message": message}
+        ev = {"event": kind, "reason": message, "stamp_ns": self._clock_ns(), "driver": "dynamixel-ptu"}
         if dxl_id is not None:
             ev["id"] = dxl_id
             ev["joint"] = JOINTS_BY_ID(self, dxl_id)
@@ -560,15 +561,21 @@ class DynamixelPTU:
         with self._lock:
             if self._port is None:
                 raise HardwareError("dynamixel: reenable() before open()")
-            for dxl_id in self.settings.ids:
-                bits = self._read(dxl_id, ct.ADDR_HARDWARE_ERROR, 1, "Hardware Error Status", note_alert=False)
-                if bits:
-                    self._reboot(dxl_id)
-                self._configure(dxl_id)
-            self._faults.clear()
-            was = self._watchdog_tripped
-            self._watchdog_tripped = False
-            self._event("recovered", "servos rebooted and reconfigured" if not was else "bus watchdog re-armed")
+            self._recovering = True
+            try:
+                rebooted = []
+                for dxl_id in self.settings.ids:
+                    bits = self._read(dxl_id, ct.ADDR_HARDWARE_ERROR, 1, "Hardware Error Status", note_alert=False)
+                    if bits:
+                        self._reboot(dxl_id)
+                        rebooted.append(dxl_id)
+                    self._configure(dxl_id)
+                self._faults.clear()
+                self._watchdog_tripped = False
+                names = ", ".join(f"{JOINTS_BY_ID(self, i)} (ID {i})" for i in rebooted)
+                self._event("recovered", f"rebooted {names} and reconfigured" if rebooted else "reconfigured")
+            finally:
+                self._recovering = False
 
     def close(self) -> None:
         with self._lock:
@@ -600,10 +607,20 @@ class DynamixelPTU:
         return float(st.directions[j] * ct.position_units_to_rad(units) - st.zero_offsets_rad[j])
 
     def read_state(self, timeout_s: float = 0.05) -> RobotState:
-        with self._lock:
+        if not self._lock.acquire(timeout=max(timeout_s, 0.001)):
+            # reenable() owns the bus (rebooting, reconfiguring): report the unit as faulted and
+            # still, without waiting for it (the control loop keeps its period)
+            s = self._last_state
+            if self._recovering and s is not None:
+                return replace(s, stamp_ns=self._clock_ns(), dq=np.zeros(2), v_b=np.zeros(6), mode="fault",
+                               faults=self.faults + ("recovering (servo reboot in progress)",))
+            raise Timeout(f"dynamixel: bus busy for more than {timeout_s:g} s")
+        try:
             if self._port is None:
                 raise HardwareError("dynamixel: read_state before open()")
             return self._read_state_locked()
+        finally:
+            self._lock.release()
 
     def _read_state_locked(self) -> RobotState:
         st = self.settings
@@ -658,7 +675,10 @@ class DynamixelPTU:
         v = np.asarray(cmd.values, dtype=float)
         if v.shape != (2,) or not np.all(np.isfinite(v)):
             raise ValueError(f"dynamixel-ptu: joint velocity must be 2 finite values [pan, tilt] (rad/s), got {cmd.values!r}")
-        with self._lock:
+        if not self._lock.acquire(timeout=0.05):
+            raise HardwareError("dynamixel: recovering (reenable in progress)" if self._recovering
+                                else "dynamixel: bus busy")
+        try:
             if self._port is None:
                 raise HardwareError("dynamixel: write_command before open()")
             mode = self._mode()
@@ -676,6 +696,8 @@ class DynamixelPTU:
                 lim = self._vel_limit_units[j]
                 units.append(max(-lim, min(lim, u)))
             self._sync_write_velocity(units)
+        finally:
+            self._lock.release()
 
     def _limit(self, v: np.ndarray) -> np.ndarray:
         """Clamp to the velocity limits, and near a position limit allow only what can still
@@ -700,9 +722,13 @@ class DynamixelPTU:
 
     def halt(self) -> None:
         try:
-            with self._lock:
+            if not self._lock.acquire(timeout=0.05):
+                return  # reenable() owns the bus: torque is off there, nothing moves
+            try:
                 if self._port is not None:
                     self._sync_write_velocity([0, 0])
+            finally:
+                self._lock.release()
         except Exception:  # halt never raises; the Bus Watchdog is the backstop
             pass
 

@@ -53,7 +53,7 @@ def test_open_configures_servos_from_factory_defaults(emulator):
         assert ptu.info.max_velocity[1] == 1.0
         assert ptu.info.joint_position_limits_rad[1] == pytest.approx([-math.pi / 2, math.pi / 2])
         assert ptu.info.command_space == "joint_velocity" and ptu.info.kind == "ptu"
-        assert any("57600" in e["message"] for e in ptu.pop_events())
+        assert any("57600" in e["reason"] for e in ptu.pop_events())
     finally:
         ptu.close()
     s = ctl.servo(1)
@@ -111,7 +111,7 @@ def test_bus_watchdog_stops_motion_when_commands_stop(emulator):
         assert s["bus_watchdog"] == -1 and abs(s["velocity_units"]) < 1.0
         state = ptu.read_state(0.05)
         events = ptu.pop_events()
-        assert any(e["kind"] == "watchdog" for e in events)
+        assert any(e["event"] == "watchdog" for e in events)
         assert state.mode == "running" and ptu.counters["watchdog_trips"] == 1
         s = emulator.control().servo(1)
         assert s["bus_watchdog"] == 5 and s["goal_velocity"] == 0  # re-armed, old goal not resumed
@@ -132,13 +132,13 @@ def test_every_hardware_error_becomes_an_event_and_recovers(emulator, bit):
         assert state.mode == "fault" and not state.can_move
         name = ct.HW_ERROR_BITS[bit]
         assert any(name in f and f.startswith("tilt") for f in state.faults)
-        events = [e for e in ptu.pop_events() if e["kind"] == "hardware_error"]
-        assert len(events) == 1 and name in events[0]["message"] and events[0]["joint"] == "tilt"
+        events = [e for e in ptu.pop_events() if e["event"] == "hardware_error"]
+        assert len(events) == 1 and name in events[0]["reason"] and events[0]["joint"] == "tilt"
         with pytest.raises(HardwareError, match="reenable"):
             ptu.write_command(jv(0.1, 0.1))
         ptu.reenable()
         assert emulator.control().servo(2)["hardware_error"] == 0
-        assert any(e["kind"] == "recovered" for e in ptu.pop_events())
+        assert any(e["event"] == "recovered" for e in ptu.pop_events())
         s = drive(ptu, (0.0, 0.3), 0.3)
         assert s.mode == "running" and s.dq[1] == pytest.approx(0.3, abs=0.05)
     finally:
@@ -296,5 +296,32 @@ def test_faults_from_the_command_line_are_ridden_through(emulator):
         c = emulator.control().status()["counters"]
         assert c["dropped_replies"] > 5 and c["corrupted_replies"] > 2
         assert ptu.counters["rx_timeouts"] + ptu.counters["rx_corrupt"] > 7
+    finally:
+        ptu.close()
+
+
+def test_reenable_from_another_thread_does_not_stall_the_control_loop(emulator):
+    """The daemon calls reenable() from a helper thread while its control loop keeps reading."""
+    import threading
+
+    ptu = make_ptu(emulator.link)
+    ptu.open()
+    try:
+        emulator.control().call(op="hardware_error", id=1, bits=1 << 3)  # motor encoder
+        assert ptu.read_state(0.05).mode == "fault"
+        t = threading.Thread(target=ptu.reenable)
+        modes, worst = [], 0.0
+        t.start()
+        end = time.monotonic() + 0.6
+        while time.monotonic() < end:
+            t0 = time.monotonic()
+            s = ptu.read_state(0.01)  # the daemon's timeout at 200 Hz
+            worst = max(worst, time.monotonic() - t0)
+            modes.append((s.mode, any("recovering" in f for f in s.faults)))
+            time.sleep(0.005)
+        t.join(timeout=5)
+        assert ("fault", True) in modes  # answered from the last state while the servo rebooted
+        assert modes[-1] == ("running", False)
+        assert worst < 0.04, worst
     finally:
         ptu.close()
