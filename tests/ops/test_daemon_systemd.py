@@ -6,6 +6,7 @@ SIGTERM well within the unit's TimeoutStopSec."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -43,6 +44,8 @@ def test_ready_watchdog_stall_and_stopping(tmp_path):
     for o in TEST_OVERRIDES:
         argv += ["--set", o]
     err = open(tmp_path / "daemon.err", "wb")
+    st = os.fstat(err.fileno())  # as under systemd: stderr is "the journal stream"
+    env["JOURNAL_STREAM"] = f"{st.st_dev}:{st.st_ino}"
     proc = subprocess.Popen(argv, env=env, cwd=str(REPO), stdout=subprocess.DEVNULL, stderr=err,
                             stdin=subprocess.DEVNULL)
     try:
@@ -74,6 +77,10 @@ def test_ready_watchdog_stall_and_stopping(tmp_path):
         rc = proc.wait(unit_timeout_stop_s())
         assert rc == 0, (tmp_path / "daemon.err").read_text()[-2000:]
         assert time.monotonic() - t_term < unit_timeout_stop_s()
+        # journald-friendly logs: every stderr line carries its syslog priority
+        logged = [x for x in (tmp_path / "daemon.err").read_text().splitlines() if x.strip()]
+        assert logged and all(re.match(r"<[0-7]>\S+: ", x) for x in logged), logged[:5]
+        assert any(x.startswith("<3>") or x.startswith("<4>") for x in logged)  # the stall was reported
     finally:
         if proc.poll() is None:
             proc.kill()
