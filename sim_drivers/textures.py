@@ -47,29 +47,41 @@ class PlanarTexture:
 
 def natural_image(width_px: int, height_px: int, seed: int = 0) -> np.ndarray:
     """A photo-like uint8 texture: 1/f noise over several octaves plus random blobs and
-    strokes, so it has gradients at every pyramid scale and no repeated pattern."""
+    strokes, so it has gradients at every pyramid scale and no repeated pattern.  Feature
+    sizes are relative to the image size, so the same seed gives the same look at any
+    resolution (a target printed from a 400 px or a 1600 px texture looks alike)."""
     rng = np.random.default_rng(seed)
+    size = float(min(width_px, height_px))
     img = np.zeros((height_px, width_px), np.float32)
-    # octaves of smoothed white noise, amplitude ~ scale (pink-ish spectrum)
-    for sigma in (24.0, 12.0, 6.0, 3.0, 1.5):
+    # octaves of smoothed white noise, amplitude ~ sqrt(scale) (pink-ish spectrum)
+    for frac in (0.05, 0.025, 0.0125, 0.00625, 0.003125):
+        sigma = max(0.8, frac * size)
         n = rng.standard_normal((height_px, width_px)).astype(np.float32)
         n = cv2.GaussianBlur(n, (0, 0), sigma)
         n /= max(float(n.std()), 1e-6)
-        img += n * (sigma ** 0.5)
-    # shapes with sharp (slightly blurred) edges
+        img += n * (frac * 480.0) ** 0.5
+    # shapes with sharp (slightly blurred) edges and corners: ellipses, polygons, strokes
     shapes = np.zeros_like(img)
-    n_shapes = int(0.00015 * width_px * height_px) + 8
+    n_shapes = int(120 * (width_px * height_px) / (size * size)) + 8
     for _ in range(n_shapes):
         cx, cy = rng.uniform(0, width_px), rng.uniform(0, height_px)
-        val = float(rng.uniform(-1, 1)) * 6.0
-        if rng.random() < 0.5:
-            axes = (int(rng.uniform(3, 0.08 * width_px + 4)), int(rng.uniform(3, 0.08 * width_px + 4)))
+        val = float(rng.choice([-1.0, 1.0]) * rng.uniform(4.0, 9.0))
+        kind = rng.random()
+        if kind < 0.4:
+            axes = (int(rng.uniform(0.006, 0.05) * size) + 1, int(rng.uniform(0.006, 0.05) * size) + 1)
             cv2.ellipse(shapes, (int(cx), int(cy)), axes, float(rng.uniform(0, 180)), 0, 360, val, -1,
                         cv2.LINE_AA)
+        elif kind < 0.8:
+            r = rng.uniform(0.01, 0.06) * size
+            k = int(rng.integers(3, 6))
+            ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+            poly = np.column_stack([cx + r * np.cos(ang), cy + r * np.sin(ang)])
+            cv2.fillPoly(shapes, [np.round(poly * 16).astype(np.int32)], val, cv2.LINE_AA, 4)
         else:
-            x2, y2 = cx + rng.uniform(-0.2, 0.2) * width_px, cy + rng.uniform(-0.2, 0.2) * height_px
-            cv2.line(shapes, (int(cx), int(cy)), (int(x2), int(y2)), val, int(rng.integers(1, 5)), cv2.LINE_AA)
-    img += cv2.GaussianBlur(shapes, (0, 0), 0.8)
+            x2, y2 = cx + rng.uniform(-0.2, 0.2) * size, cy + rng.uniform(-0.2, 0.2) * size
+            cv2.line(shapes, (int(cx), int(cy)), (int(x2), int(y2)), val,
+                     max(1, int(rng.uniform(0.002, 0.008) * size)), cv2.LINE_AA)
+    img += cv2.GaussianBlur(shapes, (0, 0), max(0.8, 0.0017 * size))
     lo, hi = np.percentile(img, [1.0, 99.0])
     out = (img - lo) / max(hi - lo, 1e-6) * 215.0 + 20.0
     return np.clip(out, 0, 255).astype(np.uint8)

@@ -122,7 +122,7 @@ class ESM:
 
     def __init__(self, template: np.ndarray, *, max_iterations: int = 50, levels: int | None = None,
                  coarse_similarity: bool = True, coarse_blur_sigma: float = 1.0,
-                 photometric: bool = True, stop_px: float = 0.1, coarse_stop_px: float = 0.5,
+                 photometric: bool = True, stop_px: float = 0.1, coarse_stop_px: float = 0.8,
                  level_max_iterations: int = 15, margin: float = 0.45, min_margin_px: int = 12,
                  affine_levels: int = 0, coarse_restart_zncc: float = 0.93):
         T = np.asarray(template)
@@ -161,8 +161,11 @@ class ESM:
         self.corners_template = template_corners(self.width, self.height)
 
     # -- public API -------------------------------------------------------------------------
-    def align(self, image: np.ndarray, G0: np.ndarray) -> AlignResult:
-        """Refine ``G0`` (3,3, template px -> image px) on ``image`` (H, W grey)."""
+    def align(self, image: np.ndarray, G0: np.ndarray, restarts: bool = True) -> AlignResult:
+        """Refine ``G0`` (3,3, template px -> image px) on ``image`` (H, W grey).
+
+        ``restarts``: allow the coarse-level restarts (for a rough initial guess; a tracker
+        following the previous frame's estimate may turn them off)."""
         if image.ndim != 2:
             raise ValueError("image must be grey (H, W)")
         Gc = np.asarray(G0, dtype=float) @ self._to_centred  # centred template coords -> image px
@@ -170,13 +173,14 @@ class ESM:
         if crop is None:
             return self._result(G0, 0, -1.0, False, 0.0)
         Gk = translation(-ox, -oy) @ Gc  # -> crop px
-        crop_pyr = pyramid(crop, self.n_levels)
+        crop_pyr = self._crop_pyramid(crop)
         budget = self.max_iterations
         total = 0
         converged = False
         zncc = -1.0
         visible = 1.0
-        for lev in range(self.n_levels, -1, -1):
+        top = self._start_level(Gk)
+        for lev in range(top, -1, -1):
             L = self.levels[lev]
             img = crop_pyr[lev]
             coarsest = lev == self.n_levels and lev > 0
@@ -191,7 +195,8 @@ class ESM:
             Gl, n, ok, done, zncc, visible = self._run_level(L, img, Gl, cap, stop, not full_inside,
                                                                lev == 0 or coarsest)
             total += n
-            if coarsest and self.coarse_restart_zncc > 0 and (not ok or zncc < self.coarse_restart_zncc):
+            if (restarts and coarsest and self.coarse_restart_zncc > 0
+                    and (not ok or zncc < self.coarse_restart_zncc)):
                 # a poor coarse fit is a false minimum of the tiny coarse template: restart from
                 # rotated / shifted guesses and keep the best-correlating one
                 best = (zncc if ok else -2.0, Gl)
@@ -215,6 +220,21 @@ class ESM:
             if lev > 0 and not full_inside:
                 full_inside = self._inside(Gk, crop.shape)
         return self._result(self._external(Gk, ox, oy), total, zncc, converged, visible)
+
+    def _start_level(self, Gk: np.ndarray) -> int:
+        """The coarsest pyramid level worth using for this estimate: the template's image must
+        keep >= ~12 px across at that level in its narrowest direction (a strongly
+        foreshortened or small target has too few pixels on the coarse levels to align)."""
+        c = apply_homography(Gk, self.levels[0].corners_h[:2].T)
+        w1 = np.linalg.norm(0.5 * (c[1] + c[2]) - 0.5 * (c[0] + c[3]))  # bimedians
+        w2 = np.linalg.norm(0.5 * (c[2] + c[3]) - 0.5 * (c[0] + c[1]))
+        narrow = float(min(w1, w2))
+        if not math.isfinite(narrow) or narrow <= 0:
+            return self.n_levels
+        top = self.n_levels
+        while top > 0 and narrow / (2.0 ** top) < 11.0:
+            top -= 1
+        return top
 
     def _run_level(self, L, img, Gl, cap, stop, need_mask, want_zncc):
         """Iterate on one level.  Returns (Gl, iterations, finite, stopped on step, zncc, visible)."""
@@ -285,9 +305,22 @@ class ESM:
         if box is None:
             return None, 0, 0, False
         x0, y0, x1, y1 = box
-        crop = image[y0:y1, x0:x1].astype(np.float32)
+        crop = image[y0:y1, x0:x1]
+        if crop.dtype != np.uint8:
+            crop = crop.astype(np.float32)
         inside = self._inside(translation(-x0, -y0) @ Gc, crop.shape)
         return crop, x0, y0, inside
+
+    def _crop_pyramid(self, crop: np.ndarray) -> list[np.ndarray]:
+        """float32 pyramid of the crop.  A uint8 crop is reduced in uint8 (several times faster;
+        the +-0.5 grey-level rounding only touches the coarse levels, which just seed the
+        finer ones) and converted level by level."""
+        levels = [crop]
+        for _ in range(self.n_levels):
+            levels.append(cv2.pyrDown(levels[-1]))
+        if crop.dtype == np.uint8:
+            levels = [lv.astype(np.float32) for lv in levels]
+        return levels
 
     def _inside(self, Gk: np.ndarray, shape) -> bool:
         c = apply_homography(Gk, self.levels[0].corners_h[:2].T)

@@ -17,8 +17,10 @@ Policy per frame:
    re-acquires is flagged ``recovered``.
 
 Options (``[vision.options]``, all optional): ``template`` ("texture" | "first-frame"),
-``texture_seed`` (int, 0), ``px_per_m`` (texture resolution, 4000), ``roi_px`` (4x2 corners of the
-target square in the first frame, TL TR BR BL, for "first-frame"), ``template_px`` (template
+``texture_seed`` (int, 0), ``px_per_m`` (texture resolution, 4000), ``roi_px`` (4x2 image
+corners, in the first frame, of the target square of side ``target.size_m`` centred on o, in the
+order (-x,-y), (+x,-y), (+x,+y), (-x,+y) of o: required for "first-frame"; with "texture" it
+replaces the first acquisition, e.g. when the start pose is known), ``template_px`` (template
 width, 128), ``max_iterations`` (50), ``min_zncc`` (0.75), ``min_visible`` (0.5),
 ``max_area_change`` (1.6), ``photometric`` (true), ``predict`` ("none" | "velocity"),
 ``redetect_every`` (frames, 1), ``detect_features`` (ORB features for acquisition, 1500).
@@ -79,14 +81,17 @@ class PlanarTracker:
         self.points_o = np.asarray(target.points, float)
         self.W, self.H = camera_info.width, camera_info.height
         self.roi = None
-        if self.mode == "first-frame":
-            if roi is None:
-                raise ConfigError("vision.options.roi_px", "is required with template = \"first-frame\"")
+        half = target.size_m / 2.0
+        self.square_o = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
+        if roi is not None:
             self.roi = check_array(roi, "vision.options.roi_px", (4, 2))
             if not is_plausible_quad(self.roi):
                 raise ConfigError("vision.options.roi_px", "must be a convex quad TL, TR, BR, BL (clockwise in the image)")
+        self.roi_pending = self.roi is not None
+        if self.mode == "first-frame":
+            if roi is None:
+                raise ConfigError("vision.options.roi_px", "is required with template = \"first-frame\"")
             # the first-frame template spans the target square of side size_m
-            half = target.size_m / 2.0
             self.template_w = self.template_h = template_px
             self.plane_from_template = homography_from_corners(
                 template_corners(template_px, template_px),
@@ -142,6 +147,7 @@ class PlanarTracker:
         self.detector = PlanarDetector(self.template, n_features=self._n_features)
         self._template_from_small = np.eye(3)
         self.G = G
+        self.roi_pending = False
 
     def _detect(self, img: np.ndarray) -> np.ndarray | None:
         H = self.detector.detect(img)
@@ -173,7 +179,13 @@ class PlanarTracker:
             self._first_frame_template(img)
             recovered = True
         G_from = None
-        if self.G is None:
+        if self.G is None and self.roi_pending:
+            # the first frame's target square is given: start there instead of detecting
+            self.roi_pending = False
+            H = homography_from_corners(self.square_o, self.roi)  # plane -> image
+            G0 = H @ self.plane_from_template
+            recovered = True
+        elif self.G is None:
             if self.frames_since_loss % self.redetect_every != 0:
                 self.frames_since_loss += 1
                 return lost("not-detected")
@@ -187,11 +199,24 @@ class PlanarTracker:
             G_from = self.G
             if self.predict == "velocity" and self.G_prev is not None:
                 G0 = self.G @ np.linalg.inv(self.G_prev) @ self.G
-        r = self.aligner.align(img, G0)
+        # from the previous frame's estimate the motion is usually small: no coarse restarts
+        # first (they are for rough guesses, and a foreshortened view can fool the coarse
+        # ZNCC); if that fails, retry with restarts (a fast jump), then re-detect
+        tracking = G_from is not None
+        r = self.aligner.align(img, G0, restarts=not tracking)
         reason = self._validate(r, G_from)
-        if reason and G_from is not None and G0 is not self.G:
-            r = self.aligner.align(img, self.G)  # the prediction misled it: retry from the last pose
-            reason = self._validate(r, G_from)
+        if reason and tracking:
+            r2 = self.aligner.align(img, self.G, restarts=True)
+            reason2 = self._validate(r2, G_from)
+            if not reason2 or r2.zncc > r.zncc:
+                r, reason = r2, reason2
+        if reason and tracking and self.detector is not None:
+            G_det = self._detect(img)
+            if G_det is not None:
+                r2 = self.aligner.align(img, G_det, restarts=True)
+                reason2 = self._validate(r2, None)
+                if not reason2:
+                    r, reason, recovered = r2, "", True
         if not reason:
             H = r.G @ np.linalg.inv(self.plane_from_template)
             H = H / H[2, 2]
