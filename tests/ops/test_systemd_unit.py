@@ -69,3 +69,6 @@ def test_unit_asks_for_what_the_daemon_relies_on():
     assert "2" in s["RestartPreventExitStatus"][0].split()  # config errors are not retried
     # realtime is per thread: never a process-wide policy from systemd
     assert not {"CPUSchedulingPolicy", "CPUSchedulingPriority"} & set(s)
+    # serial adapters, cameras and /dev/cpu_dma_latency must stay reachable: no device
+    # allow-list, explicit or implied (ProtectClock= implies DeviceAllow=char-rtc)
+    assert not {"DeviceAllow", "DevicePolicy", "PrivateDevices", "ProtectClock"} & set(s)
