@@ -3,7 +3,7 @@
 Commands: a base-frame TCP twist ``[vx, vy, vz, wx, wy, wz]`` (m/s, rad/s; the linear
 velocity of the TCP point) sent with ``speedL`` every control cycle (``command = "servol"``
 integrates it into a servoL target pose instead).  speedL latches the velocity on the robot,
-so the driver arms the RTDE watchdog at connect (``watchdog_hz``: the control script stops
+so the driver arms the RTDE watchdog before the first motion command (``watchdog_hz``: the control script stops
 the program when no command arrives for 1/f s) and calls ``speedStop`` on every exit path.
 
 State: ``b_T_e`` is the robot's TCP pose (``actual_TCP_pose``, rotation vector), ``v_b``
@@ -24,7 +24,8 @@ risk is ur-rtde's.)
 Options (``[robot.options]``): host (required), series "e-series" | "cb3", command,
 speedl_acceleration, speedl_time, stop_acceleration, servo_lookahead_s, servo_gain,
 watchdog_hz, connect_timeout_s, reconnect, reconnect_backoff_s [min, max],
-remote_control_check, upper_range_registers, reenable_timeout_s, start_emulator,
+remote_control_check, upper_range_registers, reenable_timeout_s, rtde_thread_priority,
+max_state_age_s, start_emulator,
 emulator_args.  See configs/ur-eseries.toml.
 """
 
@@ -106,6 +107,8 @@ class URSettings:
     reenable_timeout_s: float
     start_emulator: bool
     emulator_args: tuple[str, ...]
+    rtde_thread_priority: int
+    max_state_age_s: float
 
 
 def parse_settings(options: dict, section: str, max_acceleration: np.ndarray) -> URSettings:
@@ -136,6 +139,8 @@ def parse_settings(options: dict, section: str, max_acceleration: np.ndarray) ->
         reenable_timeout_s=s.float("reenable_timeout_s", 10.0, lo=0.1, hi=120.0),
         start_emulator=s.bool("start_emulator", False),
         emulator_args=tuple(s.str_list("emulator_args", [])),
+        rtde_thread_priority=s.int("rtde_thread_priority", 0, lo=0, hi=98),
+        max_state_age_s=s.float("max_state_age_s", 0.1, lo=0.001, hi=2.0),
     )
     s.finish()
     if settings.start_emulator:
@@ -166,6 +171,31 @@ def probe_rtde(host: str, timeout_s: float) -> None:
         raise HardwareError(f"ur: cannot reach the RTDE server at {host}:30004: {exc}") from None
     if len(reply) < 4 or reply[2] != ord("V") or reply[3] != 1:
         raise HardwareError(f"ur: {host}:30004 did not accept RTDE protocol version 2 (reply {reply!r})")
+
+
+def _thread_ids() -> set[int]:
+    import os
+
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
+
+
+def _raise_threads(tids: set[int], priority: int) -> None:
+    """SCHED_FIFO for ur-rtde's own receive threads (1.6.5 leaves them SCHED_OTHER).  Off by
+    default: those threads poll the socket, so at FIFO they take a whole core; only for a PC
+    with a core to spare.  Without the right to do so: unchanged."""
+    import os
+
+    if priority <= 0:
+        return
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError):
+            log.info("ur: cannot raise ur-rtde thread %d to SCHED_FIFO %d", tid, priority)
+            return
 
 
 class _Link:
@@ -211,7 +241,18 @@ class URArm:
         self._clock_ns = clock_ns
         self._period_ns = int(round(1e9 / info.control_rate_hz))
         self._link: _Link | None = None
-        self._link_lock = threading.Lock()  # swaps of _link and ur-rtde control calls
+        self._link_lock = threading.Lock()  # swaps of _link
+        # ur-rtde's control interface is not safe for concurrent commands from two threads
+        # (the control thread's speedL and the supervisor's watchdog kicks)
+        self._cmd_lock = threading.Lock()
+        # True after a successful halt() until the next command: the arm is at rest, so the
+        # supervisor may keep the watchdog fed (a daemon pausing its commands must not stop the
+        # program; a dead process still does, and a latched velocity is never kept alive)
+        self._halted = True
+        # The watchdog is armed right before the first motion command of each control script
+        # (not at connect: the daemon's start-up may hold the GIL longer than 1/f while the arm
+        # is at rest, and a tripped watchdog needs a re-enable)
+        self._watchdog_armed = False
         self._latch: str | None = None
         self._open = False
         self._stop = threading.Event()
@@ -244,6 +285,10 @@ class URArm:
             raise ConfigError("robot.limits.velocity",
                               f"axis {int(over[0])} exceeds the UR's own cap {_TCP_SPEED_CAP[over[0]]:.3g}")
         settings = parse_settings(options, context.section, limits[1])
+        fifo = getattr(getattr(cfg, "runtime", None), "fifo_priority", 0)
+        if fifo and settings.rtde_thread_priority >= fifo:
+            raise ConfigError(f"{context.section}.rtde_thread_priority",
+                              f"must be below runtime.fifo_priority ({fifo}): the control thread comes first")
         rate = CONTROL_RATE_HZ[settings.series]
         if cfg is not None and cfg.robot.rate_hz > rate:
             raise ConfigError("robot.rate_hz", f"must be <= {rate:g} for a UR {settings.series} "
@@ -258,9 +303,17 @@ class URArm:
             source = None  # the embedded default: the emulator's own default pose
         return cls(info, settings, getattr(context, "clock_ns", time.monotonic_ns), source)
 
-    def _event(self, text: str) -> None:
-        self.events.append((self._clock_ns(), text))
-        log.warning("ur %s: %s", self.settings.host, text)
+    def _event(self, event: str, reason: str, level: int = logging.WARNING) -> None:
+        """Record a driver event (drained by the daemon through ``pop_events``) and log it."""
+        self.events.append({"event": event, "reason": reason, "host": self.settings.host})
+        log.log(level, "ur %s: %s: %s", self.settings.host, event, reason)
+
+    def pop_events(self) -> list[dict]:
+        """Driver events since the last call (JSON-friendly dicts with "event" and "reason")."""
+        out = []
+        while self.events:
+            out.append(self.events.popleft())
+        return out
 
     def _flags(self) -> int:
         import rtde_control
@@ -281,6 +334,7 @@ class URArm:
         st = self.settings
         probe_rtde(st.host, min(st.connect_timeout_s, 2.0))
         freq = CONTROL_RATE_HZ[st.series]
+        threads_before = _thread_ids()
         try:
             receive = rtde_receive.RTDEReceiveInterface(st.host, freq, [], False, st.upper_range_registers, 0)
         except RuntimeError as exc:
@@ -294,11 +348,8 @@ class URArm:
                 pass
             self._retired.append(_Link(None, receive))
             raise HardwareError(f"ur: RTDE control interface to {st.host}: {exc}") from None
-        link = _Link(control, receive)
-        if not control.setWatchdog(st.watchdog_hz):
-            link.dispose()
-            raise HardwareError(f"ur: {st.host}: could not arm the RTDE watchdog (control script not running)")
-        return link
+        _raise_threads(_thread_ids() - threads_before, st.rtde_thread_priority)
+        return _Link(control, receive)
 
     def _construct_bounded(self, timeout_s: float) -> _Link:
         """``_construct`` in a helper thread with a deadline; a late success is disposed of."""
@@ -351,11 +402,14 @@ class URArm:
         self._last_v = np.zeros(6)
         self._servo_target = None
         self._last_ts = None
+        self._halted = True
+        self._watchdog_armed = False
         self._open = True
         self._stop.clear()
         self._supervisor = threading.Thread(target=self._supervise, name="ur-supervisor", daemon=True)
         self._supervisor.start()
-        self._event(f"connected ({st.series}, {self.info.control_rate_hz:g} Hz, watchdog {st.watchdog_hz:g} Hz)")
+        self._event("connected", f"{st.series}, {self.info.control_rate_hz:g} Hz; watchdog {st.watchdog_hz:g} Hz "
+                    "armed with the first motion command", logging.INFO)
 
     def close(self) -> None:
         if not self._open:
@@ -380,7 +434,7 @@ class URArm:
         self._retired.clear()
         del link
         self._kill_emulator()
-        self._event("closed")
+        self._event("closed", "speedStop, control script stopped, disconnected", logging.INFO)
 
     def _kill_emulator(self) -> None:
         if self._emulator is not None:
@@ -391,16 +445,20 @@ class URArm:
     def _supervise(self) -> None:
         st = self.settings
         backoff = st.backoff_min_s
-        while not self._stop.wait(0.02):
+        interval_s = min(0.02, 0.25 / st.watchdog_hz)
+        while not self._stop.wait(interval_s):
             link = self._link
             if link is not None:
                 if link.connected():
+                    if self._halted:
+                        self._kick(link)
                     continue
                 with self._link_lock:
                     self._link = None
                 self._latch = "connection lost"
                 self.counters["disconnects"] += 1
-                self._event("RTDE connection lost; reconnecting with backoff")
+                self._event("disconnected", "RTDE connection lost; halted by the controller's watchdog, "
+                            "reconnecting with backoff")
                 link.dispose()
                 self._retired.append(link)
                 backoff = st.backoff_min_s
@@ -409,7 +467,7 @@ class URArm:
             try:
                 new = self._construct_bounded(st.connect_timeout_s)
             except HardwareError as exc:
-                self._event(f"reconnect failed ({exc}); next try in {backoff:.2g} s")
+                self._event("reconnect_failed", f"{exc}; next try in {backoff:.2g} s", logging.INFO)
                 if self._stop.wait(backoff):
                     return
                 backoff = min(backoff * 2.0, st.backoff_max_s)
@@ -420,9 +478,21 @@ class URArm:
                 return
             with self._link_lock:
                 self._link = new
+            self._halted = True  # a fresh control script, the arm at rest
+            self._watchdog_armed = False
             self._last_ts = None
             self.counters["reconnects"] += 1
-            self._event("reconnected; motion needs reenable()")
+            self._event("reconnected", "motion needs an explicit re-enable")
+
+    def _kick(self, link: _Link) -> None:
+        with self._cmd_lock:
+            if not self._halted:
+                return
+            try:
+                if link.control.isProgramRunning():
+                    link.control.kickWatchdog()
+            except Exception:
+                pass
 
     # -- state -----------------------------------------------------------------------------
     def _status(self, link: _Link | None) -> tuple[str, tuple[str, ...]]:
@@ -432,29 +502,35 @@ class URArm:
         return mode_from_status(True, r.getRobotMode(), r.getSafetyMode(), r.getRuntimeState(), self._latch)
 
     def read_state(self, timeout_s: float = 0.1) -> RobotState:
-        """The newest state if younger than ``timeout_s``, else wait that long for one.
+        """The newest state the RTDE stream delivered, without waiting while it is fresh.
 
-        Raises Timeout when the stream is silent; a lost connection is reported as mode
-        "disconnected" with the last known pose (it is not a read failure, the supervisor is
-        already reconnecting).
+        ``stamp_ns`` is when the driver first saw that sample, so its age is visible.  A
+        sample older than ``max_state_age_s`` (a stalled stream) makes it wait up to
+        ``timeout_s`` for a new one and then raise Timeout.  Shorter gaps are normal jitter of
+        an RTDE stream and not a fault (the controller's watchdog and ur-rtde's own 2.5 s
+        receive timeout guard the link).  A lost connection is reported as mode
+        "disconnected" with the last known pose (the supervisor is already reconnecting).
         """
         if not self._open:
             raise HardwareError("ur: read_state before open()")
         link = self._link
         if link is None:
             return self._disconnected_state()
+        max_age_ns = int(self.settings.max_state_age_s * 1e9)
         try:
             r = link.receive
-            deadline = self._clock_ns() + int(timeout_s * 1e9)
+            deadline = None
             while True:
                 ts = r.getTimestamp()
                 now = self._clock_ns()
                 if ts != self._last_ts:
                     self._last_ts, self._last_ts_ns = ts, now
                     break
-                if now - self._last_ts_ns < timeout_s * 1e9:
+                if now - self._last_ts_ns <= max_age_ns:
                     break
-                if now >= deadline:
+                if deadline is None:
+                    deadline = now + int(timeout_s * 1e9)
+                elif now >= deadline:
                     if not link.connected():
                         return self._disconnected_state()
                     raise Timeout(f"ur: no RTDE data for {(now - self._last_ts_ns) * 1e-9:.3f} s")
@@ -502,7 +578,7 @@ class URArm:
         text = f"ur: motion refused, robot {mode}: {'; '.join(faults)}"
         if self._latch is None and mode != "running":
             self._latch = mode.replace("_", " ")
-            self._event(f"{mode}: {'; '.join(faults)}; motion needs reenable()")
+            self._event(mode, f"{'; '.join(faults)}; motion needs an explicit re-enable")
         self._last_v = np.zeros(6)
         self._servo_target = None
         if mode in ("protective_stop", "emergency_stop"):
@@ -530,10 +606,16 @@ class URArm:
         v = self._limited(v, now)
         st = self.settings
         try:
-            if st.command == "speedl":
-                ok = link.control.speedL(v.tolist(), st.speedl_acceleration, st.speedl_time)
-            else:
-                ok = self._servo(link, v, now)
+            with self._cmd_lock:
+                if not self._watchdog_armed:
+                    if not link.control.setWatchdog(st.watchdog_hz):
+                        self._refuse("program_stopped", ("could not arm the RTDE watchdog",))
+                    self._watchdog_armed = True
+                self._halted = False
+                if st.command == "speedl":
+                    ok = link.control.speedL(v.tolist(), st.speedl_acceleration, st.speedl_time)
+                else:
+                    ok = self._servo(link, v, now)
         except (RuntimeError, ValueError) as exc:
             raise HardwareError(f"ur: {st.command}: {exc}") from None
         if not ok:
@@ -569,12 +651,13 @@ class URArm:
             return
         try:
             c = link.control
-            if c.isProgramRunning():
-                a = self.settings.stop_acceleration
-                if self.settings.command == "servol":
-                    c.servoStop(a)
+            with self._cmd_lock:
+                if c.isProgramRunning():
+                    a = self.settings.stop_acceleration
+                    ok = c.servoStop(a) if self.settings.command == "servol" else c.speedStop(a)
                 else:
-                    c.speedStop(a)
+                    ok = True  # no program: the controller already stopped the arm
+                self._halted = bool(ok)
         except Exception as exc:  # halt never raises
             log.warning("ur %s: halt: %s", self.settings.host, exc)
 
@@ -624,19 +707,19 @@ class URArm:
                     db.disconnect()
                 except Exception:
                     pass
-            with self._link_lock:
+            with self._cmd_lock:
                 if not c.isProgramRunning():
                     if not c.reuploadScript():
                         raise HardwareError("ur: re-uploading the control script failed")
                 self._wait(c.isProgramRunning, deadline, "control script running")
-                if not c.setWatchdog(st.watchdog_hz):
-                    raise HardwareError("ur: could not re-arm the RTDE watchdog")
+                self._watchdog_armed = False  # a new script: armed again before the next motion
         except RuntimeError as exc:
             raise HardwareError(f"ur: reenable: {exc}") from None
         self._latch = None
         self._last_v = np.zeros(6)
         self._servo_target = None
-        self._event("re-enabled")
+        self._halted = True
+        self._event("reenabled", "the arm accepts motion again", logging.INFO)
 
     @staticmethod
     def _wait(pred, deadline: float, what: str) -> None:

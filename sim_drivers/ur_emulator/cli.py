@@ -44,6 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the data-drop fault")
     p.add_argument("--no-echo-registers", action="store_true",
                    help="do not echo applied speedL targets in output registers 12/13")
+    p.add_argument("--rt-priority", type=int, default=0,
+                   help="SCHED_FIFO priority of the control-cycle and RTDE threads (0: normal)")
     p.add_argument("--duration", type=float, default=None, help="exit after this many seconds")
     p.add_argument("--parent-pid", type=int, default=None,
                    help="exit when this process is gone (set by the test/driver launcher)")
@@ -114,7 +116,8 @@ def run(args) -> int:
                            model=model, q0=q0, flange_T_tcp=tcp,
                            fault_port=args.fault_port or DEFAULT_PORT,
                            unlock_delay_s=args.unlock_delay, seed=args.seed,
-                           echo_registers=not args.no_echo_registers, scheduled_faults=faults)
+                           echo_registers=not args.no_echo_registers, scheduled_faults=faults,
+                           rt_priority=args.rt_priority)
     try:
         emu = URControllerEmulator(opts)
     except OSError as exc:

@@ -22,6 +22,19 @@ from .line_servers import DashboardServer, ScriptServer
 from .rtde_server import Faults, RTDEServer
 
 
+def set_fifo(priority: int) -> None:
+    """SCHED_FIFO for the calling thread (a real controller's cycle is hard realtime; on a shared
+    machine this keeps the 500 Hz stream steady).  Silently stays normal without the right."""
+    if priority <= 0:
+        return
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError):
+        pass
+
+
 @dataclass
 class EmulatorOptions:
     address: str = "127.0.0.1"
@@ -33,6 +46,8 @@ class EmulatorOptions:
     unlock_delay_s: float = 5.0
     seed: int = 0
     echo_registers: bool = True
+    #: SCHED_FIFO priority of the control-cycle and RTDE threads (0: normal scheduling)
+    rt_priority: int = 0
     #: (time_s after start, command, args) faults to inject on schedule
     scheduled_faults: list = field(default_factory=list)
 
@@ -47,7 +62,7 @@ class URControllerEmulator:
         self.faults = Faults(options.seed)
         refuse = lambda: self.faults.refuse_until_ns  # noqa: E731
         a = options.address
-        self.rtde = RTDEServer(self.ctrl, a, 30004, self.faults)
+        self.rtde = RTDEServer(self.ctrl, a, 30004, self.faults, rt_priority=options.rt_priority)
         self.dashboard = DashboardServer(self.ctrl, a, 29999, refuse)
         self.script = ScriptServer(self.ctrl, a, 30003, refuse)
         self.fault_port = FaultPort(self, a, options.fault_port)
@@ -72,6 +87,7 @@ class URControllerEmulator:
         streams once, which is what a loaded controller's RTDE does (packages are dropped,
         the motion stays on time).
         """
+        set_fifo(self.options.rt_priority)
         period_ns = int(round(1e9 / self.ctrl.rate_hz))
         nxt = time.monotonic_ns()
         while not self._stop.is_set():

@@ -93,6 +93,9 @@ class RTDEConnection:
         self.closed = False
         self.sent = 0
         self.dropped = 0
+        self.last_send_ns = 0
+        self.max_gap_ns = 0  # longest interval between two data packages sent
+        self.gaps_over_10ms = 0
 
     # -- sending ---------------------------------------------------------------------
     def reply(self, data: bytes) -> None:
@@ -124,6 +127,12 @@ class RTDEConnection:
                 if n < len(data):
                     self.pending = data[n:]
                 self.sent += 1
+                now = time.monotonic_ns()
+                if self.last_send_ns:
+                    gap = now - self.last_send_ns
+                    self.max_gap_ns = max(self.max_gap_ns, gap)
+                    self.gaps_over_10ms += gap > 10_000_000
+                self.last_send_ns = now
             except BlockingIOError:
                 self.dropped += 1
             except OSError:
@@ -146,6 +155,9 @@ class RTDEConnection:
 
     # -- receiving --------------------------------------------------------------------
     def run(self) -> None:
+        from .emulator import set_fifo
+
+        set_fifo(self.server.rt_priority)
         buf = b""
         try:
             while not self.closed:
@@ -242,8 +254,10 @@ class RTDEConnection:
 
 
 class RTDEServer:
-    def __init__(self, ctrl: Controller, address: str, port: int = 30004, faults: Faults | None = None):
+    def __init__(self, ctrl: Controller, address: str, port: int = 30004, faults: Faults | None = None,
+                 rt_priority: int = 0):
         self.ctrl = ctrl
+        self.rt_priority = rt_priority
         self.faults = faults or Faults()
         self.conns: list[RTDEConnection] = []
         self.lock = threading.Lock()
@@ -322,6 +336,7 @@ class RTDEServer:
     def stats(self) -> list[dict]:
         with self.lock:
             return [{"peer": list(c.peer), "started": c.started, "sent": c.sent, "dropped": c.dropped,
+                     "max_gap_ms": c.max_gap_ns * 1e-6, "gaps_over_10ms": c.gaps_over_10ms,
                      "inputs": len(c.inputs),
                      "output_fields": len(c.output.names) if c.output else 0} for c in self.conns]
 
