@@ -34,16 +34,16 @@ import cv2
 import numpy as np
 
 from vsd.vision.warp import (
+    _I3,
+    expm3,
     SIMILARITY_BASIS,
     SL3_GENERATORS,
     MomentSystem,
     apply_homography,
     central_gradients,
     is_plausible_quad,
-    level_homography,
     pyramid,
     pyramid_levels_for,
-    sl3_exp_step,
     template_corners,
     translation,
     warp_patch,
@@ -99,11 +99,20 @@ class _TemplateLevel:
                 cj[2 * k, i] = a - x * cc
                 cj[2 * k + 1, i] = b - y * cc
         self.corner_jac = cj
+        # solved parameters of this level's sub-algebra -> algebra matrix / corner motion,
+        # including the -4 of the normal-equation scaling (see ESM._iterate)
+        basis = {4: SIMILARITY_BASIS, 6: np.eye(8)[:, :6], 8: np.eye(8)}[dof]
+        G8 = SL3_GENERATORS.reshape(8, 9).T
+        self.step_to_algebra = -4.0 * G8 @ basis
+        self.step_to_corners = -4.0 * cj @ basis
+        r = self.moments.radius
+        self.conj_scale = np.array([[1.0, 1.0, 1.0 / r], [1.0, 1.0, 1.0 / r], [r, r, 1.0]])
         hi = self.h - 2
         wi = self.w - 2
         self.fields = np.full((3, hi, wi), 0.0, dtype=np.float32)   # gx, gy, e (touched now)
         self.weights = np.full((5, hi, wi), 0.0, dtype=np.float32)  # gx2, gxgy, gy2, gxe, gye
-        self.ones = None
+        self.S = np.zeros((self.h, self.w), dtype=np.float32)
+        self.P = np.zeros((self.h, self.w), dtype=np.float32)
 
 
 class ESM:
@@ -159,6 +168,9 @@ class ESM:
                 dof = 6
             self.levels.append(_TemplateLevel(Tl, (self.centre0[0] / f, self.centre0[1] / f), dof, photometric))
         self.corners_template = template_corners(self.width, self.height)
+        self._to_level = [np.diag([0.5 ** k, 0.5 ** k, 1.0]) for k in range(self.n_levels + 1)]
+        self._from_level = [np.diag([2.0 ** k, 2.0 ** k, 1.0]) for k in range(self.n_levels + 1)]
+        self._corner_list = [tuple(p) for p in (self.corners_template - np.asarray(self.centre0)).tolist()]
 
     # -- public API -------------------------------------------------------------------------
     def align(self, image: np.ndarray, G0: np.ndarray, restarts: bool = True) -> AlignResult:
@@ -186,7 +198,7 @@ class ESM:
             coarsest = lev == self.n_levels and lev > 0
             if coarsest and self.coarse_blur_sigma > 0:
                 img = cv2.GaussianBlur(img, (0, 0), self.coarse_blur_sigma)
-            Gl = level_homography(Gk, lev)
+            Gl = self._to_level[lev] @ Gk @ self._from_level[lev]
             cap = budget - total - lev  # keep one iteration for each finer level
             if lev > 0:
                 cap = min(cap, self.level_max_iterations)
@@ -216,21 +228,22 @@ class ESM:
                 return self._result(self._external(Gk, ox, oy), total, -1.0, False, visible)
             if lev == 0:
                 converged = done
-            Gk = level_homography(Gl, -lev) if lev else Gl
+            Gk = self._from_level[lev] @ Gl @ self._to_level[lev] if lev else Gl
             if lev > 0 and not full_inside:
                 full_inside = self._inside(Gk, crop.shape)
         return self._result(self._external(Gk, ox, oy), total, zncc, converged, visible)
 
     def _start_level(self, Gk: np.ndarray) -> int:
         """The coarsest pyramid level worth using for this estimate: the template's image must
-        keep >= ~12 px across at that level in its narrowest direction (a strongly
+        keep >= ~11 px across at that level in its narrowest direction (a strongly
         foreshortened or small target has too few pixels on the coarse levels to align)."""
-        c = apply_homography(Gk, self.levels[0].corners_h[:2].T)
-        w1 = np.linalg.norm(0.5 * (c[1] + c[2]) - 0.5 * (c[0] + c[3]))  # bimedians
-        w2 = np.linalg.norm(0.5 * (c[2] + c[3]) - 0.5 * (c[0] + c[1]))
-        narrow = float(min(w1, w2))
-        if not math.isfinite(narrow) or narrow <= 0:
+        c = self._corners(Gk)
+        if c is None:
             return self.n_levels
+        (x0, y0), (x1, y1), (x2, y2), (x3, y3) = c
+        w1 = math.hypot(0.5 * (x1 + x2 - x0 - x3), 0.5 * (y1 + y2 - y0 - y3))  # bimedians
+        w2 = math.hypot(0.5 * (x2 + x3 - x0 - x1), 0.5 * (y2 + y3 - y0 - y1))
+        narrow = min(w1, w2)
         top = self.n_levels
         while top > 0 and narrow / (2.0 ** top) < 11.0:
             top -= 1
@@ -272,6 +285,19 @@ class ESM:
         return box
 
     # -- internals --------------------------------------------------------------------------
+    def _corners(self, G: np.ndarray) -> list[tuple[float, float]] | None:
+        """The 4 template corners (centred coords) mapped by G, as Python floats (cheap)."""
+        (a, b, c), (d, e, f), (g, h, i) = G.tolist()
+        out = []
+        for x, y in self._corner_list:
+            w = g * x + h * y + i
+            if not (w > 0.0 or w < 0.0):
+                return None
+            out.append(((a * x + b * y + c) / w, (d * x + e * y + f) / w))
+        if not all(math.isfinite(u) and math.isfinite(v) for u, v in out):
+            return None
+        return out
+
     def _external(self, Gk: np.ndarray, ox: int, oy: int) -> np.ndarray:
         G = translation(ox, oy) @ Gk @ self._from_centred
         return G / G[2, 2]
@@ -284,16 +310,18 @@ class ESM:
                            plausible=is_plausible_quad(corners))
 
     def _crop_box(self, shape, Gc: np.ndarray):
-        corners = apply_homography(Gc, self.levels[0].corners_h[:2].T)
-        if not np.all(np.isfinite(corners)):
+        c = self._corners(Gc)
+        if c is None:
             return None
         H, W = shape[:2]
         m = max(self.min_margin_px, self.margin * max(self.width, self.height))
         step = 2 ** self.n_levels
-        x0 = (max(int(math.floor(corners[:, 0].min() - m)), 0) // step) * step
-        y0 = (max(int(math.floor(corners[:, 1].min() - m)), 0) // step) * step
-        x1 = min(int(math.ceil(corners[:, 0].max() + m)) + 1, W)
-        y1 = min(int(math.ceil(corners[:, 1].max() + m)) + 1, H)
+        us = [p[0] for p in c]
+        vs = [p[1] for p in c]
+        x0 = (max(int(math.floor(min(us) - m)), 0) // step) * step
+        y0 = (max(int(math.floor(min(vs) - m)), 0) // step) * step
+        x1 = min(int(math.ceil(max(us) + m)) + 1, W)
+        y1 = min(int(math.ceil(max(vs) + m)) + 1, H)
         if x1 - x0 < 8 or y1 - y0 < 8:
             return None
         return x0, y0, x1, y1
@@ -323,17 +351,19 @@ class ESM:
         return levels
 
     def _inside(self, Gk: np.ndarray, shape) -> bool:
-        c = apply_homography(Gk, self.levels[0].corners_h[:2].T)
+        c = self._corners(Gk)
+        if c is None:
+            return False
         h, w = shape
-        return bool(np.all(c[:, 0] >= 1.0) and np.all(c[:, 0] <= w - 2.0)
-                    and np.all(c[:, 1] >= 1.0) and np.all(c[:, 1] <= h - 2.0))
+        return all(1.0 <= u <= w - 2.0 and 1.0 <= v <= h - 2.0 for u, v in c)
 
     def _iterate(self, L: _TemplateLevel, img: np.ndarray, Gl: np.ndarray, need_mask: bool,
                  want_zncc: bool = True):
         """One ESM step at a level.  Returns (new Gl, corner motion of the step (level px),
         ZNCC before the step, visible fraction)."""
         M = Gl @ L.Tc
-        P = warp_patch(img, M, L.w, L.h)
+        P = cv2.warpPerspective(img, M, (L.w, L.h), dst=L.P, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_REPLICATE)
         mask = None
         visible = 1.0
         if need_mask:
@@ -359,10 +389,10 @@ class ESM:
         X = L.fields
         # ESM gradient: grad(k P) + grad(kT T*) = grad(k P + kT T*) (linearity); the 1/2 factors
         # of the mean gradient and of the central difference are applied to the 8x8 system below.
-        S = cv2.addWeighted(P, k, L.T, kT, 0.0)
-        np.subtract(S[1:-1, 2:], S[1:-1, :-2], out=X[0])
-        np.subtract(S[2:, 1:-1], S[:-2, 1:-1], out=X[1])
-        X[2] = cv2.addWeighted(P[1:-1, 1:-1], k, L.T_interior, -kT, offT - off)  # e = s(G) - s*
+        S = cv2.addWeighted(P, k, L.T, kT, 0.0, dst=L.S)
+        cv2.subtract(S[1:-1, 2:], S[1:-1, :-2], dst=X[0])
+        cv2.subtract(S[2:, 1:-1], S[:-2, 1:-1], dst=X[1])
+        cv2.addWeighted(P[1:-1, 1:-1], k, L.T_interior, -kT, offT - off, dst=X[2])  # e = s(G) - s*
         if mask is not None:
             # valid where the pixel and its 4 neighbours (used by the gradient) are visible
             mi = cv2.erode(mask, np.ones((3, 3), np.uint8))[1:-1, 1:-1].astype(np.float32)
@@ -380,7 +410,8 @@ class ESM:
             zncc = 1.0 - 0.5 * float(np.vdot(e, e)) / n_valid if self.photometric else -1.0
         else:
             zncc = -1.0
-        # Hs = 16 J_esm^T J_esm and g = 4 J_esm^T e (J_esm = X[0:2] / 4 J_w J_G), hence the -4.
+        # Hs = 16 J_esm^T J_esm and g = 4 J_esm^T e (J_esm = X[0:2] / 4 J_w J_G), hence the -4
+        # (folded into the step maps of the level).
         if L.dof == 4:
             Hs = L.moments.hessian_similarity(m[:3])
             g = L.moments.gradient_similarity(m[3:])
@@ -393,15 +424,20 @@ class ESM:
         ok, sol = cv2.solve(Hs, g.reshape(-1, 1), flags=cv2.DECOMP_CHOLESKY)
         if not ok:
             return Gl, float("nan"), zncc, visible
-        sol = sol.ravel() * -4.0
-        if L.dof == 4:
-            dz = SIMILARITY_BASIS @ sol
-        elif L.dof == 6:
-            dz = np.concatenate([sol, (0.0, 0.0)])
-        else:
-            dz = sol
-        step = float(np.abs(L.corner_jac @ dz).max())
-        return Gl @ sl3_exp_step(dz, L.moments.radius), step, zncc, visible
+        return self._apply_step(L, Gl, sol.ravel()) + (zncc, visible)
+
+    @staticmethod
+    def _apply_step(L: _TemplateLevel, Gl: np.ndarray, sol: np.ndarray):
+        """Compose Gl with exp(A(dz)) for the solved parameters of the level's sub-algebra
+        (dz = -4 sol, see above).  Returns (new Gl, corner motion of the step in level px)."""
+        A = (L.step_to_algebra @ sol).reshape(3, 3)
+        step = float(np.abs(L.step_to_corners @ sol).max())
+        if float(np.abs(A * L.conj_scale).max()) > 0.02:
+            E = expm3(A)
+        else:  # small step: degree-3 Taylor (relative error < 1e-7 on the conjugated algebra)
+            A2 = A @ A
+            E = _I3 + A + A2 @ (0.5 * _I3 + A * (1.0 / 6.0))
+        return Gl @ E, step
 
 
 def zncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
