@@ -11,6 +11,7 @@ from vsd.interfaces import RobotCommand
 from vsd.registry import DriverContext, robot_driver_class
 from vsd.runtime.clock import FakeClock
 from vsd.runtime.controller import ServoController
+from vsd.sim_drivers.world import SimWorld
 from vsd.vision.measurement import Measurement
 
 DT = 0.002
@@ -33,11 +34,12 @@ class Loop:
         self.next_frame = 0.0
         self.commands = []
         self.hidden = lambda t: False
+        self.world = SimWorld.from_config(self.cfg)
 
     def measure(self, t):
         s = self.arm.read_state()
         w_T_c = self.cfg.sim.w_T_b @ s.b_T_e @ self.cfg.robot.e_T_c
-        c_T_o = inv(w_T_c) @ self.cfg.sim.w_T_o
+        c_T_o = inv(w_T_c) @ self.world.w_T_o(t)
         p = transform_points(c_T_o, self.cfg.target.points)
         valid = not self.hidden(t)
         return Measurement(valid=valid, seq=0, capture_s=t, done_s=t + self.latency_s,
@@ -128,3 +130,19 @@ def test_queued_setpoints_apply_in_the_control_thread():
     loop.ctl.submit("stop")
     loop.run(0.01)
     assert loop.ctl.status.mode == "stopped"
+
+
+def test_moving_target_is_followed_without_proportional_lag():
+    rms = {}
+    for mode in ("estimate", "none"):
+        loop = Loop({"sim": {"target_motion": "circle", "motion_amplitude_m": 0.03, "motion_period_s": 8.0},
+                     "control": {"target_motion": mode}}).run(6.0)
+        e = []
+        for _ in range(40):
+            loop.run(0.1)
+            e.append(loop.error_px())
+        rms[mode] = float(np.sqrt(np.mean(np.square(e))))
+    # A proportional law lags a target moving at ~32 px/s by ~v/lambda = 21 px; feeding the
+    # estimated target velocity forward removes most of it.
+    assert rms["none"] > 15.0
+    assert rms["estimate"] < 0.35 * rms["none"]

@@ -93,6 +93,8 @@ class ControlConfig:
     rcond: float
     delay_aware: bool  # clamp the gain to the delay-aware oscillation-free bound
     predict: bool  # move measured features to "now" with the robot's own motion
+    target_motion: str  # "estimate": estimate the target's velocity, predict it and feed it forward
+    target_velocity_filter_s: float  # time constant of that estimate's low-pass filter
 
 
 @dataclass(frozen=True)
@@ -260,6 +262,8 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
         rcond=k.float("rcond", 1e-6, lo=0.0, lo_open=True, hi=0.5),
         delay_aware=k.bool("delay_aware", True),
         predict=k.bool("predict", True),
+        target_motion=k.str("target_motion", "estimate", choices=("estimate", "none")),
+        target_velocity_filter_s=k.float("target_velocity_filter_s", 0.3, lo=0.0, lo_open=True, hi=60.0),
     )
     k.finish()
     _check_law(control.law)

@@ -11,6 +11,10 @@ update per cycle).  In order:
 3. latency compensation: the measured points are moved from the frame's capture time to now
    with the robot's own motion since then (pose history), so the law runs on current
    features every cycle, not on a 30 Hz staircase;
+   With ``target_motion = "estimate"`` the target's own (translational) velocity in the base
+   frame is estimated from successive poses (camera pose at capture x PnP), low-pass filtered,
+   used in that prediction and fed forward (the ``- L^+ de/dt`` term of the tracking law), so
+   a moving target is followed without the lag v/lambda of a pure proportional law;
 4. the law gives the camera twist v_c; start-up continuity (Mansard & Chaumette) subtracts
    the jump at (re)start decaying with ``startup_time_constant_s``;
 5. v_c -> robot command space through the hand-eye pose (TCP twist in the base frame, or joint
@@ -25,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vsd.control.gains import StartupBlend, adaptive_gain, clamp_gain, error_measure
+from vsd.control.interaction import point_interaction_matrix
 from vsd.control.laws import Features, Goal, get_law
 from vsd.control.limiter import VelocityLimiter
 from vsd.control.pinv import pinv_rank
@@ -123,6 +128,11 @@ class ServoController:
         self._error_x = 0.0  # ||e||_inf of the previous cycle's law error (adaptive gain)
         self._last_meas: Measurement | None = None
         self.last_target = np.zeros(n)
+        self.estimate_target = cfg.control.target_motion == "estimate"
+        self.target_filter_s = cfg.control.target_velocity_filter_s
+        self.v_target_b = np.zeros(3)  # estimated target velocity, base frame (m/s)
+        self._target_prev: tuple[float, np.ndarray] | None = None  # (capture_s, b_p_o)
+        self._target_seen_s = -1.0
 
     # -- goal -----------------------------------------------------------------------------
     def set_goal_pose(self, cd_T_o: np.ndarray) -> None:
@@ -189,6 +199,8 @@ class ServoController:
         self.history.push(now_s, state.b_T_e)
         st = self.status
         if meas is not None:
+            if meas is not self._last_meas and self.estimate_target:
+                self._update_target_velocity(meas)
             self._last_meas = meas
         fresh = meas is not None and meas.valid and (now_s - meas.capture_s) <= self.timeout_s
         st.measurement_age_s = (now_s - meas.capture_s) if meas is not None else float("nan")
@@ -241,6 +253,25 @@ class ServoController:
     def converged(self) -> bool:
         return self.first_converged_s is not None and self.converged_since_s is not None
 
+    def _update_target_velocity(self, meas: Measurement) -> None:
+        """Track the target's velocity in the base frame from consecutive valid measurements."""
+        b_T_e_cap = self.history.at(meas.capture_s) if meas.valid and meas.c_T_o is not None else None
+        if b_T_e_cap is None:
+            self._target_prev = None
+            self.v_target_b[:] = 0.0
+            return
+        b_p_o = (b_T_e_cap @ self.e_T_c @ meas.c_T_o)[:3, 3]
+        prev = self._target_prev
+        self._target_prev = (meas.capture_s, b_p_o)
+        if prev is None:
+            return
+        dt = meas.capture_s - prev[0]
+        if not 0.0 < dt <= 0.5:  # a gap: the old estimate says nothing about now
+            self.v_target_b[:] = 0.0
+            return
+        alpha = 1.0 - np.exp(-dt / self.target_filter_s)
+        self.v_target_b += alpha * ((b_p_o - prev[1]) / dt - self.v_target_b)
+
     def _servo_command(self, now_s: float, state: RobotState, meas: Measurement) -> np.ndarray | None:
         xy = pixels_to_normalized(self.K, meas.points_px)
         Z = meas.Z
@@ -252,8 +283,15 @@ class ServoController:
         self._delay_s += 0.02 * (delay - self._delay_s)
         if b_T_e_cap is not None:
             # c_now_T_c_cap = c_T_e inv(b_T_e_now) b_T_e_cap e_T_c: camera motion since capture.
-            M = self.c_T_e @ inv(state.b_T_e) @ b_T_e_cap @ self.e_T_c
+            c_T_b = self.c_T_e @ inv(state.b_T_e)
+            M = c_T_b @ b_T_e_cap @ self.e_T_c
             P = np.column_stack([xy * Z[:, None], Z]) @ M[:3, :3].T + M[:3, 3]
+            if self.estimate_target:
+                u_c = np.matmul(c_T_b[:3, :3], self.v_target_b)  # target velocity, current camera frame
+                P += u_c * (now_s - meas.capture_s)
+                if c_T_o is not None:
+                    c_T_o = c_T_o.copy()
+                    c_T_o[:3, 3] += np.matmul(M[:3, :3].T, u_c) * (now_s - meas.capture_s)
             if np.any(P[:, 2] <= 1e-3):
                 return None
             Z = P[:, 2]
@@ -275,12 +313,26 @@ class ServoController:
         v_c = out.v_c
         if not np.all(np.isfinite(v_c)):
             return None
+        qdot_ff = None
+        if self.estimate_target and b_T_e_cap is not None:
+            # Feed-forward: moving with the target (camera twist [u_c, 0]) keeps every feature
+            # still, so it cancels de/dt whatever the law (for a 2-DOF unit: its best share).
+            v_ff = np.zeros(6)
+            v_ff[:3] = u_c
+            if self.info.command_space == "twist":
+                v_c = v_c + v_ff
+            else:
+                L = point_interaction_matrix(xy, Z)
+                LJ_pinv, _, _ = pinv_rank(np.matmul(L, c_J_q))
+                qdot_ff = np.matmul(LJ_pinv, np.matmul(L, v_ff))
         if self.info.command_space == "twist":
             # Camera twist -> end-effector twist (at e's origin, in e) -> orientation of the base.
             v_e = np.matmul(self.e_V_c, v_c)
             R = state.b_T_e[:3, :3]
             return np.concatenate([np.matmul(R, v_e[:3]), np.matmul(R, v_e[3:])])
         if out.qdot is not None:
-            return out.qdot
-        J_pinv, _, _ = pinv_rank(c_J_q)
-        return np.matmul(J_pinv, v_c)
+            qdot = out.qdot
+        else:
+            J_pinv, _, _ = pinv_rank(c_J_q)
+            qdot = np.matmul(J_pinv, v_c)
+        return qdot if qdot_ff is None else qdot + qdot_ff
