@@ -23,7 +23,7 @@ from vsd.vision.trackers import build
 class TrackedCamera:
     """A Measurer: render the textured target at the true pose, track it, PnP."""
 
-    def __init__(self, case, tracker_name="esm"):
+    def __init__(self, case, tracker_name="esm", start_known=False):
         self.case = case
         w_T_o = target_frame(case.points_w)
         if (inv(w_T_o) @ case.w_T_cd)[2, 3] > 0:  # face the desired camera (o's z away from it)
@@ -38,7 +38,8 @@ class TrackedCamera:
         h = size / 2
         square = np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]])
         roi = project(case.K, transform_points(inv(case.w_T_c0) @ w_T_o, square))  # known start view
-        self.tracker = build(tracker_name, {"roi_px": roi.tolist()},
+        options = {"roi_px": roi.tolist()} if start_known else {}  # else: found by ORB + RANSAC
+        self.tracker = build(tracker_name, options,
                              CameraInfo(case.width, case.height, 30.0, case.K),
                              TargetConfig("texture", pts, 0.01, size), tex)
         self.opts = render.RenderOptions(noise_sigma=2.0, blur_sigma_px=0.7)
@@ -62,10 +63,12 @@ class TrackedCamera:
 
 
 @pytest.mark.timeout(90)
-@pytest.mark.parametrize("law", ["2.5d", "pbvs-object"])
-def test_esm_closes_the_loop_on_the_general_case(law):
+@pytest.mark.parametrize("law, start_known", [("2.5d", False), ("pbvs-object", True)])
+def test_esm_closes_the_loop_on_the_general_case(law, start_known):
+    """start_known=False: the first view (about 60 deg oblique) is found by the tracker's own
+    view-simulated ORB acquisition; True: the start pose is given as roi_px."""
     case = builtin_case("general")
-    cam = TrackedCamera(case)
+    cam = TrackedCamera(case, start_known=start_known)
     res = simulate(case, law, measurer=cam)
     assert res.converged, f"{law}: {res.stop_reason} after {res.iterations} iterations"
     assert cam.lost == 0

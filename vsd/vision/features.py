@@ -165,24 +165,41 @@ class PlanarDetector:
     (computed once) and the frame, Lowe ratio-test matching, RANSAC homography, and sanity checks
     (enough inliers, a convex quad of plausible size).
 
+    ORB is not affine invariant, so a target seen at a grazing angle would not be found; as in
+    ASIFT (Morel & Yu), the template's keypoints are also computed on simulated oblique views
+    (``tilts``: compression factors 1/t along rotated axes, anti-aliased) and mapped back to
+    template coordinates, which extends acquisition to about 60-65 deg of tilt (``tilts=(2.0,)``; add 3.2 for more).
+
     ``detect(img)`` -> (3,3) template px -> image px, or None.
     """
 
     def __init__(self, template: np.ndarray, n_features: int = 1500, ratio: float = 0.8,
-                 min_inliers: int = 15, ransac_px: float = 4.0):
+                 min_inliers: int = 15, ransac_px: float = 4.0, tilts=(2.0,)):
         self.template = np.asarray(template, np.uint8)
         self.orb = cv2.ORB_create(nfeatures=n_features, scaleFactor=1.2, nlevels=8, fastThreshold=10)
-        self.kp_t, self.des_t = self.orb.detectAndCompute(self.template, None)
+        orb_view = cv2.ORB_create(nfeatures=max(100, n_features // 3), scaleFactor=1.2, nlevels=8, fastThreshold=10)
+        h, w = self.template.shape
+        pts, des = [], []
+        for i, A in enumerate([np.eye(2, 3)] + [a for t in tilts for a in _tilt_affines(t, w, h)]):
+            view, mask, out_size = _simulate_view(self.template, A)
+            kp, d = (self.orb if i == 0 else orb_view).detectAndCompute(view, mask)
+            if d is None or not kp:
+                continue
+            p = np.array([k.pt for k in kp], np.float64)
+            Ai = cv2.invertAffineTransform(A)
+            pts.append(p @ Ai[:, :2].T + Ai[:, 2])
+            des.append(d)
+        self.pts_t = np.vstack(pts) if pts else np.zeros((0, 2))
+        self.des_t = np.vstack(des) if des else None
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self.ratio = ratio
         self.min_inliers = min_inliers
         self.ransac_px = ransac_px
-        h, w = self.template.shape
         self.corners = np.array([[0.0, 0.0], [w - 1.0, 0.0], [w - 1.0, h - 1.0], [0.0, h - 1.0]])
 
     @property
     def usable(self) -> bool:
-        return self.des_t is not None and len(self.kp_t) >= self.min_inliers
+        return self.des_t is not None and len(self.pts_t) >= self.min_inliers
 
     def detect(self, img: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray | None:
         if not self.usable:
@@ -194,7 +211,7 @@ class PlanarDetector:
         good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
         if len(good) < self.min_inliers:
             return None
-        src = np.array([self.kp_t[m.queryIdx].pt for m in good])
+        src = self.pts_t[[m.queryIdx for m in good]]
         dst = np.array([kp[m.trainIdx].pt for m in good])
         fit = ransac_homography(src, dst, self.ransac_px)
         if fit is None or fit.n_inliers < self.min_inliers:
@@ -205,3 +222,50 @@ class PlanarDetector:
         if not is_plausible_quad(apply_homography(H, self.corners), min_area_px2=100.0):
             return None
         return H
+
+
+def _tilt_affines(t: float, w: int, h: int) -> list[np.ndarray]:
+    """ASIFT's simulated views for tilt t: rotate by phi (steps of 72/t deg over [0, 180)), then
+    compress the x axis by 1/t; each (2,3) affine maps template px into its view, which is
+    shifted to positive coordinates."""
+    out = []
+    step = 72.0 / t
+    phi = 0.0
+    while phi < 180.0:
+        c, s = np.cos(np.radians(phi)), np.sin(np.radians(phi))
+        A = np.array([[c / t, -s / t, 0.0], [s, c, 0.0]])
+        corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], float) @ A[:, :2].T
+        A[:, 2] = -corners.min(axis=0)
+        out.append(A)
+        phi += step
+    return out
+
+
+def _simulate_view(template: np.ndarray, A: np.ndarray):
+    """The template seen through the affine A (anti-aliased along the compressed axis), with
+    the mask of valid pixels and the output size."""
+    h, w = template.shape
+    corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], float) @ A[:, :2].T + A[:, 2]
+    W, H = int(np.ceil(corners[:, 0].max())) + 1, int(np.ceil(corners[:, 1].max())) + 1
+    if np.allclose(A, np.eye(2, 3)):
+        return template, None, (w, h)
+    # blur before compressing: the x axis of the view is compressed by t = 1 / |row 0| scale
+    t = 1.0 / max(np.hypot(A[0, 0], A[0, 1]), 1e-6)
+    c, s = A[1, 1], A[1, 0]  # rotation part (cos, sin of phi)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0]])
+    Rc = np.array([[0, 0], [w, 0], [w, h], [0, h]], float) @ R[:, :2].T
+    R[:, 2] = -Rc.min(axis=0)
+    rw, rh = int(np.ceil(Rc[:, 0].max() - Rc[:, 0].min())) + 1, int(np.ceil(Rc[:, 1].max() - Rc[:, 1].min())) + 1
+    rot = cv2.warpAffine(template, R, (rw, rh), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    rmask = cv2.warpAffine(np.full_like(template, 255), R, (rw, rh), flags=cv2.INTER_NEAREST)
+    sigma = 0.8 * np.sqrt(max(t * t - 1.0, 0.0))
+    rot = cv2.GaussianBlur(rot, (0, 0), sigmaX=sigma, sigmaY=0.01)
+    S = np.array([[1.0 / t, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    # A = S @ R (with the shifts): compose the shift of R into the final translation
+    view = cv2.warpAffine(rot, S, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    mask = cv2.warpAffine(rmask, S, (W, H), flags=cv2.INTER_NEAREST)
+    mask = cv2.erode(mask, np.ones((5, 5), np.uint8))
+    # keep A consistent with what was actually done: view = S (R x + r0)
+    A[:, :2] = S[:, :2] @ R[:, :2]
+    A[:, 2] = S[:, :2] @ R[:, 2]
+    return view, mask, (W, H)
