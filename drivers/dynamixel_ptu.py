@@ -97,6 +97,7 @@ class PTUSettings:
     zero_offsets_rad: np.ndarray  # (2,)
     geometry: kin.PanTiltGeometry
     retries: int
+    missed_reads: int  # consecutive failed cyclic reads answered with the last state
     torque_off_on_close: bool
     auto_reboot: bool
     max_reboots: int
@@ -154,6 +155,7 @@ def _settings(options: dict, section: str, rate_hz: float, limits=None) -> PTUSe
         limit_margin_rad=math.radians(s.float("limit_margin_deg", 2.0, lo=0.0, hi=45.0)),
         directions=dirs, zero_offsets_rad=np.radians(s.vec("zero_offsets_deg", 2, [0.0, 0.0], lo=-180, hi=180)),
         geometry=geom, retries=s.int("retries", 2, lo=0, hi=10),
+        missed_reads=s.int("missed_reads", 2, lo=0, hi=50),
         torque_off_on_close=s.bool("torque_off_on_close", True),
         auto_reboot=s.bool("auto_reboot", False), max_reboots=s.int("max_reboots", 3, lo=0, hi=100),
         rate_hz=rate_hz, emulator=emu)
@@ -187,8 +189,10 @@ class DynamixelPTU:
         self._reboots = 0
         self._armed: set[int] = set()
         self._recovering = False
+        self._missed = 0
         self.counters = {"cycles": 0, "rx_timeouts": 0, "rx_corrupt": 0, "retries": 0, "stuffed_tx": 0,
-                         "hardware_errors": 0, "watchdog_trips": 0, "reboots": 0, "limit_clamps": 0}
+                         "hardware_errors": 0, "watchdog_trips": 0, "reboots": 0, "limit_clamps": 0,
+                         "missed_reads": 0}
 
     @classmethod
     def from_config(cls, options: dict, context) -> "DynamixelPTU":
@@ -300,7 +304,8 @@ class DynamixelPTU:
         """{id: (velocity units, position units, status error byte)} by one sync read of 128..135."""
         ids = self.settings.ids
         last = None
-        for attempt in range(self.settings.retries + 1):
+        # one retry at most inside a control cycle; missed_reads tolerates more across cycles
+        for attempt in range(min(self.settings.retries, 1) + 1):
             if attempt:
                 self.counters["retries"] += 1
             params = list(ids)
@@ -400,7 +405,13 @@ class DynamixelPTU:
                     self._configure(dxl_id, first=True)
                 self._update_limits()
                 self._last_state = None
-                self._last_state = self._read_state_locked()
+                for attempt in range(self.settings.retries + 1):
+                    try:
+                        self._last_state = self._read_state_locked()
+                        break
+                    except HardwareError:
+                        if attempt == self.settings.retries:
+                            raise
             except BaseException:
                 self._close_port()
                 raise
@@ -576,6 +587,7 @@ class DynamixelPTU:
                 self._event("recovered", f"rebooted {names} and reconfigured" if rebooted else "reconfigured")
             finally:
                 self._recovering = False
+        self._missed = 0
 
     def close(self) -> None:
         with self._lock:
@@ -626,7 +638,18 @@ class DynamixelPTU:
         st = self.settings
         self._check_watchdog_gap()
         t0 = self._clock_ns()
-        data = self._sync_read_motion()
+        try:
+            data = self._sync_read_motion()
+        except HardwareError:
+            # a lost or damaged reply: the last state (with its own, older stamp) for up to
+            # missed_reads cycles in a row, then the error; the commands keep flowing meanwhile
+            # and the Bus Watchdog stays the dead-man
+            self._missed += 1
+            self.counters["missed_reads"] += 1
+            if self._missed <= st.missed_reads and self._last_state is not None:
+                return self._last_state
+            raise
+        self._missed = 0
         t1 = self._clock_ns()
         for dxl_id, (_, _, err) in data.items():
             if err & _ALERT and dxl_id not in self._faults:
@@ -707,11 +730,12 @@ class DynamixelPTU:
         if s is None:
             return v
         lim = self.info.joint_position_limits_rad
-        a = self.info.max_acceleration
+        a = 0.8 * self.info.max_acceleration  # brake below the servo's own profile acceleration
+        lead_s = 2.0 / self.settings.rate_hz  # the state is up to a cycle old, the next one a cycle away
         out = v.copy()
         for j in range(2):
             lo, hi = lim[j, 0] + self.settings.limit_margin_rad, lim[j, 1] - self.settings.limit_margin_rad
-            q = s.q[j]
+            q = s.q[j] + s.dq[j] * lead_s
             if out[j] > 0:
                 out[j] = min(out[j], math.sqrt(2.0 * a[j] * max(0.0, hi - q)))
             elif out[j] < 0:

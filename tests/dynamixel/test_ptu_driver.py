@@ -82,16 +82,18 @@ def test_moves_and_reports_state(emulator):
 
 
 def test_velocity_and_position_limits(emulator):
+    # margin 2.5 deg: braking from 0.5 rad/s takes 1.1 deg, and a host stalled for 50 ms on this
+    # shared machine coasts 1.4 deg more (in velocity mode only the host enforces position limits)
     ptu = make_ptu(emulator.link, max_velocity_rad_s=[0.5, 0.5], position_limits_deg=[[-8, 8], [-30, 30]],
-                   limit_margin_deg=1.0)
+                   limit_margin_deg=2.5)
     ptu.open()
     try:
         s = drive(ptu, (3.0, 0.0), 1.0)  # asks 3 rad/s: clamped to 0.5, stops before +8 deg
         assert abs(s.dq[0]) < 0.05
-        assert math.radians(4.0) < s.q[0] <= math.radians(8.0)
+        assert math.radians(3.0) < s.q[0] <= math.radians(8.0)
         assert emulator.control().servo(1)["goal_velocity"] * ct.VELOCITY_UNIT_RAD_S <= 0.5 + 1e-9
         s = drive(ptu, (-0.5, 0.0), 0.3)  # moving away from the bound is allowed
-        assert s.q[0] < math.radians(3.0)
+        assert s.q[0] < math.radians(1.0)
         with pytest.raises(ValueError):
             ptu.write_command(jv(float("nan"), 0.0))
         with pytest.raises(ValueError):
@@ -173,7 +175,7 @@ def test_hardware_error_at_start_is_rebooted(emulator):
 
 
 def test_no_reply_is_retried_then_raises_timeout(emulator):
-    ptu = make_ptu(emulator.link, retries=2)
+    ptu = make_ptu(emulator.link, retries=2, missed_reads=0)
     ptu.open()
     try:
         ctl = emulator.control()
@@ -191,8 +193,28 @@ def test_no_reply_is_retried_then_raises_timeout(emulator):
         ptu.close()
 
 
+def test_missed_reads_answer_with_the_last_state_then_raise(emulator):
+    ptu = make_ptu(emulator.link, missed_reads=2)
+    ptu.open()
+    try:
+        ptu.write_command(jv(0.0, 0.0))  # arms the Bus Watchdog (a write with a reply)
+        good = ptu.read_state(0.05)
+        emulator.control().call(op="faults", id=1, no_reply_rate=1.0)
+        for _ in range(2):
+            s = ptu.read_state(0.05)
+            assert s.stamp_ns == good.stamp_ns and np.array_equal(s.q, good.q)  # honest: old stamp
+            ptu.write_command(jv(0.0, 0.0))  # commands keep flowing
+        with pytest.raises(Timeout, match="pan"):
+            ptu.read_state(0.05)
+        emulator.control().call(op="clear_faults")
+        assert ptu.read_state(0.05).stamp_ns > good.stamp_ns
+        assert ptu.counters["missed_reads"] == 3
+    finally:
+        ptu.close()
+
+
 def test_corrupted_replies_never_crash_or_leak_bad_data(emulator):
-    ptu = make_ptu(emulator.link, retries=2)
+    ptu = make_ptu(emulator.link, retries=2, missed_reads=0)
     ptu.open()
     try:
         truth = ptu.read_state(0.05).q
@@ -213,7 +235,7 @@ def test_corrupted_replies_never_crash_or_leak_bad_data(emulator):
 
 
 def test_slow_reply_beyond_timeout_is_a_timeout(emulator):
-    ptu = make_ptu(emulator.link, retries=0)
+    ptu = make_ptu(emulator.link, retries=0, missed_reads=0)
     ptu.open()
     try:
         emulator.control().call(op="faults", id=1, slow_reply_ms=30)
