@@ -180,14 +180,16 @@ def aruco_board(ids=(0, 1, 2, 3), marker_m: float = 0.04, gap_m: float = 0.01,
     return tex, corners
 
 
-def dot_pattern(points_m: np.ndarray, dot_radius_m: float, size_m: float, px: int = 480) -> PlanarTexture:
-    """Black dots of radius ``dot_radius_m`` at the (N,2|3) target points on a white square of
-    side ``size_m`` (anti-aliased, drawn with sub-pixel centres)."""
-    img = np.full((px, px), 240, np.uint8)
+def dot_pattern(points_m: np.ndarray, dot_radius_m: float, size_m: float, px: int = 480,
+                first_scale: float = 1.5) -> PlanarTexture:
+    """Dark discs of radius ``dot_radius_m`` at the (N,2|3) target points on a white square of
+    side ``size_m`` (anti-aliased, sub-pixel centres); the first disc is ``first_scale`` times
+    larger so the point order survives any rotation (the renderer's dots target)."""
+    img = np.full((px, px), 235, np.uint8)
     tex = PlanarTexture(img, size_m, size_m)
     shift = 4
-    for x, y in tex.to_px(np.asarray(points_m, float)[:, :2]):
-        r = dot_radius_m * px / size_m
+    for i, (x, y) in enumerate(tex.to_px(np.asarray(points_m, float)[:, :2])):
+        r = dot_radius_m * (first_scale if i == 0 else 1.0) * px / size_m
         cv2.circle(img, (int(round(x * 2 ** shift)), int(round(y * 2 ** shift))), int(round(r * 2 ** shift)),
                    15, -1, cv2.LINE_AA, shift)
     return tex
