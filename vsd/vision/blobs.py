@@ -18,6 +18,26 @@ def polygon_winding(points: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
 
+def _is_elliptic(blob: np.ndarray, area: float, min_fill: float = 0.7, min_axis_ratio: float = 0.03) -> bool:
+    """A disc seen in perspective is a filled ellipse: its area is 4 pi sqrt(det C) for its
+    second-moment matrix C, whatever its orientation or slant (a bounding-box fill test would
+    reject slanted dots).  Irregular blobs fill less; needles have a tiny minor axis."""
+    m = cv2.moments(blob.astype(np.uint8), binaryImage=True)
+    if m["m00"] <= 0:
+        return False
+    c20, c02, c11 = m["mu20"] / m["m00"], m["mu02"] / m["m00"], m["mu11"] / m["m00"]
+    det = c20 * c02 - c11 * c11
+    if det <= 0:
+        return False
+    tr_half = 0.5 * (c20 + c02)
+    disc = np.sqrt(max(tr_half * tr_half - det, 0.0))
+    l_max, l_min = tr_half + disc, tr_half - disc
+    if l_min <= 0 or np.sqrt(l_min / l_max) < min_axis_ratio:
+        return False
+    fill = area / (4.0 * np.pi * np.sqrt(det))
+    return min_fill <= fill <= 1.3
+
+
 def detect_dots(gray: np.ndarray, max_dots: int = 64, min_area_px: int = 6,
                 max_area_frac: float = 0.05, min_contrast: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
     """Find dark compact blobs on a bright surround.  Returns ``(centroids (M,2) px, areas (M,))``,
@@ -46,13 +66,16 @@ def detect_dots(gray: np.ndarray, max_dots: int = 64, min_area_px: int = 6,
             continue
         if x <= 0 or y <= 0 or x + bw >= w or y + bh >= h:
             continue
-        if not (0.25 <= bw / bh <= 4.0) or area < 0.45 * bw * bh:
+        if not _is_elliptic(labels[y:y + bh, x:x + bw] == i, area):
             continue
-        # Intensity-weighted moments over the blob grown by 2 px (captures the blurred rim).
-        x0, y0, x1, y1 = max(x - 2, 0), max(y - 2, 0), min(x + bw + 2, w), min(y + bh + 2, h)
+        # Intensity-weighted moments over the blob grown by 2 px (captures the blurred rim);
+        # the surround's brightness from a 2 px ring just outside that (a slanted dot's bounding
+        # box reaches beyond the target, so the box itself says nothing about the surround).
+        x0, y0, x1, y1 = max(x - 4, 0), max(y - 4, 0), min(x + bw + 4, w), min(y + bh + 4, h)
         roi = gray[y0:y1, x0:x1].astype(np.float32)
         sel = cv2.dilate((labels[y0:y1, x0:x1] == i).astype(np.uint8), np.ones((5, 5), np.uint8))
-        bright = float(np.percentile(roi[sel == 0], 75)) if np.any(sel == 0) else float(roi.max())
+        ring = cv2.dilate(sel, np.ones((5, 5), np.uint8)) - sel
+        bright = float(np.median(roi[ring > 0])) if np.any(ring) else float(roi.max())
         if bright - float(roi[sel > 0].min()) < min_contrast or bright <= thresh:
             continue  # not a dark dot on the bright target
         wgt = np.clip(bright - roi, 0, None) * sel
