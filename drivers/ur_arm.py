@@ -565,9 +565,10 @@ class URArm:
         if ratio > 1.0:
             v = v / ratio
             self.counters["clipped_velocity"] += 1
-        dt_ns = min(max(now_ns - self._last_cmd_ns, self._period_ns), 4 * self._period_ns)
+        # One control period's worth of change per command, whatever the loop's lateness: a late
+        # loop then accelerates more slowly, never faster (speedL ramps at speedl_acceleration).
         dv = v - self._last_v
-        step = info.max_acceleration * (dt_ns * 1e-9)
+        step = info.max_acceleration * (self._period_ns * 1e-9)
         ratio = float(np.max(np.abs(dv) / step))
         if ratio > 1.0:
             v = self._last_v + dv / ratio

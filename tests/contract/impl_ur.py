@@ -1,0 +1,54 @@
+"""The UR driver in the robot contract suite: against the emulated controller (always), and
+against a real arm when ``VSD_UR_HOST`` names one (``VSD_UR_SERIES`` = e-series | cb3).
+
+``make()`` starts the emulator as its own process on 127.0.0.70 (ur-rtde's constructors hold
+the GIL, so it cannot live in the test process), yields an unopened URArm and ``time.sleep``,
+and kills the emulator by PID on exit.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from contextlib import contextmanager
+
+from tests.contract.harness import RobotImpl
+from vsd.config import load_config
+from vsd.registry import DriverContext, robot_driver_class
+
+CONTRACT_ADDRESS = "127.0.0.70"
+
+
+def _arm(host: str, series: str, **options):
+    cfg = load_config(None, {"robot": {"rate_hz": 500.0 if series == "e-series" else 125.0}})
+    opts = {"host": host, "series": series, "speedl_acceleration": 2.0, **options}
+    ctx = DriverContext(section="robot.options", clock_ns=time.monotonic_ns, config=cfg)
+    return robot_driver_class("ur").from_config(opts, ctx)
+
+
+@contextmanager
+def make_emulated_ur():
+    from vsd.sim_drivers.ur_emulator.process import emulator_process
+
+    with emulator_process(CONTRACT_ADDRESS):
+        arm = _arm(CONTRACT_ADDRESS, "e-series")
+        try:
+            yield arm, time.sleep
+        finally:
+            arm.close()
+
+
+@contextmanager
+def make_real_ur():
+    arm = _arm(os.environ["VSD_UR_HOST"], os.environ.get("VSD_UR_SERIES", "e-series"))
+    try:
+        yield arm, time.sleep
+    finally:
+        arm.close()
+
+
+ROBOT_IMPLEMENTATIONS = [
+    RobotImpl(name="ur-emulated", make=make_emulated_ur, test_speed=0.02, motion_tolerance=0.35),
+    RobotImpl(name="ur-real", make=make_real_ur, test_speed=0.01, motion_tolerance=0.35,
+              skip_reason=None if os.environ.get("VSD_UR_HOST") else "VSD_UR_HOST is not set (no real UR arm)"),
+]

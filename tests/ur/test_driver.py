@@ -1,0 +1,205 @@
+"""The UR driver against the emulated controller, through the real ur-rtde client.
+
+One emulator and one opened URArm per module (each ur-rtde connect/disconnect pair costs about
+1.5 s).  Tests run in file order; each leaves the arm running and at rest for the next one.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from vsd.errors import HardwareError, SafetyStop, Timeout
+from vsd.geometry.se3 import thetau_from_rot
+from vsd.interfaces import RobotCommand, RobotState
+
+EMULATOR = ("127.0.0.60", [])
+pytestmark = pytest.mark.timeout(30)
+
+
+def twist(*v) -> RobotCommand:
+    return RobotCommand("twist", np.array(v, dtype=float))
+
+
+def drive(arm, cmd: RobotCommand, seconds: float) -> list[RobotState]:
+    """Command every 2 ms (absolute deadlines) for ``seconds``; the states read on the way."""
+    period = 1.0 / arm.info.control_rate_hz
+    states = []
+    t0 = time.monotonic()
+    k = 0
+    while time.monotonic() - t0 < seconds:
+        arm.write_command(cmd)
+        states.append(arm.read_state(0.1))
+        k += 1
+        delay = t0 + k * period - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    return states
+
+
+def wait_for(pred, timeout_s: float, what: str):
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.01)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_connects_and_streams_the_emulated_pose(arm, emulator):
+    s1 = arm.read_state(0.1)
+    time.sleep(0.05)
+    s2 = arm.read_state(0.1)
+    assert s1.mode == s2.mode == "running" and s1.faults == ()
+    assert s2.stamp_ns > s1.stamp_ns
+    # the emulator started the arm (by IK) at the embedded default's sim.b_T_e0
+    from vsd.config import load_config
+
+    assert np.allclose(s2.b_T_e, load_config(None).sim.b_T_e0, atol=1e-6)
+    assert s2.q.shape == (6,) and np.allclose(s2.q, emulator.status()["q"], atol=1e-3)
+    assert arm.info.control_rate_hz == 500.0 and arm.info.command_space == "twist"
+
+
+def test_speedl_moves_the_tcp_by_about_v_t_along_the_axis(arm):
+    s0 = arm.read_state(0.1)
+    v, t = 0.03, 0.6
+    drive(arm, twist(0.0, v, 0.0, 0.0, 0.0, 0.0), t)
+    arm.halt()
+    s1 = arm.read_state(0.1)
+    d = s1.b_T_e[:3, 3] - s0.b_T_e[:3, 3]
+    # ramps: driver acceleration limit 1 m/s^2 up, speedStop 4 m/s^2 down (~0.5 mm lost, 0.1 gained)
+    assert d[1] == pytest.approx(v * t, rel=0.1)
+    assert abs(d[0]) < 1e-3 and abs(d[2]) < 1e-3
+    assert np.allclose(s1.b_T_e[:3, :3], s0.b_T_e[:3, :3], atol=1e-4)
+
+
+def test_angular_twist_turns_about_the_base_z_axis(arm):
+    s0 = arm.read_state(0.1)
+    drive(arm, twist(0.0, 0.0, 0.0, 0.0, 0.0, 0.2), 0.5)
+    arm.halt()
+    s1 = arm.read_state(0.1)
+    w = thetau_from_rot(s1.b_T_e[:3, :3] @ s0.b_T_e[:3, :3].T)
+    assert w[2] == pytest.approx(0.1, rel=0.15) and abs(w[0]) < 5e-3 and abs(w[1]) < 5e-3
+    assert np.linalg.norm(s1.b_T_e[:3, 3] - s0.b_T_e[:3, 3]) < 1e-3  # about the TCP point
+
+
+def test_hard_limits_velocity_and_acceleration_are_honoured(arm):
+    vmax = arm.info.max_velocity
+    amax = arm.info.max_acceleration
+    t_start = time.monotonic_ns()
+    states = drive(arm, twist(0.0, 0.0, -5.0, 0.0, 0.0, 0.0), 0.4)  # 20x the limit
+    speeds = np.abs(np.array([s.v_b[2] for s in states]))
+    elapsed = (np.array([s.stamp_ns for s in states]) - t_start) * 1e-9
+    assert np.max(speeds) <= vmax[2] * 1.01
+    assert np.max(speeds) > 0.9 * vmax[2]  # it did get there
+    # the ramp: never ahead of the acceleration limit (one 2 ms cycle of slack for stamping)
+    assert np.all(speeds <= amax[2] * (elapsed + 0.002) + 1e-6)
+    assert arm.counters["clipped_velocity"] > 0
+    arm.halt()
+    # a non-finite command is refused, halts, and never moves the arm
+    before = arm.read_state(0.1)
+    with pytest.raises(ValueError):
+        arm.write_command(twist(np.nan, 0, 0, 0, 0, 0))
+    time.sleep(0.05)
+    assert np.allclose(arm.read_state(0.1).b_T_e, before.b_T_e, atol=1e-6)
+    # back up, so later tests have room
+    drive(arm, twist(0.0, 0.0, 0.2, 0.0, 0.0, 0.0), 0.45)
+    arm.halt()
+
+
+def test_speedstop_brings_the_arm_to_rest_before_halt_returns(arm, emulator):
+    drive(arm, twist(0.05, 0.0, 0.0, 0.0, 0.0, 0.0), 0.3)
+    assert emulator.status()["tcp_speed"][0] == pytest.approx(0.05, rel=0.05)
+    arm.halt()
+    st = emulator.status()
+    assert np.abs(st["tcp_speed"]).max() < 1e-9 and st["motion"] is None
+    assert np.abs(wait_for(lambda: arm.read_state(0.1), 1, "state").v_b).max() < 1e-6
+
+
+def test_watchdog_stops_the_arm_when_commands_stop(arm, emulator):
+    drive(arm, twist(0.0, -0.02, 0.0, 0.0, 0.0, 0.0), 0.1)
+    t_last = time.monotonic()  # a hung daemon: no command, no halt; speedL is latched
+    st = wait_for(lambda: (s := emulator.status())["runtime_state"] == "STOPPED" and s, 1.0, "program stop")
+    assert time.monotonic() - t_last < 0.1 + 0.1  # 1/f = 100 ms at 10 Hz, plus polling
+    assert "watchdog" in st["events"][-1]["event"]
+    wait_for(lambda: np.abs(emulator.status()["tcp_speed"]).max() == 0.0, 1.0, "arm at rest")
+    s = arm.read_state(0.1)
+    assert s.mode == "program_stopped" and not s.can_move
+    with pytest.raises(HardwareError):
+        arm.write_command(twist(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    arm.reenable()
+    assert arm.read_state(0.1).mode == "running"
+
+
+def test_a_halted_arm_keeps_its_program_while_the_daemon_pauses(arm, emulator):
+    drive(arm, twist(0.0, 0.02, 0.0, 0.0, 0.0, 0.0), 0.1)
+    arm.halt()
+    time.sleep(0.4)  # 4x the watchdog period without commands, at rest
+    assert emulator.status()["runtime_state"] == "PLAYING"
+    assert arm.read_state(0.1).mode == "running"
+
+
+def test_protective_stop_halts_and_needs_an_explicit_reenable(arm, emulator):
+    drive(arm, twist(0.03, 0.0, 0.0, 0.0, 0.0, 0.0), 0.2)
+    emulator.faults.call("protective_stop", reason="test")
+    s = wait_for(lambda: (s := arm.read_state(0.1)).mode == "protective_stop" and s, 1.0, "protective stop")
+    assert any("protective" in f for f in s.faults)
+    with pytest.raises(SafetyStop):
+        arm.write_command(twist(0.03, 0.0, 0.0, 0.0, 0.0, 0.0))
+    wait_for(lambda: np.abs(emulator.status()["tcp_speed"]).max() == 0.0, 1.0, "arm at rest")
+    ev = [e["event"] for e in arm.pop_events()]
+    assert "protective_stop" in ev
+    arm.reenable()  # waits out the controller's unlock delay (0.4 s here, 5 s on a real one)
+    assert arm.read_state(0.1).mode == "running"
+    s0 = arm.read_state(0.1)
+    drive(arm, twist(-0.03, 0.0, 0.0, 0.0, 0.0, 0.0), 0.3)
+    arm.halt()
+    assert arm.read_state(0.1).b_T_e[0, 3] < s0.b_T_e[0, 3] - 0.005
+
+
+def test_emergency_stop_needs_release_then_reenable_powers_up(arm, emulator):
+    emulator.faults.call("emergency_stop")
+    wait_for(lambda: arm.read_state(0.1).mode == "emergency_stop", 1.0, "e-stop")
+    with pytest.raises(SafetyStop):
+        arm.reenable()
+    emulator.faults.call("release_emergency_stop")
+    wait_for(lambda: arm.read_state(0.1).mode == "idle", 1.0, "powered off")
+    arm.reenable()
+    st = emulator.status()
+    assert st["robot_mode"] == "RUNNING" and st["runtime_state"] == "PLAYING"
+    drive(arm, twist(0.0, 0.0, 0.01, 0.0, 0.0, 0.0), 0.1)
+    arm.halt()
+
+
+def test_stalled_data_raises_timeout_and_recovers(arm, emulator):
+    arm.read_state(0.1)
+    emulator.faults.call("stall", seconds=0.4)
+    with pytest.raises(Timeout):
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            arm.read_state(0.01)
+            time.sleep(0.005)
+    time.sleep(0.4)
+    assert arm.read_state(0.1).mode == "running"
+
+
+def test_disconnect_halts_reconnects_with_backoff_and_needs_reenable(arm, emulator):
+    drive(arm, twist(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.05)
+    emulator.faults.call("drop_connections", refuse_s=0.5)
+    s = wait_for(lambda: (s := arm.read_state(0.1)).mode == "disconnected" and s, 1.0, "disconnected")
+    assert s.b_T_e.shape == (4, 4) and np.all(s.v_b == 0)
+    with pytest.raises(HardwareError):
+        arm.write_command(twist(0.01, 0.0, 0.0, 0.0, 0.0, 0.0))
+    s = wait_for(lambda: (s := arm.read_state(0.1)).mode != "disconnected" and s, 8.0, "reconnected")
+    assert s.mode == "idle" and "re-enable" in s.faults[0]
+    events = [e["event"] for e in arm.pop_events()]
+    assert "disconnected" in events and "reconnected" in events
+    assert arm.counters["reconnects"] >= 1
+    arm.reenable()
+    s0 = arm.read_state(0.1)
+    drive(arm, twist(0.02, 0.0, 0.0, 0.0, 0.0, 0.0), 0.2)
+    arm.halt()
+    assert arm.read_state(0.1).b_T_e[0, 3] > s0.b_T_e[0, 3] + 0.002

@@ -1,0 +1,152 @@
+"""The emulator's wire protocols checked with raw sockets (what ur-rtde relies on, and the
+error replies it must see), plus a CB3 controller driven through the real client."""
+
+from __future__ import annotations
+
+import socket
+import struct
+import time
+
+import numpy as np
+import pytest
+
+from vsd.interfaces import RobotCommand
+
+from .conftest import EmulatedUR, make_arm
+
+EMULATOR = ("127.0.0.61", [])
+pytestmark = pytest.mark.timeout(30)
+
+
+class RawRTDE:
+    def __init__(self, host: str):
+        self.sock = socket.create_connection((host, 30004), timeout=2.0)
+        self.buf = b""
+
+    def send(self, ptype: str, payload: bytes = b"") -> None:
+        self.sock.sendall(struct.pack(">HB", len(payload) + 3, ord(ptype)) + payload)
+
+    def recv(self) -> tuple[str, bytes]:
+        while True:
+            if len(self.buf) >= 3:
+                size, ptype = struct.unpack_from(">HB", self.buf)
+                if len(self.buf) >= size:
+                    payload, self.buf = self.buf[3:size], self.buf[size:]
+                    return chr(ptype), payload
+            chunk = self.sock.recv(65536)
+            assert chunk, "server closed"
+            self.buf += chunk
+
+    def request(self, ptype: str, payload: bytes = b"") -> bytes:
+        self.send(ptype, payload)
+        rtype, reply = self.recv()
+        assert rtype == ptype
+        return reply
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def raw(emulator):
+    c = RawRTDE(emulator.address)
+    try:
+        yield c
+    finally:
+        c.close()
+
+
+def test_handshake_version_and_controller_version(raw):
+    assert raw.request("V", struct.pack(">H", 2)) == b"\x01"
+    assert raw.request("V", struct.pack(">H", 7)) == b"\x00"
+    assert struct.unpack(">IIII", raw.request("v")) == (5, 11, 1, 108318)
+
+
+def test_output_recipe_types_not_found_and_streaming_rate(raw):
+    reply = raw.request("O", struct.pack(">d", 500.0) + b"timestamp,actual_q,robot_mode,bogus_field,")
+    assert reply[0] == 0 and reply[1:].decode() == "DOUBLE,VECTOR6D,INT32,NOT_FOUND"
+    reply = raw.request("O", struct.pack(">d", 125.0) + b"timestamp,actual_TCP_pose,runtime_state,payload_cog,")
+    assert reply[0] == 1 and reply[1:].decode() == "DOUBLE,VECTOR6D,UINT32,VECTOR3D"
+    assert raw.request("S") == b"\x01"
+    stamps = []
+    t_end = time.monotonic() + 0.5
+    while time.monotonic() < t_end:
+        ptype, payload = raw.recv()
+        assert ptype == "U" and len(payload) == 1 + 8 + 48 + 4 + 24
+        stamps.append(struct.unpack_from(">d", payload, 1)[0])
+    rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+    assert rate == pytest.approx(125.0, rel=0.05)  # every 4th cycle of the 500 Hz controller
+    assert np.allclose(np.diff(stamps), 0.008, atol=0.0081)  # on the controller's own clock
+
+
+def test_input_recipes_numbered_in_arrival_order_and_in_use_across_clients(raw, emulator):
+    assert raw.request("I", b"input_int_register_0,input_double_register_0,") == b"\x01INT32,DOUBLE"
+    assert raw.request("I", b"input_int_register_0,") == b"\x02INT32"
+    assert raw.request("I", b"output_int_register_0,") == b"\x00NOT_FOUND"
+    other = RawRTDE(emulator.address)
+    try:
+        assert other.request("I", b"input_int_register_0,input_int_register_5,") == b"\x00IN_USE,INT32"
+        assert other.request("I", b"input_int_register_5,") == b"\x01INT32"
+    finally:
+        other.close()
+
+
+def test_dashboard_answers_what_ur_rtde_compares_exactly(emulator):
+    with socket.create_connection((emulator.address, 29999), timeout=2.0) as s:
+        f = s.makefile("rwb")
+        assert f.readline() == b"Connected: Universal Robots Dashboard Server\n"
+
+        def ask(cmd: str) -> str:
+            f.write(cmd.encode() + b"\n")
+            f.flush()
+            line = f.readline()
+            assert line.endswith(b"\n") and not line.endswith(b"\r\n")
+            return line[:-1].decode()
+
+        assert ask("PolyscopeVersion").startswith("URSoftware 5.11.1.108318")
+        assert ask("get serial number").isdigit()
+        assert ask("is in remote control") == "true"
+        assert ask("robotmode") == "Robotmode: RUNNING"
+        emulator.faults.call("protective_stop")
+        assert ask("safetystatus") == "Safetystatus: PROTECTIVE_STOP"
+        assert ask("unlock protective stop").startswith("Cannot unlock protective stop until 5s")
+        time.sleep(0.45)  # the emulator's unlock delay is 0.4 s in these tests
+        assert ask("unlock protective stop") == "Protective stop releasing"
+        assert ask("safetymode") == "Safetymode: NORMAL"
+        assert ask("stop") == "Stopped"
+        assert ask("frobnicate").startswith("could not understand")
+
+
+def test_fault_port_rejects_bad_requests_without_dying(emulator):
+    with pytest.raises(RuntimeError, match="unknown command"):
+        emulator.faults.call("explode")
+    with socket.create_connection((emulator.address, 30200), timeout=2.0) as s:
+        s.sendall(b"not json\n")
+        assert b'"ok": false' in s.makefile("rb").readline()
+    assert "robot_mode" in emulator.status()
+
+
+@pytest.mark.timeout(40)
+def test_cb3_controller_streams_at_125_hz_and_speedl_moves():
+    emu = EmulatedUR("127.0.0.62", ["--controller-version", "3.15"])
+    arm = make_arm(emu.address, series="cb3")
+    try:
+        assert arm.info.control_rate_hz == 125.0
+        arm.open()
+        s0 = arm.read_state(0.1)
+        stamps = set()
+        t0 = time.monotonic()
+        k = 0
+        while time.monotonic() - t0 < 0.5:
+            arm.write_command(RobotCommand("twist", np.array([0.0, 0.0, 0.04, 0.0, 0.0, 0.0])))
+            stamps.add(arm.read_state(0.1).stamp_ns)
+            k += 1
+            time.sleep(max(0.0, t0 + k * 0.008 - time.monotonic()))
+        arm.halt()
+        dz = arm.read_state(0.1).b_T_e[2, 3] - s0.b_T_e[2, 3]
+        assert dz == pytest.approx(0.04 * 0.5, rel=0.15)
+        assert 45 <= len(stamps) <= 70  # ~62 distinct states in 0.5 s at 125 Hz
+        assert emu.status()["q"] != []
+    finally:
+        arm.close()
+        emu.close()
