@@ -22,10 +22,10 @@ from vsd.runtime.daemon import Daemon
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "ptu-emulated.toml"
 SETTLE_S = 3.0
 MEASURE_S = 10.0  # one period of the target's circle
-# measured 2.2-3.3 px RMS when the 2-core VM is quiet, 4.7 px at load average 10 (vision then
-# processes ~19 of 30 frames/s); a unit standing still would see 43.7 px RMS (STILL_RMS_PX)
-RMS_BOUND_PX = 6.0
-MAX_BOUND_PX = 15.0
+# measured 0.6 px RMS (max 1.3 px) with the daemon's target-motion feed-forward on the quiet 2-core
+# VM (2.2-4.7 px before it, the higher at load average 10); a unit standing still: 42.4 px RMS
+RMS_BOUND_PX = 3.0
+MAX_BOUND_PX = 10.0
 
 
 def still_unit_rms_px(cfg) -> float:
