@@ -103,10 +103,14 @@ class _TemplateLevel:
         # including the -4 of the normal-equation scaling (see ESM._iterate)
         basis = {4: SIMILARITY_BASIS, 6: np.eye(8)[:, :6], 8: np.eye(8)}[dof]
         G8 = SL3_GENERATORS.reshape(8, 9).T
-        self.step_to_algebra = -4.0 * G8 @ basis
-        self.step_to_corners = -4.0 * cj @ basis
-        r = self.moments.radius
-        self.conj_scale = np.array([[1.0, 1.0, 1.0 / r], [1.0, 1.0, 1.0 / r], [r, r, 1.0]])
+        self.step_map = np.vstack([-4.0 * G8 @ basis, -4.0 * cj @ basis])  # (17, dof)
+        # (3x25 Hessian moments, 2x25 gradient moments) -> [B^T H B (dof*dof), B^T g (dof)]
+        ms = self.moments
+        Hm = np.einsum("ia,ijk,jb->abk", basis, ms._hess_map.reshape(8, 8, -1), basis).reshape(dof * dof, -1)
+        gm = basis.T @ ms._grad_map
+        self.normal_map = np.zeros((dof * dof + dof, Hm.shape[1] + gm.shape[1]))
+        self.normal_map[:dof * dof, :Hm.shape[1]] = Hm
+        self.normal_map[dof * dof:, Hm.shape[1]:] = gm
         hi = self.h - 2
         wi = self.w - 2
         self.fields = np.full((3, hi, wi), 0.0, dtype=np.float32)   # gx, gy, e (touched now)
@@ -410,18 +414,12 @@ class ESM:
             zncc = 1.0 - 0.5 * float(np.vdot(e, e)) / n_valid if self.photometric else -1.0
         else:
             zncc = -1.0
-        # Hs = 16 J_esm^T J_esm and g = 4 J_esm^T e (J_esm = X[0:2] / 4 J_w J_G), hence the -4
-        # (folded into the step maps of the level).
-        if L.dof == 4:
-            Hs = L.moments.hessian_similarity(m[:3])
-            g = L.moments.gradient_similarity(m[3:])
-        else:
-            Hs = L.moments.hessian(m[:3])
-            g = L.moments.gradient(m[3:])
-            if L.dof == 6:  # affine: the first six generators
-                Hs = Hs[:6, :6]
-                g = g[:6]
-        ok, sol = cv2.solve(Hs, g.reshape(-1, 1), flags=cv2.DECOMP_CHOLESKY)
+        # One product gives the level's normal equations [Hs (dof x dof) | g (dof)] from the 125
+        # moments: Hs = 16 J_esm^T J_esm and g = 4 J_esm^T e (J_esm = X[0:2] / 4 J_w J_G); the
+        # resulting factor -4 is folded into the step maps.
+        d = L.dof
+        ne = L.normal_map @ m.reshape(-1)
+        ok, sol = cv2.solve(ne[:d * d].reshape(d, d), ne[d * d:].reshape(d, 1), flags=cv2.DECOMP_CHOLESKY)
         if not ok:
             return Gl, float("nan"), zncc, visible
         return self._apply_step(L, Gl, sol.ravel()) + (zncc, visible)
@@ -430,11 +428,13 @@ class ESM:
     def _apply_step(L: _TemplateLevel, Gl: np.ndarray, sol: np.ndarray):
         """Compose Gl with exp(A(dz)) for the solved parameters of the level's sub-algebra
         (dz = -4 sol, see above).  Returns (new Gl, corner motion of the step in level px)."""
-        A = (L.step_to_algebra @ sol).reshape(3, 3)
-        step = float(np.abs(L.step_to_corners @ sol).max())
-        if float(np.abs(A * L.conj_scale).max()) > 0.02:
+        v = L.step_map @ sol  # [A (9), corner displacements (8)]
+        A = v[:9].reshape(3, 3)
+        step = float(np.abs(v[9:]).max())
+        # the corner motion bounds the unit-free (conjugated) size of A: step / radius
+        if step > 0.015 * L.moments.radius:
             E = expm3(A)
-        else:  # small step: degree-3 Taylor (relative error < 1e-7 on the conjugated algebra)
+        else:  # small step: degree-3 Taylor (relative error < 1e-7)
             A2 = A @ A
             E = _I3 + A + A2 @ (0.5 * _I3 + A * (1.0 / 6.0))
         return Gl @ E, step
