@@ -155,7 +155,7 @@ def _settings(options: dict, section: str, rate_hz: float, limits=None) -> PTUSe
         limit_margin_rad=math.radians(s.float("limit_margin_deg", 2.0, lo=0.0, hi=45.0)),
         directions=dirs, zero_offsets_rad=np.radians(s.vec("zero_offsets_deg", 2, [0.0, 0.0], lo=-180, hi=180)),
         geometry=geom, retries=s.int("retries", 2, lo=0, hi=10),
-        missed_reads=s.int("missed_reads", 2, lo=0, hi=50),
+        missed_reads=s.int("missed_reads", 4, lo=0, hi=50),
         torque_off_on_close=s.bool("torque_off_on_close", True),
         auto_reboot=s.bool("auto_reboot", False), max_reboots=s.int("max_reboots", 3, lo=0, hi=100),
         rate_hz=rate_hz, emulator=emu)
@@ -181,6 +181,7 @@ class DynamixelPTU:
         self._ph = sdk.PacketHandler(2.0)
         self._emulator = None
         self._events: list[dict] = []
+        self._events_lock = threading.Lock()
         self._faults: dict[int, list[str]] = {}
         self._watchdog_tripped = False
         self._last_tx_ns = 0
@@ -341,12 +342,13 @@ class DynamixelPTU:
         if dxl_id is not None:
             ev["id"] = dxl_id
             ev["joint"] = JOINTS_BY_ID(self, dxl_id)
-        self._events.append(ev)
-        del self._events[:-_EVENT_LIMIT]
+        with self._events_lock:
+            self._events.append(ev)
+            del self._events[:-_EVENT_LIMIT]
 
     def pop_events(self) -> list[dict]:
         """Events since the last call (hardware errors, watchdog trips, recoveries), oldest first."""
-        with self._lock:
+        with self._events_lock:  # not the bus lock: the caller (telemetry) must never wait for the bus
             ev, self._events = self._events, []
         return ev
 
