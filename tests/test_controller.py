@@ -146,3 +146,22 @@ def test_moving_target_is_followed_without_proportional_lag():
     # estimated target velocity forward removes most of it.
     assert rms["none"] > 15.0
     assert rms["estimate"] < 0.35 * rms["none"]
+
+
+def test_pose_history_lookup_matches_a_full_scan():
+    from vsd.runtime.controller import PoseHistory
+
+    rng = np.random.default_rng(0)
+    h = PoseHistory(64)
+    ts = np.cumsum(rng.uniform(0.0015, 0.0025, 300))  # irregular periods (jitter)
+    for i, t in enumerate(ts):
+        T = np.eye(4)
+        T[0, 3] = i
+        h.push(t, T)
+        for q in rng.uniform(ts[max(0, i - 80)], t + 0.01, 5):
+            older = [j for j in range(max(0, i - 63), i + 1) if ts[j] <= q]
+            got = h.at(q)
+            if not older:
+                assert got is None
+            else:
+                assert got is not None and got[0, 3] == older[-1]

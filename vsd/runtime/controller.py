@@ -71,15 +71,29 @@ class PoseHistory:
         self.n += 1
 
     def at(self, t_s: float) -> np.ndarray | None:
-        """The newest pose recorded at or before ``t_s`` (None if older than the history)."""
-        if self.n == 0:
+        """The newest pose recorded at or before ``t_s`` (None if older than the history).
+
+        Poses arrive once per control period, so the index is guessed from the time and then
+        corrected by a step or two (no scan over the whole history on the hot path)."""
+        n = min(self.n, self.capacity)
+        if n == 0:
             return None
         newest = (self.n - 1) % self.capacity
-        for k in range(min(self.n, self.capacity)):
-            i = (newest - k) % self.capacity
-            if self.t[i] <= t_s:
-                return self.T[i]
-        return None
+        t, cap = self.t, self.capacity
+        t_new = t[newest]
+        if t_s >= t_new:
+            return self.T[newest]
+        if n > 1:
+            period = (t_new - t[(newest - 1) % cap])
+            k = int((t_new - t_s) / period) if period > 0 else 0
+        else:
+            k = 0
+        k = min(max(k, 0), n - 1)
+        while k > 0 and t[(newest - k + 1) % cap] <= t_s:  # guessed too far back
+            k -= 1
+        while k < n and t[(newest - k) % cap] > t_s:  # not far enough back
+            k += 1
+        return None if k >= n else self.T[(newest - k) % cap]
 
 
 class ServoController:
@@ -139,6 +153,7 @@ class ServoController:
         p_cd = transform_points(cd_T_o, self.points_o)
         self.goal_px = project(self.K, p_cd)
         self.goal = Goal(xy=pixels_to_normalized(self.K, self.goal_px), Z=p_cd[:, 2].copy(), cd_T_o=cd_T_o)
+        self._goal_changed = True
 
     def set_goal_pixels(self, points_px: np.ndarray, Z: np.ndarray | None = None,
                         cd_T_o: np.ndarray | None = None) -> None:
@@ -147,6 +162,7 @@ class ServoController:
         self.goal = Goal(xy=pixels_to_normalized(self.K, self.goal_px), Z=np.asarray(Z, float).copy(),
                          cd_T_o=cd_T_o if cd_T_o is not None else self.goal.cd_T_o)
         self.converged_since_s = None
+        self._goal_changed = True
 
     # -- setpoints (called from other threads: queue, applied in step) --------------------
     def submit(self, name: str, *args) -> None:
@@ -198,17 +214,18 @@ class ServoController:
         self._apply_pending(now_s)
         self.history.push(now_s, state.b_T_e)
         st = self.status
-        if meas is not None:
+        if meas is not None and (meas is not self._last_meas or self._goal_changed):
             if meas is not self._last_meas and self.estimate_target:
                 self._update_target_velocity(meas)
             self._last_meas = meas
+            self._goal_changed = False
+            if meas.valid:
+                d = meas.points_px - self.goal_px
+                st.feature_error_px = float(np.sqrt(np.max(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])))
+            else:
+                st.feature_error_px = float("nan")  # target not seen: no error to report
         fresh = meas is not None and meas.valid and (now_s - meas.capture_s) <= self.timeout_s
         st.measurement_age_s = (now_s - meas.capture_s) if meas is not None else float("nan")
-        if meas is not None and meas.valid:
-            d = meas.points_px - self.goal_px
-            st.feature_error_px = float(np.sqrt(np.max(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])))
-        elif meas is not None:
-            st.feature_error_px = float("nan")  # target not seen: no error to report
         target = self.last_target
         target[:] = 0.0
         if self.resting:
