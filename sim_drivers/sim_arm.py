@@ -14,13 +14,14 @@ Time comes from an explicit clock (``context.clock_ns``); the state is advanced 
 
 from __future__ import annotations
 
+import math
 import threading
 
+import cv2
 import numpy as np
 
 from vsd.config_reader import Section
 from vsd.errors import HardwareError
-from vsd.geometry.se3 import log_pose, rot_from_thetau
 from vsd.interfaces import RobotCommand, RobotInfo, RobotState
 
 
@@ -80,7 +81,9 @@ class SimArm:
             T = self._b_T_e.copy()
             v = self._v_b.copy()
             t = self._t_ns
-        return RobotState(stamp_ns=t, q=log_pose(T), dq=v, b_T_e=T, v_b=v, mode="running")
+        rvec, _ = cv2.Rodrigues(T[:3, :3])  # q: the TCP pose as [x, y, z, theta-u]
+        q = np.concatenate([T[:3, 3], rvec.reshape(3)])
+        return RobotState(stamp_ns=t, q=q, dq=v, b_T_e=T, v_b=v, mode="running")
 
     def write_command(self, cmd: RobotCommand) -> None:
         if not self._open:
@@ -119,13 +122,16 @@ class SimArm:
                 target = np.zeros(6)
             dv = target - self._v_b
             for sl, a_max in ((slice(0, 3), self._acc), (slice(3, 6), self._acc_rot)):
-                n = float(np.linalg.norm(dv[sl]))
+                part = dv[sl]
+                n = math.sqrt(float(np.dot(part, part)))
                 if n > a_max * dt:
-                    dv[sl] *= a_max * dt / n
+                    part *= a_max * dt / n
             self._v_b = self._v_b + dv
             T = self._b_T_e
             T[:3, 3] += self._v_b[:3] * dt
-            T[:3, :3] = rot_from_thetau(self._v_b[3:] * dt) @ T[:3, :3]
+            if self._v_b[3:].any():
+                R, _ = cv2.Rodrigues(self._v_b[3:] * dt)  # exp([w] dt), base-frame angular velocity
+                T[:3, :3] = np.matmul(R, T[:3, :3])
 
     @property
     def target_velocity(self) -> np.ndarray:
