@@ -25,7 +25,7 @@ Options (``[robot.options]``): host (required), series "e-series" | "cb3", comma
 speedl_acceleration, speedl_time, stop_acceleration, servo_lookahead_s, servo_gain,
 watchdog_hz, connect_timeout_s, reconnect, reconnect_backoff_s [min, max],
 remote_control_check, upper_range_registers, reenable_timeout_s, rtde_thread_priority,
-max_state_age_s, start_emulator,
+max_state_age_s, tcp_nodelay, start_emulator,
 emulator_args.  See configs/ur-eseries.toml.
 """
 
@@ -109,6 +109,7 @@ class URSettings:
     emulator_args: tuple[str, ...]
     rtde_thread_priority: int
     max_state_age_s: float
+    tcp_nodelay: bool
 
 
 def parse_settings(options: dict, section: str, max_acceleration: np.ndarray) -> URSettings:
@@ -141,6 +142,7 @@ def parse_settings(options: dict, section: str, max_acceleration: np.ndarray) ->
         emulator_args=tuple(s.str_list("emulator_args", [])),
         rtde_thread_priority=s.int("rtde_thread_priority", 0, lo=0, hi=98),
         max_state_age_s=s.float("max_state_age_s", 0.1, lo=0.001, hi=2.0),
+        tcp_nodelay=s.bool("tcp_nodelay", True),
     )
     s.finish()
     if settings.start_emulator:
@@ -196,6 +198,38 @@ def _raise_threads(tids: set[int], priority: int) -> None:
         except (OSError, AttributeError):
             log.info("ur: cannot raise ur-rtde thread %d to SCHED_FIFO %d", tid, priority)
             return
+
+
+def _fds() -> set[int]:
+    import os
+
+    try:
+        return {int(f) for f in os.listdir("/proc/self/fd")}
+    except OSError:
+        return set()
+
+
+def _disable_nagle(fds: set[int], port: int) -> int:
+    """TCP_NODELAY on the new sockets connected to ``port``: ur-rtde 1.6.5 leaves Nagle on for
+    its RTDE sockets, so a command waits for the controller's ACK (piggybacked on its next data
+    package): up to one controller period of added latency (measured with vsd bench ur)."""
+    import os
+
+    done = 0
+    for fd in fds:
+        try:
+            s = socket.socket(fileno=os.dup(fd))
+        except OSError:
+            continue  # not a socket
+        try:
+            if s.type == socket.SOCK_STREAM and s.getpeername()[1] == port:
+                s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                done += 1
+        except (OSError, IndexError, TypeError):
+            pass
+        finally:
+            s.close()  # closes the duplicate only
+    return done
 
 
 class _Link:
@@ -335,6 +369,7 @@ class URArm:
         probe_rtde(st.host, min(st.connect_timeout_s, 2.0))
         freq = CONTROL_RATE_HZ[st.series]
         threads_before = _thread_ids()
+        fds_before = _fds()
         try:
             receive = rtde_receive.RTDEReceiveInterface(st.host, freq, [], False, st.upper_range_registers, 0)
         except RuntimeError as exc:
@@ -349,6 +384,8 @@ class URArm:
             self._retired.append(_Link(None, receive))
             raise HardwareError(f"ur: RTDE control interface to {st.host}: {exc}") from None
         _raise_threads(_thread_ids() - threads_before, st.rtde_thread_priority)
+        if st.tcp_nodelay:
+            _disable_nagle(_fds() - fds_before, 30004)
         return _Link(control, receive)
 
     def _construct_bounded(self, timeout_s: float) -> _Link:

@@ -1,0 +1,272 @@
+"""``vsd bench ur``: the UR driver path against the emulated controller (real ur-rtde client).
+
+1. Command round trip: ``URArm.write_command`` (speedL) at 500 Hz, each with a distinct target,
+   until the emulator's control script applies it (the emulator logs arrival and apply times on
+   the shared CLOCK_MONOTONIC; matched by the target value).  Also: the time the call takes on
+   the control thread, and the closed loop "speedL until the driver sees the controller's echo"
+   (output_int_register_12 counts applied targets).  Baseline in the same run: the same
+   speedL package written by a raw Python socket client (the transport + emulator floor).
+2. Daemon control-cycle lateness at 500 Hz: the full daemon on configs/ur-emulated.toml (the
+   emulator started by the driver, the target moving so the arm never rests), against the same
+   daemon on the interface-level simulated arm (no ur-rtde, no emulator) in the same run.
+
+Numbers are from a shared 2-core VM: noisy; compare ratios, rerun to see the spread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import struct
+import sys
+import time
+
+import numpy as np
+
+ROUND_TRIP_ADDRESS = "127.0.0.80"
+DAEMON_ADDRESS = "127.0.0.81"
+
+
+def _pct(values_ns: list[float]) -> dict:
+    a = np.asarray(values_ns, dtype=float) / 1000.0
+    if a.size == 0:
+        return {"n": 0}
+    return {"n": int(a.size), "median_us": round(float(np.median(a)), 1),
+            "p99_us": round(float(np.percentile(a, 99)), 1), "max_us": round(float(a.max()), 1)}
+
+
+# -- 1. round trip --------------------------------------------------------------------------
+class _RawClient:
+    """Minimal RTDE client: one input recipe [i0, d0..d7], started; speedL packages by hand."""
+
+    def __init__(self, host: str):
+        self.sock = socket.create_connection((host, 30004), timeout=2.0)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.buf = b""
+        self._req("V", struct.pack(">H", 2))
+        names = ",".join(["input_int_register_0"] + [f"input_double_register_{i}" for i in range(8)])
+        reply = self._req("I", names.encode())
+        if reply[0] == 0:
+            raise RuntimeError(f"raw client: input recipe refused: {reply[1:]!r}")
+        self.rid = reply[0]
+        self._req("S")
+        self.fmt = struct.Struct(">HBBi8d")
+
+    def _req(self, ptype: str, payload: bytes = b"") -> bytes:
+        self.sock.sendall(struct.pack(">HB", len(payload) + 3, ord(ptype)) + payload)
+        while True:
+            if len(self.buf) >= 3:
+                size, t = struct.unpack_from(">HB", self.buf)
+                if len(self.buf) >= size:
+                    payload, self.buf = self.buf[3:size], self.buf[size:]
+                    if chr(t) == ptype:
+                        return payload
+                    continue
+            self.buf += self.sock.recv(65536)
+
+    def speedl(self, xd, a: float) -> None:
+        self.sock.sendall(self.fmt.pack(self.fmt.size, ord("U"), self.rid, 10, *xd, a, 0.0))
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _start_program(host: str) -> None:
+    """Upload a control program on the script port (the emulator emulates ur_rtde's script)."""
+    with socket.create_connection((host, 30003), timeout=2.0) as s:
+        s.sendall(b"def rtde_control():\n  textmsg(\"vsd bench raw client\")\nend\n")
+
+
+def _match(log: list, sent: dict) -> tuple[list, list]:
+    """(call -> arrival, call -> apply) in ns for every sent target the script applied."""
+    arrive, apply = [], []
+    for recv_ns, apply_ns, cmd, d0 in log:
+        t_call = sent.get(round(d0, 12))
+        if cmd == 10 and t_call is not None:
+            arrive.append(recv_ns - t_call)
+            apply.append(apply_ns - t_call)
+    return arrive, apply
+
+
+def _values(n: int) -> np.ndarray:
+    """Distinct, tiny vx targets (m/s): the arm barely moves over the whole run."""
+    return 1e-4 + np.arange(n) * 1e-9
+
+
+def _driver_pass(fc, samples: int, options: dict, offset: float) -> tuple[list, list, list]:
+    """URArm.write_command at 500 Hz with distinct targets: (arrival, apply, call duration) ns."""
+    from vsd.config import load_config
+    from vsd.interfaces import RobotCommand
+    from vsd.registry import DriverContext, robot_driver_class
+
+    period = 0.002
+    ctx = DriverContext(section="robot.options", clock_ns=time.monotonic_ns, config=load_config(None))
+    arm = robot_driver_class("ur").from_config(
+        {"host": ROUND_TRIP_ADDRESS, "speedl_acceleration": 2.0, **options}, ctx)
+    arm.open()
+    try:
+        arm.write_command(RobotCommand("twist", np.zeros(6)))  # arms the watchdog
+        time.sleep(0.05)
+        fc.call("apply_log", clear=True)
+        sent, call_ns = {}, []
+        t0 = time.monotonic()
+        for k, vx in enumerate(_values(samples) + offset):
+            t = time.monotonic_ns()
+            sent[round(float(vx), 12)] = t
+            arm.write_command(RobotCommand("twist", np.array([vx, 0, 0, 0, 0, 0])))
+            call_ns.append(time.monotonic_ns() - t)
+            arm.read_state(0.1)
+            time.sleep(max(0.0, t0 + (k + 1) * period - time.monotonic()))
+        time.sleep(0.05)
+        arrive, apply = _match(fc.call("apply_log", clear=True)["log"], sent)
+        arm.halt()
+    finally:
+        arm.close()
+    return arrive, apply, call_ns
+
+
+def bench_round_trip(samples: int, rt_priority: int) -> dict:
+    from vsd.config import load_config
+    from vsd.interfaces import RobotCommand
+    from vsd.registry import DriverContext, robot_driver_class
+    from vsd.sim_drivers.ur_emulator.fault_port import FaultClient
+    from vsd.sim_drivers.ur_emulator.process import emulator_process
+
+    period = 0.002
+    args = ["--rt-priority", str(rt_priority)] if rt_priority else []
+    with emulator_process(ROUND_TRIP_ADDRESS, args, stderr=None) as _proc, FaultClient(ROUND_TRIP_ADDRESS) as fc:
+        # baseline: a raw socket client writing the same speedL package
+        _start_program(ROUND_TRIP_ADDRESS)
+        time.sleep(0.1)
+        raw = _RawClient(ROUND_TRIP_ADDRESS)
+        fc.call("apply_log", clear=True)
+        sent: dict = {}
+        t0 = time.monotonic()
+        for k, vx in enumerate(_values(samples)):
+            sent[round(float(vx), 12)] = time.monotonic_ns()
+            raw.speedl([vx, 0, 0, 0, 0, 0], 2.0)
+            time.sleep(max(0.0, t0 + (k + 1) * period - time.monotonic()))
+        time.sleep(0.05)
+        raw.close()
+        fc.call("stop_program")
+        raw_arrive, raw_apply = _match(fc.call("apply_log", clear=True)["log"], sent)
+        time.sleep(0.2)
+
+        # ur-rtde's own sockets as it leaves them (Nagle on): arrival only
+        nagle_arrive, nagle_apply = _driver_pass(fc, samples // 2, {"tcp_nodelay": False}, 2e-3)[:2]
+        # the driver as configured: URArm.write_command through ur-rtde
+        cfg = load_config(None)
+        ctx = DriverContext(section="robot.options", clock_ns=time.monotonic_ns, config=cfg)
+        arm = robot_driver_class("ur").from_config({"host": ROUND_TRIP_ADDRESS, "speedl_acceleration": 2.0}, ctx)
+        arm.open()
+        try:
+            arm.write_command(RobotCommand("twist", np.zeros(6)))  # arms the watchdog
+            time.sleep(0.05)
+            fc.call("apply_log", clear=True)
+            sent, call_ns = {}, []
+            t0 = time.monotonic()
+            for k, vx in enumerate(_values(samples) + 1e-3):
+                v = np.array([vx, 0, 0, 0, 0, 0])
+                t = time.monotonic_ns()
+                sent[round(float(vx), 12)] = t
+                arm.write_command(RobotCommand("twist", v))
+                call_ns.append(time.monotonic_ns() - t)
+                arm.read_state(0.1)
+                time.sleep(max(0.0, t0 + (k + 1) * period - time.monotonic()))
+            time.sleep(0.05)
+            drv_arrive, drv_apply = _match(fc.call("apply_log", clear=True)["log"], sent)
+
+            # closed loop: speedL until the driver sees the controller's echo register change
+            link = arm._link
+            echo_ns = []
+            for k in range(min(samples, 500)):
+                before = link.receive.getOutputIntRegister(12)
+                t = time.monotonic_ns()
+                arm.write_command(RobotCommand("twist", np.array([2e-3 + k * 1e-9, 0, 0, 0, 0, 0])))
+                while link.receive.getOutputIntRegister(12) == before:
+                    if time.monotonic_ns() - t > 50_000_000:
+                        break
+                    time.sleep(0.00005)
+                else:
+                    echo_ns.append(time.monotonic_ns() - t)
+                time.sleep(period)
+            arm.halt()
+        finally:
+            arm.close()
+    out = {
+        "samples": samples,
+        "controller_period_us": period * 1e6,
+        "driver_call_to_apply": _pct(drv_apply),
+        "driver_call_to_arrival": _pct(drv_arrive),
+        "driver_write_command_duration": _pct(call_ns),
+        "driver_call_to_echo_seen": _pct(echo_ns),
+        "driver_nagle_on_call_to_arrival": _pct(nagle_arrive),
+        "driver_nagle_on_call_to_apply": _pct(nagle_apply),
+        "baseline_raw_socket_call_to_apply": _pct(raw_apply),
+        "baseline_raw_socket_call_to_arrival": _pct(raw_arrive),
+    }
+    b, d = out["baseline_raw_socket_call_to_apply"], out["driver_call_to_apply"]
+    if b.get("n") and d.get("n"):
+        out["ratio_driver_vs_raw_median"] = round(d["median_us"] / b["median_us"], 2)
+        out["ratio_driver_vs_raw_p99"] = round(d["p99_us"] / b["p99_us"], 2)
+    return out
+
+
+# -- 2. daemon lateness -----------------------------------------------------------------------
+def _daemon_run(config: str | None, overrides: dict, duration_s: float) -> dict:
+    from vsd.config import load_config
+    from vsd.runtime.daemon import Daemon
+
+    cfg = load_config(config, overrides)
+    d = Daemon(cfg)
+    d.start()
+    try:
+        time.sleep(1.5)  # warm-up, not counted
+        warm = d.stats.cycles
+        d.wait(duration_s=duration_s)
+        fault = d.fault
+    finally:
+        d.shutdown()
+    s = d.stats.summary(skip=warm)
+    s["cycles"] = s["cycles"] - warm
+    s["missed_pct"] = round(100.0 * s["missed_deadlines"] / max(1, s["cycles"]), 4)
+    s["fifo"] = d.realtime.fifo
+    s["robot_fault"] = fault
+    return s
+
+
+def bench_daemon(duration_s: float, config: str) -> dict:
+    moving = {"target_motion": "circle", "motion_amplitude_m": 0.02, "motion_period_s": 6.0}
+    ur = _daemon_run(config, {"robot": {"options": {"host": DAEMON_ADDRESS, "start_emulator": True}},
+                              "zenoh": {"listen": ["tcp/127.0.0.1:7461"]}, "sim": moving}, duration_s)
+    sim = _daemon_run(None, {"zenoh": {"listen": ["tcp/127.0.0.1:7462"]}, "sim": moving}, duration_s)
+    out = {"duration_s": duration_s, "ur_emulated": ur, "baseline_sim_arm": sim}
+    key = next((k for k in ("lateness_p99_us", "p99_us") if k in ur and k in sim), None)
+    if key and sim[key]:
+        out["ratio_p99_lateness_ur_vs_sim"] = round(ur[key] / sim[key], 2)
+    return out
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="vsd bench ur", description=__doc__.splitlines()[0])
+    p.add_argument("--samples", type=int, default=2000, help="speedL commands per round-trip variant")
+    p.add_argument("--duration", type=float, default=15.0, help="daemon seconds measured per variant")
+    p.add_argument("--config", default="configs/ur-emulated.toml", help="the emulated-UR daemon config")
+    p.add_argument("--rt-priority", type=int, default=70, help="emulator SCHED_FIFO priority (0: normal)")
+    p.add_argument("--skip-daemon", action="store_true", help="only the round trip")
+    p.add_argument("--json", help="write the results to this file")
+    args = p.parse_args(argv)
+    results = {"round_trip": bench_round_trip(args.samples, args.rt_priority)}
+    print(json.dumps({"round_trip": results["round_trip"]}, indent=2), flush=True)
+    if not args.skip_daemon:
+        results["daemon"] = bench_daemon(args.duration, args.config)
+        print(json.dumps({"daemon": results["daemon"]}, indent=2), flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main(sys.argv[1:]))
