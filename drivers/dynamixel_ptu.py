@@ -534,6 +534,19 @@ class DynamixelPTU:
                 self._write(dxl_id, ct.ADDR_BUS_WATCHDOG, 1, st.bus_watchdog_ms // 20, "Bus Watchdog")
             self._armed.add(dxl_id)
 
+    def _resume(self, dxl_id: int) -> None:
+        """A healthy servo after a stop: goal 0 and torque on, keeping torque if it has it (a
+        tilt axis must not drop the camera); a tripped Bus Watchdog is cleared with torque off
+        first, or clearing it would resume the old Goal Velocity."""
+        if self._read(dxl_id, ct.ADDR_BUS_WATCHDOG, 1, "Bus Watchdog", signed=True) == -1:
+            self._write(dxl_id, ct.ADDR_TORQUE_ENABLE, 1, 0, "Torque Enable")
+            self._write(dxl_id, ct.ADDR_BUS_WATCHDOG, 1, 0, "Bus Watchdog")
+        self._write(dxl_id, ct.ADDR_GOAL_VELOCITY, 4, 0, "Goal Velocity")
+        if self._read(dxl_id, ct.ADDR_TORQUE_ENABLE, 1, "Torque Enable") != 1:
+            self._write(dxl_id, ct.ADDR_TORQUE_ENABLE, 1, 1, "Torque Enable")
+        self._armed.discard(dxl_id)
+        self._faults.pop(dxl_id, None)
+
     def _update_limits(self) -> None:
         st = self.settings
         vmax, plim = [], []
@@ -582,7 +595,9 @@ class DynamixelPTU:
                     if bits:
                         self._reboot(dxl_id)
                         rebooted.append(dxl_id)
-                    self._configure(dxl_id)
+                        self._configure(dxl_id)
+                    else:
+                        self._resume(dxl_id)
                 self._faults.clear()
                 self._watchdog_tripped = False
                 names = ", ".join(f"{JOINTS_BY_ID(self, i)} (ID {i})" for i in rebooted)

@@ -284,3 +284,16 @@ def test_fault_injection_no_reply_and_corrupt():
     chain.faults[1] = Faults(corrupt_count=1)
     (_, raw), = chain.receive(P.build_packet(1, P.INST_PING), BAUD, 0.0)
     assert P.crc16(raw[:-2]) != raw[-2] | (raw[-1] << 8) or raw[:4] != P.HEADER or raw[5] != 7
+
+
+def test_indirect_addresses_pack_scattered_fields():
+    chain = Chain([1])
+    s = chain.servo(1)
+    # Indirect Address 1..3 -> Hardware Error Status (70), Present Position (132, 133)
+    for k, target in enumerate((70, 132, 133)):
+        assert s.write(168 + 2 * k, P.le_bytes(target, 2)) == 0
+    s.inject_hardware_error(1 << 2)
+    err, data = s.read(224, 3)
+    assert err == 0 and data[0] == 0x04 and P.from_le(data[1:], False) == 2048
+    s.write(168, P.le_bytes(65, 2))  # Indirect Data 1 now writes the LED
+    assert s.write(224, b"\x01") == 0 and s.mem[65] == 1

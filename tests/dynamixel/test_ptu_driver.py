@@ -139,7 +139,9 @@ def test_every_hardware_error_becomes_an_event_and_recovers(emulator, bit):
         with pytest.raises(HardwareError, match="reenable"):
             ptu.write_command(jv(0.1, 0.1))
         ptu.reenable()
-        assert emulator.control().servo(2)["hardware_error"] == 0
+        servos = {x["id"]: x for x in emulator.control().status()["servos"]}
+        assert servos[2]["hardware_error"] == 0 and servos[2]["torque"]
+        assert servos[1]["torque"]  # the healthy pan servo kept its torque (resumed, not rebooted)
         assert any(e["event"] == "recovered" for e in ptu.pop_events())
         s = drive(ptu, (0.0, 0.3), 0.3)
         assert s.mode == "running" and s.dq[1] == pytest.approx(0.3, abs=0.05)
