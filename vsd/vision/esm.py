@@ -70,6 +70,9 @@ class AlignResult:
     plausible: bool
 
 
+_WARP_FLAGS = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+
+
 class _TemplateLevel:
     """Precomputed template data at one pyramid level."""
 
@@ -117,6 +120,13 @@ class _TemplateLevel:
         self.weights = np.full((5, hi, wi), 0.0, dtype=np.float32)  # gx2, gxgy, gy2, gxe, gye
         self.S = np.zeros((self.h, self.w), dtype=np.float32)
         self.P = np.zeros((self.h, self.w), dtype=np.float32)
+        self.dsize = (self.w, self.h)
+        # persistent views into the buffers (slicing costs as much as a small OpenCV call)
+        S, P, X, W = self.S, self.P, self.fields, self.weights
+        self.S_right, self.S_left, self.S_down, self.S_up = S[1:-1, 2:], S[1:-1, :-2], S[2:, 1:-1], S[:-2, 1:-1]
+        self.P_interior = P[1:-1, 1:-1]
+        self.X0, self.X1, self.X2, self.X01 = X[0], X[1], X[2], X[0:2]
+        self.W01, self.W2, self.W34 = W[0:2], W[2], W[3:5]
 
 
 class ESM:
@@ -308,10 +318,11 @@ class ESM:
 
     def _result(self, G, iterations, zncc, converged, visible) -> AlignResult:
         G = np.asarray(G, dtype=float)
-        corners = apply_homography(G, self.corners_template)
+        c = self._corners(G @ self._to_centred)
+        corners = np.array(c) if c is not None else np.full((4, 2), np.nan)
         return AlignResult(G=G, iterations=int(iterations), zncc=float(zncc), converged=bool(converged),
                            visible_fraction=float(visible), corners_px=corners,
-                           plausible=is_plausible_quad(corners))
+                           plausible=c is not None and is_plausible_quad(corners))
 
     def _crop_box(self, shape, Gc: np.ndarray):
         c = self._corners(Gc)
@@ -366,13 +377,12 @@ class ESM:
         """One ESM step at a level.  Returns (new Gl, corner motion of the step (level px),
         ZNCC before the step, visible fraction)."""
         M = Gl @ L.Tc
-        P = cv2.warpPerspective(img, M, (L.w, L.h), dst=L.P, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                borderMode=cv2.BORDER_REPLICATE)
+        P = cv2.warpPerspective(img, M, L.dsize, dst=L.P, flags=_WARP_FLAGS, borderMode=cv2.BORDER_REPLICATE)
         mask = None
         visible = 1.0
         if need_mask:
             ones = np.ones(img.shape, np.uint8)
-            mfull = cv2.warpPerspective(ones, M, (L.w, L.h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+            mfull = cv2.warpPerspective(ones, M, L.dsize, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             visible = float(mfull.mean())
             if visible < 0.999:
@@ -393,10 +403,10 @@ class ESM:
         X = L.fields
         # ESM gradient: grad(k P) + grad(kT T*) = grad(k P + kT T*) (linearity); the 1/2 factors
         # of the mean gradient and of the central difference are applied to the 8x8 system below.
-        S = cv2.addWeighted(P, k, L.T, kT, 0.0, dst=L.S)
-        cv2.subtract(S[1:-1, 2:], S[1:-1, :-2], dst=X[0])
-        cv2.subtract(S[2:, 1:-1], S[:-2, 1:-1], dst=X[1])
-        cv2.addWeighted(P[1:-1, 1:-1], k, L.T_interior, -kT, offT - off, dst=X[2])  # e = s(G) - s*
+        cv2.addWeighted(P, k, L.T, kT, 0.0, dst=L.S)
+        cv2.subtract(L.S_right, L.S_left, dst=L.X0)
+        cv2.subtract(L.S_down, L.S_up, dst=L.X1)
+        cv2.addWeighted(L.P_interior, k, L.T_interior, -kT, offT - off, dst=L.X2)  # e = s(G) - s*
         if mask is not None:
             # valid where the pixel and its 4 neighbours (used by the gradient) are visible
             mi = cv2.erode(mask, np.ones((3, 3), np.uint8))[1:-1, 1:-1].astype(np.float32)
@@ -404,13 +414,12 @@ class ESM:
             n_valid = max(float(mi.sum()), 1.0)
         else:
             n_valid = float(L.moments.n_pixels)
-        W = L.weights
-        np.multiply(X[0], X[0:2], out=W[0:2])
-        np.multiply(X[1], X[1], out=W[2])
-        np.multiply(X[0:2], X[2], out=W[3:5])
-        m = L.moments.moments(W)
+        np.multiply(L.X0, L.X01, out=L.W01)
+        np.multiply(L.X1, L.X1, out=L.W2)
+        np.multiply(L.X01, L.X2, out=L.W34)
+        m = L.moments.moments(L.weights)
         if want_zncc:
-            e = X[2]
+            e = L.X2
             zncc = 1.0 - 0.5 * float(np.vdot(e, e)) / n_valid if self.photometric else -1.0
         else:
             zncc = -1.0

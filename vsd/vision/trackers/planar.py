@@ -204,9 +204,11 @@ class PlanarTracker:
         # ZNCC); if that fails, retry with restarts (a fast jump), then re-detect
         tracking = G_from is not None
         r = self.aligner.align(img, G0, restarts=not tracking)
+        iterations = r.iterations
         reason = self._validate(r, G_from)
         if reason and tracking:
             r2 = self.aligner.align(img, self.G, restarts=True)
+            iterations += r2.iterations
             reason2 = self._validate(r2, G_from)
             if not reason2 or r2.zncc > r.zncc:
                 r, reason = r2, reason2
@@ -214,6 +216,7 @@ class PlanarTracker:
             G_det = self._detect(img)
             if G_det is not None:
                 r2 = self.aligner.align(img, G_det, restarts=True)
+                iterations += r2.iterations
                 reason2 = self._validate(r2, None)
                 if not reason2:
                     r, reason, recovered = r2, "", True
@@ -229,12 +232,12 @@ class PlanarTracker:
             self.G = None
             self.G_prev = None
             self.frames_since_loss = 1
-            return lost(reason, r.iterations)
+            return lost(reason, iterations)
         self.G_prev = self.G if G_from is not None else None
         self.G = r.G
         self.ever_tracked = True
         self.frames_since_loss = 0
-        return TrackResult(pts, float(np.clip(r.zncc, 0.0, 1.0)), False, H, r.iterations, "", recovered)
+        return TrackResult(pts, float(np.clip(r.zncc, 0.0, 1.0)), False, H, iterations, "", recovered)
 
 
 def _quad_area(c: np.ndarray) -> float:
