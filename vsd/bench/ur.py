@@ -242,9 +242,14 @@ def bench_daemon(duration_s: float, config: str) -> dict:
                               "zenoh": {"listen": ["tcp/127.0.0.1:7461"]}, "sim": moving}, duration_s)
     sim = _daemon_run(None, {"zenoh": {"listen": ["tcp/127.0.0.1:7462"]}, "sim": moving}, duration_s)
     out = {"duration_s": duration_s, "ur_emulated": ur, "baseline_sim_arm": sim}
-    key = next((k for k in ("lateness_p99_us", "p99_us") if k in ur and k in sim), None)
-    if key and sim[key]:
-        out["ratio_p99_lateness_ur_vs_sim"] = round(ur[key] / sim[key], 2)
+    def ratio(a, b):
+        return None if not b else round(a / b, 2)
+
+    out["ratio_ur_vs_sim"] = {
+        "lateness_p99": ratio(ur["lateness_us"]["p99"], sim["lateness_us"]["p99"]),
+        "missed_pct": ratio(ur["missed_pct"], sim["missed_pct"]),
+        "compute_p50": ratio(ur["compute_us"]["p50"], sim["compute_us"]["p50"]),
+    }
     return out
 
 
