@@ -429,7 +429,10 @@ class DynamixelPTU:
         for k, v in emu.items():  # { initial_deg = ["1:6"], tau_ms = 12 } -> --initial-deg 1:6 --tau-ms 12
             for item in (v if isinstance(v, list) else [v]):
                 args += [f"--{k.replace('_', '-')}", str(item)]
-        self._emulator = EmulatorProcess(self.settings.port, ids, args)
+        try:
+            self._emulator = EmulatorProcess(self.settings.port, ids, args)
+        except (RuntimeError, OSError) as exc:
+            raise HardwareError(f"dynamixel: robot.options.emulator: {exc}") from None
 
     def _stop_emulator(self) -> None:
         if self._emulator is not None:

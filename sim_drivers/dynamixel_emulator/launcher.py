@@ -40,12 +40,15 @@ class EmulatorProcess:
                 time.sleep(0.01)
         if "ready" not in line:
             err = ""
+            if self.proc.poll() is not None:  # it exited: its stderr says why (argparse, link in use)
+                try:
+                    err = self.proc.stderr.read() or ""
+                except (OSError, ValueError):
+                    pass
+            self._ctl = None
             self.stop()
-            try:
-                err = self.proc.stderr.read() or ""
-            except (OSError, ValueError):
-                pass
-            raise RuntimeError(f"dynamixel emulator did not start: {(line + err).strip()[-400:]}")
+            last = [x for x in (line + err).strip().splitlines() if x.strip()][-1:] or ["no output"]
+            raise RuntimeError(f"dynamixel emulator did not start: {last[0][:300]}")
         self.ready_line = line.strip()
         self._ctl: EmulatorControl | None = None
 
