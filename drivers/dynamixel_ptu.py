@@ -263,7 +263,7 @@ class DynamixelPTU:
             if result == sdk.COMM_SUCCESS and not (error & 0x7F):
                 self._note_alert(dxl_id, error)
                 return
-            last = self._fail(f"{JOINTS_BY_ID(self, dxl_id)}: write {what} = {value}", result, error)
+            last = self._fail(f"{self._joint(dxl_id)}: write {what} = {value}", result, error)
             if result == sdk.COMM_SUCCESS:
                 break  # the servo answered and refused: retrying will not help
             self._after_failure()
@@ -281,7 +281,7 @@ class DynamixelPTU:
                 if note_alert:
                     self._note_alert(dxl_id, error)
                 return int.from_bytes(bytes(data), "little", signed=signed)
-            last = self._fail(f"{JOINTS_BY_ID(self, dxl_id)}: read {what}", result, error)
+            last = self._fail(f"{self._joint(dxl_id)}: read {what}", result, error)
             if result == sdk.COMM_SUCCESS:
                 break
             self._after_failure()
@@ -317,12 +317,12 @@ class DynamixelPTU:
                 for dxl_id in ids:
                     data, result, error = self._ph.readRx(self._port, dxl_id, 8)
                     if result != sdk.COMM_SUCCESS:
-                        last = self._fail(f"{JOINTS_BY_ID(self, dxl_id)} (ID {dxl_id}): sync read", result)
+                        last = self._fail(f"{self._joint(dxl_id)} (ID {dxl_id}): sync read", result)
                         out = None
                         break
                     if error & 0x7F or len(data) != 8:
                         result = sdk.COMM_RX_CORRUPT if len(data) != 8 else sdk.COMM_SUCCESS
-                        last = self._fail(f"{JOINTS_BY_ID(self, dxl_id)}: sync read", result, error)
+                        last = self._fail(f"{self._joint(dxl_id)}: sync read", result, error)
                         out = None
                         break
                     b = bytes(data)
@@ -341,7 +341,7 @@ class DynamixelPTU:
         ev = {"event": kind, "reason": message, "stamp_ns": self._clock_ns(), "driver": "dynamixel-ptu"}
         if dxl_id is not None:
             ev["id"] = dxl_id
-            ev["joint"] = JOINTS_BY_ID(self, dxl_id)
+            ev["joint"] = self._joint(dxl_id)
         with self._events_lock:
             self._events.append(ev)
             del self._events[:-_EVENT_LIMIT]
@@ -364,11 +364,11 @@ class DynamixelPTU:
         self._faults[dxl_id] = names
         self.counters["hardware_errors"] += 1
         for name in names:
-            self._event("hardware_error", f"{JOINTS_BY_ID(self, dxl_id)} (ID {dxl_id}): {name}", dxl_id)
+            self._event("hardware_error", f"{self._joint(dxl_id)} (ID {dxl_id}): {name}", dxl_id)
 
     @property
     def faults(self) -> tuple[str, ...]:
-        out = [f"{JOINTS_BY_ID(self, i)} (ID {i}): {n}" for i, names in sorted(self._faults.items()) for n in names]
+        out = [f"{self._joint(i)} (ID {i}): {n}" for i, names in sorted(self._faults.items()) for n in names]
         if self._watchdog_tripped:
             out.append("bus watchdog tripped")
         return tuple(out)
@@ -506,12 +506,12 @@ class DynamixelPTU:
         bits = self._read(dxl_id, ct.ADDR_HARDWARE_ERROR, 1, "Hardware Error Status", note_alert=False)
         if bits and first:
             names = ", ".join(ct.decode_hardware_error(bits))
-            self._event("hardware_error", f"{JOINTS_BY_ID(self, dxl_id)} (ID {dxl_id}): {names} at start-up; rebooting",
+            self._event("hardware_error", f"{self._joint(dxl_id)} (ID {dxl_id}): {names} at start-up; rebooting",
                         dxl_id)
             self._reboot(dxl_id)
             bits = self._read(dxl_id, ct.ADDR_HARDWARE_ERROR, 1, "Hardware Error Status", note_alert=False)
         if bits:
-            raise HardwareError(f"dynamixel: {JOINTS_BY_ID(self, dxl_id)} (ID {dxl_id}): "
+            raise HardwareError(f"dynamixel: {self._joint(dxl_id)} (ID {dxl_id}): "
                                 f"{', '.join(ct.decode_hardware_error(bits))} persists after reboot")
         rdt = st.return_delay_us // 2
         if self._read(dxl_id, ct.ADDR_RETURN_DELAY, 1, "Return Delay Time") != rdt:
@@ -582,7 +582,7 @@ class DynamixelPTU:
             if result == sdk.COMM_SUCCESS:
                 return
             self._after_failure()
-        raise Timeout(f"dynamixel: {JOINTS_BY_ID(self, dxl_id)} (ID {dxl_id}) silent after reboot")
+        raise Timeout(f"dynamixel: {self._joint(dxl_id)} (ID {dxl_id}) silent after reboot")
 
     def reenable(self) -> None:
         """Recover: reboot every servo with a hardware error, re-arm a tripped Bus Watchdog,
@@ -603,7 +603,7 @@ class DynamixelPTU:
                         self._resume(dxl_id)
                 self._faults.clear()
                 self._watchdog_tripped = False
-                names = ", ".join(f"{JOINTS_BY_ID(self, i)} (ID {i})" for i in rebooted)
+                names = ", ".join(f"{self._joint(i)} (ID {i})" for i in rebooted)
                 self._event("recovered", f"rebooted {names} and reconfigured" if rebooted else "reconfigured")
             finally:
                 self._recovering = False
@@ -776,6 +776,13 @@ class DynamixelPTU:
         except Exception:  # halt never raises; the Bus Watchdog is the backstop
             pass
 
+    def _joint(self, dxl_id: int) -> str:
+        """The joint name of a servo ID, for messages ("pan", "tilt")."""
+        try:
+            return JOINTS[self.settings.ids.index(dxl_id)]
+        except ValueError:
+            return f"ID {dxl_id}"
+
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """(6,2) e_J_q of the tilt link in its own frame (see vsd.geometry.ptu)."""
         return kin.jacobian(np.asarray(q, float), self.settings.geometry)
@@ -783,9 +790,3 @@ class DynamixelPTU:
     def forward(self, q: np.ndarray) -> np.ndarray:
         return kin.forward(np.asarray(q, float), self.settings.geometry)
 
-
-def JOINTS_BY_ID(drv: DynamixelPTU, dxl_id: int) -> str:  # noqa: N802 (reads as a table)
-    try:
-        return JOINTS[drv.settings.ids.index(dxl_id)]
-    except ValueError:
-        return f"ID {dxl_id}"

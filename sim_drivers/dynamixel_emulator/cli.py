@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"vsd emulate dynamixel: --initial-deg: no servo {dxl_id}", file=sys.stderr)
             return 2
         s.pos = 2048.0 + math.radians(deg) / POSITION_UNIT_RAD
-        s._refresh_present(time.monotonic())
+        s.refresh_present(time.monotonic())
     for dxl_id, bits in args.hw_error:
         s = chain.servo(dxl_id)
         if s is None:

@@ -188,7 +188,7 @@ class PtyEmulator:
             s = servo()
             if req["name"] == "position":  # the shaft angle itself (position units)
                 s.pos = float(req["value"])
-                s._refresh_present(now)
+                s.refresh_present(now)
             else:
                 s.set_value(req["name"], int(req["value"]))
             return {"ok": True}

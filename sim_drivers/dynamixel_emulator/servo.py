@@ -131,7 +131,7 @@ class Servo:
                 self.mem[it.address:it.address + it.size] = le_bytes(it.default, it.size)
         self.registered = None
         self.v_profile = 0.0
-        self._refresh_present(0.0)
+        self.refresh_present(0.0)
 
     def _bound(self, b, mem: bytearray) -> int | None:
         if b is None or isinstance(b, int):
@@ -279,7 +279,7 @@ class Servo:
         if abs(self.vel) > 0.5:
             return ERR_RESULT_FAIL
         self.pos = float(int(round(self.pos)) % 4096)
-        self._refresh_present(0.0)
+        self.refresh_present(0.0)
         return ERR_NONE
 
     # ------------------------------------------------------------------ faults
@@ -340,7 +340,7 @@ class Servo:
             if self.pos < lo or self.pos > hi:
                 self.pos = min(max(self.pos, lo), hi)
                 self.vel = 0.0
-        self._refresh_present(now_s)
+        self.refresh_present(now_s)
 
     def _target_velocity(self) -> tuple[float, float]:
         """(target velocity, acceleration limit), both in velocity units (per s)."""
@@ -359,7 +359,7 @@ class Servo:
             return max(-vmax, min(vmax, v)), accel
         return 0.0, 0.0  # current / PWM modes: not modelled, hold still
 
-    def _refresh_present(self, now_s: float) -> None:
+    def refresh_present(self, now_s: float) -> None:
         self.set_value("Present Velocity", int(round(self.vel)))
         self.set_value("Present Position", int(round(self.pos)))
         self.set_value("Velocity Trajectory", int(round(self.v_profile)))
