@@ -1,0 +1,89 @@
+"""The whole daemon (``vsd run``) on configs/ur-emulated.toml against the emulator, as separate
+processes: it converges on the simulated target through ur-rtde, and on SIGTERM the arm is at
+rest before the daemon exits."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from .conftest import EmulatedUR
+
+CONFIG = str(Path(__file__).resolve().parents[2] / "configs" / "ur-emulated.toml")
+
+
+def vsd_run(address: str, port: int, *args: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "vsd.cli.main", "run", "--config", CONFIG,
+           "--set", f'robot.options.host="{address}"', "--set", "robot.options.start_emulator=false",
+           "--set", f'zenoh.listen=["tcp/127.0.0.1:{port}"]', *args]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+
+def finish(proc: subprocess.Popen, timeout_s: float) -> str:
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.kill(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        raise AssertionError(f"vsd run did not finish in {timeout_s} s:\n{out.decode()[-3000:]}")
+    return out.decode()
+
+
+@pytest.mark.timeout(60)
+def test_daemon_converges_through_the_emulated_ur(tmp_path):
+    emu = EmulatedUR("127.0.0.63", ["--config", CONFIG, "--rt-priority", "70"])
+    summary = tmp_path / "summary.json"
+    proc = vsd_run(emu.address, 7463, "--until-converged", "--duration", "30", "--summary-json", str(summary))
+    try:
+        out = finish(proc, 45)
+        assert proc.returncode == 0, out[-3000:]
+        s = json.loads(summary.read_text())
+        assert s["converged"], out[-3000:]
+        assert s["final_feature_error_px"] < 1.0
+        st = emu.status()
+        assert np.abs(st["tcp_speed"]).max() < 1e-9  # at rest after the exit
+        assert any("stopScript" in e["event"] for e in st["events"])
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+        emu.close()
+
+
+@pytest.mark.timeout(60)
+def test_sigterm_leaves_the_arm_at_rest_before_the_daemon_exits():
+    emu = EmulatedUR("127.0.0.64", ["--config", CONFIG, "--rt-priority", "70"])
+    # the target circles, so the arm is moving when the signal arrives
+    proc = vsd_run(emu.address, 7464, "--duration", "30", "--set", 'sim.target_motion="circle"',
+                   "--set", "sim.motion_amplitude_m=0.05", "--set", "sim.motion_period_s=4.0")
+    try:
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end and np.abs(emu.status()["tcp_speed"]).max() < 0.005:
+            time.sleep(0.1)
+        assert np.abs(emu.status()["tcp_speed"]).max() >= 0.005, "the arm never moved"
+        os.kill(proc.pid, signal.SIGTERM)
+        resting_while_alive = False
+        while proc.poll() is None:
+            st = emu.status()
+            if np.abs(st["tcp_speed"]).max() < 1e-9 and proc.poll() is None:
+                resting_while_alive = True
+            time.sleep(0.01)
+        out = finish(proc, 15)
+        assert proc.returncode == 0, out[-3000:]
+        assert resting_while_alive, "the arm was still moving when the daemon exited"
+        st = emu.status()
+        assert np.abs(st["tcp_speed"]).max() < 1e-9
+        assert st["runtime_state"] == "STOPPED" and st["stats"]["watchdog_trips"] == 0
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+        emu.close()
