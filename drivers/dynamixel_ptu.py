@@ -390,12 +390,15 @@ class DynamixelPTU:
             st = self.settings
             if st.emulator is not None and not os.path.exists(st.port):
                 self._start_emulator()
+            if not os.path.exists(st.port):
+                raise HardwareError(f"dynamixel: cannot open {st.port}: no such device")
             port = _PortHandler(st.port, st.latency_timer_ms)
             try:
                 ok = port.openPort()
             except Exception as exc:  # pyserial raises SerialException / OSError
                 self._stop_emulator()
-                raise HardwareError(f"dynamixel: cannot open {st.port}: {exc}") from None
+                reason = getattr(exc, "strerror", None) or str(getattr(exc, "args", [exc])[-1])
+                raise HardwareError(f"dynamixel: cannot open {st.port}: {reason}") from None
             if not ok:
                 self._stop_emulator()
                 raise HardwareError(f"dynamixel: cannot open {st.port}")
