@@ -149,3 +149,27 @@ def test_calibrate_parser_is_registered():
     cli.add_parser(sub)
     args = p.parse_args(["calibrate", "hand-eye", "--images", "d", "--poses", "p.json", "--square-m", "0.02"])
     assert args.func is cli.run and args.method == "tsai" and args.setup == "eye-in-hand"
+
+
+@pytest.mark.parametrize("setup", ["eye-in-hand", "eye-to-hand"])
+def test_hand_eye_solver_on_noisy_synthetic_poses(setup):
+    """AX = XB directly on poses (no images): 12 views, 0.5 mm / 0.05 deg pose noise."""
+    rng = np.random.default_rng(11)
+    X = hom(rpy_to_rot(np.radians([4.0, -7.0, 88.0])), [0.04, -0.01, 0.07])
+    fixed = hom(rpy_to_rot(np.radians([175.0, 3.0, 20.0])), [0.5, -0.1, 0.02])  # b_T_o or e_T_o
+    b_T_e, c_T_o = [], []
+    for _ in range(12):
+        T = hom(rpy_to_rot(np.radians(rng.uniform(-30, 30, 3) + [180, 0, 0])), rng.uniform([0.3, -0.2, 0.3], [0.6, 0.2, 0.6]))
+        b_T_e.append(T)
+        if setup == "eye-in-hand":  # camera on the flange, target fixed in the base
+            C = inv(X) @ inv(T) @ fixed
+        else:  # camera fixed in the base (X = b_T_c), target on the flange
+            C = inv(X) @ T @ fixed
+        noise = hom(rpy_to_rot(np.radians(rng.normal(0, 0.05, 3))), rng.normal(0, 5e-4, 3))
+        c_T_o.append(C @ noise)
+    he = cal.calibrate_hand_eye(b_T_e, c_T_o, "park", setup)
+    assert np.linalg.norm(he.X[:3, 3] - X[:3, 3]) < 2e-3
+    assert np.degrees(np.linalg.norm(thetau_from_rot(he.X[:3, :3].T @ X[:3, :3]))) < 0.2
+    assert he.translation_rms_m < 3e-3
+    with pytest.raises(cal.CalibrationError, match="at least 3"):
+        cal.calibrate_hand_eye(b_T_e[:2], c_T_o[:2])
