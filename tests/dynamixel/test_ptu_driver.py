@@ -349,3 +349,18 @@ def test_reenable_from_another_thread_does_not_stall_the_control_loop(emulator):
         assert worst < 0.04, worst
     finally:
         ptu.close()
+
+
+def test_auto_reboot_policy_is_bounded(emulator):
+    ptu = make_ptu(emulator.link, auto_reboot=True, max_reboots=1)
+    ptu.open()
+    try:
+        ctl = emulator.control()
+        ctl.call(op="hardware_error", id=1, bits=1 << 5)
+        assert ptu.read_state(0.05).mode == "running"  # rebooted and reconfigured on the spot
+        events = [e["event"] for e in ptu.pop_events()]
+        assert events.index("hardware_error") < events.index("recovering") < events.index("recovered")
+        ctl.call(op="hardware_error", id=1, bits=1 << 5)
+        assert ptu.read_state(0.05).mode == "fault"  # the budget of 1 reboot is spent: the operator decides
+    finally:
+        ptu.close()
