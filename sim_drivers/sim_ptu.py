@@ -6,6 +6,10 @@ clock (``context.clock_ns``), lazily up to "now" on every call, so the model is 
 the real and a fake clock.  Joint positions stop hard at the position limits (velocity zeroed
 there; moving away is allowed).  Like the servos' Bus Watchdog, the joints ramp to rest when no
 command arrived for ``watchdog_s`` (0 disables).  Kinematics: :mod:`vsd.geometry.ptu`.
+
+Feedback faults (mock-hardware lessons, ros2_control GenericSystem): ``feedback_offset_deg``
+(a constant encoder offset), ``feedback_noise_deg`` (Gaussian noise on q, seeded by sim.seed),
+``feedback_lost_after_s`` (from then on read_state raises Timeout: a lost bus).
 """
 
 from __future__ import annotations
@@ -15,14 +19,15 @@ import threading
 import numpy as np
 
 from vsd.config_reader import Section
-from vsd.errors import ConfigError, HardwareError
+from vsd.errors import ConfigError, HardwareError, Timeout
 from vsd.geometry import ptu as kin
 from vsd.interfaces import RobotCommand, RobotInfo, RobotState
 
 
 class SimPTU:
     def __init__(self, info: RobotInfo, geometry: kin.PanTiltGeometry, q0: np.ndarray, clock_ns,
-                 watchdog_s: float = 0.1):
+                 watchdog_s: float = 0.1, feedback_offset_rad=(0.0, 0.0), feedback_noise_rad: float = 0.0,
+                 feedback_lost_after_s: float = 0.0, seed: int = 0):
         self.info = info
         self.geometry = geometry
         self._q0 = np.asarray(q0, float).copy()
@@ -36,6 +41,11 @@ class SimPTU:
         self._target = np.zeros(2)
         self._t_ns = clock_ns()
         self._last_cmd_ns = self._t_ns
+        self._offset = np.asarray(feedback_offset_rad, float)
+        self._noise = feedback_noise_rad
+        self._lost_after_ns = int(feedback_lost_after_s * 1e9)
+        self._open_ns = self._t_ns
+        self._rng = np.random.default_rng(seed)
 
     @classmethod
     def from_config(cls, options: dict, context) -> "SimPTU":
@@ -56,6 +66,9 @@ class SimPTU:
         geom = kin.PanTiltGeometry(tilt_offset_m=s.vec("tilt_offset_m", 3, [0.0, 0.0, 0.0], lo=-1.0, hi=1.0),
                                    e_offset_m=s.vec("e_offset_m", 3, [0.0, 0.0, 0.0], lo=-1.0, hi=1.0))
         watchdog_s = s.float("watchdog_s", 0.1, lo=0.0, hi=10.0)
+        offset = np.radians(s.vec("feedback_offset_deg", 2, [0.0, 0.0], lo=-180.0, hi=180.0))
+        noise = np.radians(s.float("feedback_noise_deg", 0.0, lo=0.0, hi=10.0))
+        lost = s.float("feedback_lost_after_s", 0.0, lo=0.0, hi=1e6)
         s.finish()
         if np.any(q0 < plim[:, 0]) or np.any(q0 > plim[:, 1]):
             raise ConfigError(s.key("initial_deg"), "must lie inside position_limits_deg")
@@ -63,13 +76,15 @@ class SimPTU:
                          control_rate_hz=rate, max_velocity=np.asarray(vel, float),
                          max_acceleration=np.asarray(acc, float), max_jerk=np.asarray(jerk, float),
                          joint_position_limits_rad=plim)
-        return cls(info, geom, q0, context.clock_ns, watchdog_s)
+        seed = cfg.sim.seed if cfg is not None else 0
+        return cls(info, geom, q0, context.clock_ns, watchdog_s, offset, float(noise), lost, seed)
 
     # -- driver interface ---------------------------------------------------------------
     def open(self) -> None:
         with self._lock:
             self._t_ns = self._clock_ns()
             self._last_cmd_ns = self._t_ns
+            self._open_ns = self._t_ns
             self._open = True
 
     def close(self) -> None:
@@ -82,7 +97,11 @@ class SimPTU:
             raise HardwareError("sim-ptu: read_state before open()")
         with self._lock:
             self._advance()
-            q, dq, t = self._q.copy(), self._dq.copy(), self._t_ns
+            if self._lost_after_ns and self._t_ns - self._open_ns >= self._lost_after_ns:
+                raise Timeout("sim-ptu: no feedback (feedback_lost_after_s)")
+            q, dq, t = self._q + self._offset, self._dq.copy(), self._t_ns
+            if self._noise:
+                q = q + self._rng.normal(0.0, self._noise, 2)
         return RobotState(stamp_ns=t, q=q, dq=dq, b_T_e=kin.forward(q, self.geometry),
                           v_b=kin.base_twist(q, dq, self.geometry), mode="running")
 
