@@ -11,6 +11,8 @@ What makes it fast and wide-basined here (see shared/reference/esm-tracker-notes
 * it works on a crop of the image around the current estimate (template box plus a margin);
 * coarse-to-fine on a Gaussian pyramid; the coarsest level is solved for a similarity only
   (4 DOF, better conditioned) on slightly blurred images;
+* an initial guess that already correlates well on the level below the top (a probe step,
+  ZNCC >= ``probe_zncc``) starts there: small motions do not pay for the coarsest level;
 * a poor fit on the coarsest level (ZNCC below ``coarse_restart_zncc``: the ~13 px coarse
   template fell into a false minimum) is retried from rotated (+-15, +-30 deg) and shifted
   starts and the best-correlating one is kept -- only hard frames pay for it;
@@ -140,14 +142,15 @@ class ESM:
     ``margin``: crop margin around the current estimate, as a fraction of the template size.
     ``affine_levels``: solve that many levels below the coarsest for an affine warp (6 DOF).
     ``coarse_restart_zncc``: restart the coarsest level from other starts below this ZNCC
-    (0 disables).
+    (0 disables).  ``probe_zncc``: skip the top level when one probe step on the level below
+    finds the initial guess correlating at least this well (0 disables).
     """
 
     def __init__(self, template: np.ndarray, *, max_iterations: int = 50, levels: int | None = None,
                  coarse_similarity: bool = True, coarse_blur_sigma: float = 1.0,
                  photometric: bool = True, stop_px: float = 0.1, coarse_stop_px: float = 0.8,
                  level_max_iterations: int = 15, margin: float = 0.45, min_margin_px: int = 12,
-                 affine_levels: int = 0, coarse_restart_zncc: float = 0.93):
+                 affine_levels: int = 0, coarse_restart_zncc: float = 0.93, probe_zncc: float = 0.85):
         T = np.asarray(template)
         if T.ndim != 2 or min(T.shape) < 8:
             raise ValueError(f"template must be a 2-D grey image of at least 8x8 px, got shape {T.shape}")
@@ -157,6 +160,7 @@ class ESM:
         self.max_iterations = int(max_iterations)
         self.affine_levels = int(affine_levels)
         self.coarse_restart_zncc = float(coarse_restart_zncc)
+        self.probe_zncc = float(probe_zncc)
         self.level_max_iterations = int(level_max_iterations)
         self.n_levels = pyramid_levels_for(self.width, self.height) if levels is None else int(levels)
         self.coarse_similarity = coarse_similarity
@@ -206,7 +210,20 @@ class ESM:
         zncc = -1.0
         visible = 1.0
         top = self._start_level(Gk)
-        for lev in range(top, -1, -1):
+        levels = list(range(top, -1, -1))
+        if self.probe_zncc > 0 and top > 1:
+            # Probe: one step at the level below the top.  When the initial guess already
+            # correlates well there (ZNCC >= probe_zncc) it lies inside that level's basin and the
+            # top level would only spend iterations; otherwise the probe is dropped.
+            pl = top - 1
+            Lp = self.levels[pl]
+            Gp = self._to_level[pl] @ Gk @ self._from_level[pl]
+            G_new, step, z, _ = self._iterate(Lp, crop_pyr[pl], Gp, not full_inside, True)
+            total += 1
+            if math.isfinite(step) and z >= self.probe_zncc:
+                Gk = self._from_level[pl] @ G_new @ self._to_level[pl]
+                levels = list(range(pl - 1 if step < self.coarse_stop_px else pl, -1, -1))
+        for lev in levels:
             L = self.levels[lev]
             img = crop_pyr[lev]
             coarsest = lev == self.n_levels and lev > 0
