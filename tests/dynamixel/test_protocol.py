@@ -9,6 +9,8 @@ import pytest
 from vsd.sim_drivers.dynamixel_emulator import protocol as P
 from vsd.sim_drivers.dynamixel_emulator.chain import Chain
 
+pytestmark = pytest.mark.timeout(10)
+
 GOLDEN = {
     "ping": "ff ff fd 00 01 03 00 01 19 4e",
     "ping status (e-manual)": "ff ff fd 00 01 07 00 55 00 06 04 26 65 5d",

@@ -13,6 +13,8 @@ from vsd.registry import DriverContext
 from vsd.runtime.clock import FakeClock
 from vsd.sim_drivers.sim_ptu import SimPTU
 
+pytestmark = pytest.mark.timeout(10)
+
 GEOMS = [kin.PanTiltGeometry(), kin.PanTiltGeometry([0.01, -0.02, 0.05], [0.03, 0.01, 0.02])]
 
 
