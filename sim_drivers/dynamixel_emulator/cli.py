@@ -6,6 +6,7 @@ import argparse
 import math
 import signal
 import sys
+import threading
 import time
 
 from vsd.drivers.dynamixel_control_table import BAUD_CODES, MODELS, baud_code
@@ -61,6 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="run the emulator SCHED_FIFO at priority N (1..99; 0 = normal scheduling), so that it "
                         "answers like hardware next to a realtime daemon")
+    p.add_argument("--trace", action="store_true", help="print every packet (hex) on stderr")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
 
 
@@ -101,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
     if warning:
         print(f"vsd emulate dynamixel: warning: {warning}", file=sys.stderr, flush=True)
     try:
-        emu = PtyEmulator(chain, args.link, args.control)
+        emu = PtyEmulator(chain, args.link, args.control, trace=args.trace,
+                          log=lambda line: print(line, file=sys.stderr, flush=True))
     except OSError as exc:
         print(f"vsd emulate dynamixel: cannot create {args.link}: {exc}", file=sys.stderr)
         return 1
@@ -109,7 +112,8 @@ def run(args: argparse.Namespace) -> int:
     def _stop(signum, frame):
         emu.running = False
 
-    old = {sig: signal.signal(sig, _stop) for sig in (signal.SIGTERM, signal.SIGINT)}
+    in_main = threading.current_thread() is threading.main_thread()  # signals: main thread only
+    old = {sig: signal.signal(sig, _stop) for sig in (signal.SIGTERM, signal.SIGINT)} if in_main else {}
     try:
         print(f"dynamixel emulator ready: {emu.link} -> {emu.slave_name} ids={','.join(map(str, args.ids))} "
               f"model={args.model} baud={args.baud} control={emu.control_path or '-'}", flush=True)

@@ -46,7 +46,11 @@ def make_realtime(priority: int) -> str | None:
 class PtyEmulator:
     """Owns the pty, the symlink and the control socket; :meth:`serve` runs until stopped."""
 
-    def __init__(self, chain: Chain, link: str, control_path: str | None = None, log=None):
+    def __init__(self, chain: Chain, link: str, control_path: str | None = None, log=None,
+                 trace: bool = False):
+        """``trace``: log every chunk the host wrote and every status packet sent (hex) with
+        ``log`` (a callable taking one line)."""
+        self.trace = trace
         self.chain = chain
         self.link = os.path.abspath(link)
         self.control_path = control_path if control_path is not None else self.link + ".ctl"
@@ -123,7 +127,10 @@ class PtyEmulator:
             return
         if not data:
             return
-        replies = self.chain.receive(data, self.host_baud(), now)
+        baud = self.host_baud()
+        if self.trace:
+            self.log(f"{now:.6f} host@{baud} -> {data.hex(' ')}")
+        replies = self.chain.receive(data, baud, now)
         if replies:
             self.pending.extend(replies)
             self.pending.sort(key=lambda r: r[0])
@@ -140,6 +147,8 @@ class PtyEmulator:
                 now = time.monotonic()
             _, data = self.pending.pop(0)
             os.write(self.master, data)
+            if self.trace:
+                self.log(f"{now:.6f} chain   <- {data.hex(' ')}")
 
     # ------------------------------------------------------------------ control
     def _on_client(self, conn: socket.socket) -> None:

@@ -122,3 +122,29 @@ def test_bus_watchdog_through_the_sdk(bus):
     assert ph.write4ByteTxRx(port, 1, 104, 50)[1] == sdk.ERRNUM_DATA_RANGE
     assert ph.write1ByteTxRx(port, 1, 98, 0) == (sdk.COMM_SUCCESS, 0)
     assert ph.write4ByteTxRx(port, 1, 104, 50) == (sdk.COMM_SUCCESS, 0)
+
+
+def test_vsd_emulate_dynamixel_command(tmp_path, capfd):
+    """The `vsd emulate dynamixel` entry point: serves, traces packets, removes its link on exit."""
+    import threading
+
+    from vsd.cli.main import main
+
+    link = str(tmp_path / "tty")
+    rc = []
+    t = threading.Thread(target=lambda: rc.append(main(["emulate", "dynamixel", "--link", link, "--ids", "3",
+                                                        "--trace", "--duration", "1.0", "--control", ""])))
+    t.start()
+    try:
+        deadline = time.monotonic() + 5
+        while not __import__("os").path.islink(link) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        port, ph = sdk.PortHandler(link), sdk.PacketHandler(2.0)
+        assert port.openPort() and port.setBaudRate(57600)
+        assert ph.ping(port, 3)[0] == 1020
+        port.closePort()
+    finally:
+        t.join(timeout=5)
+    assert rc == [0] and not __import__("os").path.exists(link)
+    err = capfd.readouterr().err
+    assert "ff ff fd 00 03 03 00 01" in err  # the traced ping
