@@ -2,7 +2,7 @@
 against a real arm when ``VSD_UR_HOST`` names one (``VSD_UR_SERIES`` = e-series | cb3).
 
 ``make()`` starts the emulator as its own process on 127.0.0.70 (ur-rtde's constructors hold
-the GIL, so it cannot live in the test process), yields an unopened URArm and ``time.sleep``,
+the GIL, so it cannot live in the test process), yields an unopened URArm and a real-time ``advance``,
 and kills the emulator by PID on exit.
 """
 
@@ -19,6 +19,22 @@ from vsd.registry import DriverContext, robot_driver_class
 CONTRACT_ADDRESS = "127.0.0.70"
 
 
+class Pacer:
+    """``advance(seconds)`` for a real-time robot: sleeps to absolute deadlines, so N calls of
+    dt take N*dt of wall time (plain ``time.sleep`` would add each call's own overhead); after
+    a pause of more than 50 ms it starts over from now."""
+
+    def __init__(self):
+        self.t_next = None
+
+    def __call__(self, seconds: float) -> None:
+        now = time.monotonic()
+        if self.t_next is None or now > self.t_next + 0.05:
+            self.t_next = now
+        self.t_next += seconds
+        time.sleep(max(0.0, self.t_next - now))
+
+
 def _arm(host: str, series: str, **options):
     cfg = load_config(None, {"robot": {"rate_hz": 500.0 if series == "e-series" else 125.0}})
     opts = {"host": host, "series": series, "speedl_acceleration": 2.0, **options}
@@ -33,7 +49,7 @@ def make_emulated_ur():
     with emulator_process(CONTRACT_ADDRESS):
         arm = _arm(CONTRACT_ADDRESS, "e-series")
         try:
-            yield arm, time.sleep
+            yield arm, Pacer()
         finally:
             arm.close()
 
@@ -42,7 +58,7 @@ def make_emulated_ur():
 def make_real_ur():
     arm = _arm(os.environ["VSD_UR_HOST"], os.environ.get("VSD_UR_SERIES", "e-series"))
     try:
-        yield arm, time.sleep
+        yield arm, Pacer()
     finally:
         arm.close()
 

@@ -150,3 +150,91 @@ def test_cb3_controller_streams_at_125_hz_and_speedl_moves():
     finally:
         arm.close()
         emu.close()
+
+
+@pytest.mark.timeout(40)
+def test_movel_movej_and_stopl_through_the_real_client(emulator):
+    import rtde_control
+    import rtde_receive
+
+    r = rtde_receive.RTDEReceiveInterface(emulator.address)
+    c = rtde_control.RTDEControlInterface(emulator.address)
+    try:
+        p0 = r.getActualTCPPose()
+        goal = [p0[0] - 0.05, p0[1] + 0.03, p0[2] - 0.02, *p0[3:]]
+        t = time.monotonic()
+        assert c.moveL(goal, 0.2, 1.0)  # blocking: returns when the script signals done
+        took = time.monotonic() - t
+        assert np.allclose(r.getActualTCPPose(), goal, atol=1e-4)
+        assert took == pytest.approx(0.062 / 0.2 + 0.2 / 1.0, abs=0.1)  # trapezoid: d/v + v/a
+        q_goal = [x + 0.1 for x in r.getActualQ()]
+        assert c.moveJ(q_goal, 0.5, 2.0)
+        assert np.allclose(r.getActualQ(), q_goal, atol=1e-4)
+        assert np.allclose(c.getForwardKinematics(), r.getActualTCPPose(), atol=1e-6)
+        # asynchronous moveL interrupted by stopL: the arm stops short of the goal
+        p1 = r.getActualTCPPose()
+        far = [p1[0], p1[1], p1[2] + 0.1, *p1[3:]]
+        assert c.moveL(far, 0.1, 0.5, True)
+        time.sleep(0.3)
+        c.stopL(2.0)  # returns None in the 1.6.5 bindings
+        time.sleep(0.1)
+        p2 = r.getActualTCPPose()
+        assert 0.005 < p2[2] - p1[2] < 0.09 and np.abs(r.getActualTCPSpeed()).max() < 1e-9
+    finally:
+        c.stopScript()
+        c.disconnect()
+        r.disconnect()
+
+
+@pytest.mark.timeout(40)
+def test_servol_mode_tracks_the_integrated_twist(emulator):
+    arm = make_arm(emulator.address, command="servol", servo_lookahead_s=0.05)
+    try:
+        arm.open()
+        s0 = arm.read_state(0.1)
+        t0 = time.monotonic()
+        k = 0
+        while time.monotonic() - t0 < 0.5:
+            arm.write_command(RobotCommand("twist", np.array([0.04, 0.0, 0.0, 0.0, 0.0, 0.0])))
+            arm.read_state(0.1)
+            k += 1
+            time.sleep(max(0.0, t0 + k * 0.002 - time.monotonic()))
+        arm.halt()  # servoStop
+        time.sleep(0.1)
+        s1 = arm.read_state(0.1)
+        # servoL lags its target by about lookahead * v; the target moved 0.04 * 0.5 (ramped)
+        assert s1.b_T_e[0, 3] - s0.b_T_e[0, 3] == pytest.approx(0.04 * 0.5, rel=0.25)
+        assert np.abs(s1.b_T_e[1:3, 3] - s0.b_T_e[1:3, 3]).max() < 1e-3
+        assert np.abs(s1.v_b).max() < 1e-6
+    finally:
+        arm.close()
+
+
+def test_injected_latency_and_drop_rate_shape_the_stream(raw, emulator):
+    raw.request("V", struct.pack(">H", 2))
+    assert raw.request("O", struct.pack(">d", 500.0) + b"timestamp,")[0] == 1
+    assert raw.request("S") == b"\x01"
+
+    def receive(seconds: float) -> list[tuple[float, float]]:
+        got, t_end = [], time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            _, payload = raw.recv()
+            got.append((time.monotonic(), struct.unpack_from(">d", payload, 1)[0]))
+        return got
+
+    def offset(got) -> float:  # arrival time minus controller stamp (an unknown constant + lag)
+        return float(np.median([a - ts for a, ts in got]))
+
+    receive(0.1)
+    before = offset(receive(0.3))
+    emulator.faults.call("set_latency", seconds=0.05)
+    receive(0.15)  # the delay line fills
+    after = receive(0.3)
+    assert offset(after) - before == pytest.approx(0.05, abs=0.01)
+    assert len(after) == pytest.approx(150, rel=0.15)  # still every package, just later
+    emulator.faults.call("set_latency", seconds=0.0)
+    emulator.faults.call("set_drop_rate", rate=0.5)
+    receive(0.1)
+    got = receive(0.5)
+    emulator.faults.call("set_drop_rate", rate=0.0)
+    assert 0.35 * 250 < len(got) < 0.65 * 250
