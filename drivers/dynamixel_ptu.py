@@ -49,6 +49,8 @@ except ImportError as exc:  # the registry turns this into DriverNotFound for th
     raise ImportError(f"dynamixel-sdk is not installed ({exc}); pip install dynamixel-sdk") from exc
 
 JOINTS = ("pan", "tilt")
+HEALTH_PERIOD_NS = 1_000_000_000  # voltage and temperature, read once a second
+TEMPERATURE_WARNING_C = 5
 _ALERT = 0x80
 _EVENT_LIMIT = 256
 
@@ -191,6 +193,11 @@ class DynamixelPTU:
         self._armed: set[int] = set()
         self._recovering = False
         self._missed = 0
+        self._health_ns = 0
+        self._temperature_limit_c = [80, 80]
+        self._hot = set()
+        #: latest [pan, tilt] supply voltage (V) and temperature (deg C), read about once a second
+        self.health = {"input_voltage_v": [float("nan")] * 2, "temperature_c": [float("nan")] * 2}
         self.counters = {"cycles": 0, "rx_timeouts": 0, "rx_corrupt": 0, "retries": 0, "stuffed_tx": 0,
                          "hardware_errors": 0, "watchdog_trips": 0, "reboots": 0, "limit_clamps": 0,
                          "missed_reads": 0}
@@ -481,6 +488,11 @@ class DynamixelPTU:
             tried = ", ".join(str(b) for b in dict.fromkeys((st.baudrate, *st.search_baudrates)))
             raise Timeout(f"dynamixel: no reply from servo ID {', '.join(map(str, missing))} on {st.port} "
                           f"(tried {tried} bps)")
+        for dxl_id in st.ids:
+            # Status Return Level 2 (RAM): a servo left at 0 or 1 would not answer our writes
+            self._last_tx_ns = time.monotonic_ns()
+            self._ph.write1ByteTxOnly(self._port, dxl_id, ct.ADDR_STATUS_RETURN_LEVEL, 2)
+        time.sleep(0.002)
         want = ct.MODELS[st.model]
         for dxl_id, number in models.items():
             if number != want.number:
@@ -553,10 +565,37 @@ class DynamixelPTU:
         self._armed.discard(dxl_id)
         self._faults.pop(dxl_id, None)
 
+    def _check_health(self) -> None:
+        """Supply voltage and temperature (sync read of 144..146); a warning event when a servo
+        gets within TEMPERATURE_WARNING_C of its Temperature Limit (it shuts down there)."""
+        ids = self.settings.ids
+        try:
+            self._last_tx_ns = time.monotonic_ns()
+            if self._ph.syncReadTx(self._port, ct.ADDR_PRESENT_INPUT_VOLTAGE, 3, list(ids), 2, False) != sdk.COMM_SUCCESS:
+                return
+            for j, dxl_id in enumerate(ids):
+                data, result, _ = self._ph.readRx(self._port, dxl_id, 3)
+                if result != sdk.COMM_SUCCESS or len(data) != 3:
+                    self._after_failure()
+                    return
+                volts, temp = (data[0] | data[1] << 8) / 10.0, data[2]
+                self.health["input_voltage_v"][j] = volts
+                self.health["temperature_c"][j] = float(temp)
+                hot = temp >= self._temperature_limit_c[j] - TEMPERATURE_WARNING_C
+                if hot and dxl_id not in self._hot:
+                    self._event("warning", f"{self._joint(dxl_id)} (ID {dxl_id}) at {temp} C, limit "
+                                           f"{self._temperature_limit_c[j]} C: it will shut down there", dxl_id)
+                    self._hot.add(dxl_id)
+                elif not hot:
+                    self._hot.discard(dxl_id)
+        finally:
+            self._port.is_using = False
+
     def _update_limits(self) -> None:
         st = self.settings
         vmax, plim = [], []
         for j, dxl_id in enumerate(st.ids):
+            self._temperature_limit_c[j] = self._read(dxl_id, 31, 1, "Temperature Limit")
             vl = self._read(dxl_id, ct.ADDR_VELOCITY_LIMIT, 4, "Velocity Limit")
             self._vel_limit_units[j] = vl
             vmax.append(min(float(st.max_velocity_rad_s[j]), vl * ct.VELOCITY_UNIT_RAD_S))
@@ -611,6 +650,11 @@ class DynamixelPTU:
             finally:
                 self._recovering = False
         self._missed = 0
+        self._health_ns = 0
+        self._temperature_limit_c = [80, 80]
+        self._hot = set()
+        #: latest [pan, tilt] supply voltage (V) and temperature (deg C), read about once a second
+        self.health = {"input_voltage_v": [float("nan")] * 2, "temperature_c": [float("nan")] * 2}
 
     def close(self) -> None:
         with self._lock:
@@ -674,6 +718,9 @@ class DynamixelPTU:
             raise
         self._missed = 0
         t1 = self._clock_ns()
+        if t1 - self._health_ns >= HEALTH_PERIOD_NS:
+            self._health_ns = t1
+            self._check_health()
         for dxl_id, (_, _, err) in data.items():
             if err & _ALERT and dxl_id not in self._faults:
                 self._check_hardware_error(dxl_id)

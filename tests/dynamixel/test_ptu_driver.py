@@ -364,3 +364,22 @@ def test_auto_reboot_policy_is_bounded(emulator):
         assert ptu.read_state(0.05).mode == "fault"  # the budget of 1 reboot is spent: the operator decides
     finally:
         ptu.close()
+
+
+def test_status_return_level_health_and_temperature_warning(emulator):
+    ctl = emulator.control()
+    ctl.call(op="poke", id=2, name="Status Return Level", value=0)  # left silent by another tool
+    ptu = make_ptu(emulator.link)
+    ptu.open()
+    try:
+        assert ctl.servo(2)["status_return_level"] == 2
+        ptu.read_state(0.05)
+        assert ptu.health["input_voltage_v"] == [12.0, 12.0] and ptu.health["temperature_c"] == [35.0, 35.0]
+        ctl.call(op="condition", id=1, temperature_c=77.0)  # 3 C below the 80 C limit
+        time.sleep(1.05)
+        s = ptu.read_state(0.05)
+        warn = [e for e in ptu.pop_events() if e["event"] == "warning"]
+        assert len(warn) == 1 and "77 C" in warn[0]["reason"] and warn[0]["joint"] == "pan"
+        assert s.mode == "running"
+    finally:
+        ptu.close()
