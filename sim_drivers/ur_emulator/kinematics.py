@@ -80,13 +80,15 @@ def jacobian(model: URModel, q: np.ndarray, flange_T_tcp: np.ndarray | None = No
     """(J (6,6), b_T_tcp (4,4)): base-frame geometric Jacobian of the TCP point."""
     frames = joint_frames(model, q)
     T = frames[-1] if flange_T_tcp is None else frames[-1] @ flange_T_tcp
-    p = T[:3, 3]
+    F = np.array(frames[:6])  # (6,4,4): the frames of joints 1..6 axes
+    z = F[:, :3, 2]
+    r = T[:3, 3] - F[:, :3, 3]
     J = np.empty((6, 6))
-    for i in range(6):
-        z = frames[i][:3, 2]
-        o = frames[i][:3, 3]
-        J[:3, i] = np.cross(z, p - o)
-        J[3:, i] = z
+    # z x r, written out (np.cross costs ~20 us per call; this runs every control cycle)
+    J[0] = z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1]
+    J[1] = z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2]
+    J[2] = z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0]
+    J[3:] = z.T
     return J, T
 
 
