@@ -238,3 +238,16 @@ def test_injected_latency_and_drop_rate_shape_the_stream(raw, emulator):
     got = receive(0.5)
     emulator.faults.call("set_drop_rate", rate=0.0)
     assert 0.35 * 250 < len(got) < 0.65 * 250
+
+
+@pytest.mark.timeout(20)
+def test_faults_scheduled_on_the_command_line():
+    emu = EmulatedUR("127.0.0.65", ["--fault", "protective_stop@0.3", "--fault", "set_drop_rate:0.25@0.1"])
+    try:
+        time.sleep(0.5)
+        st = emu.status()
+        assert st["safety_mode"] == "PROTECTIVE_STOP"
+        assert st["faults"]["drop_rate"] == 0.25
+        assert any("PROTECTIVE STOP" in e["event"] for e in st["events"])
+    finally:
+        emu.close()
