@@ -15,7 +15,8 @@ What makes it fast and wide-basined here (see shared/reference/esm-tracker-notes
   ZNCC >= ``probe_zncc``) starts there: small motions do not pay for the coarsest level;
 * a poor fit on the coarsest level (ZNCC below ``coarse_restart_zncc``: the ~13 px coarse
   template fell into a false minimum) is retried from rotated (+-15, +-30 deg) and shifted
-  starts and the best-correlating one is kept -- only hard frames pay for it;
+  starts and the best-correlating one is kept, and a final result that still correlates poorly
+  is retried once from those restarts -- only hard frames pay for it;
 * the normal equations come from separable image moments (:class:`vsd.vision.warp.MomentSystem`);
 * photometric normalisation: the warped patch is mapped to zero mean / unit standard deviation
   like the template, and its gradient scaled by the same gain (invariance to gain and bias);
@@ -150,7 +151,8 @@ class ESM:
                  coarse_similarity: bool = True, coarse_blur_sigma: float = 1.0,
                  photometric: bool = True, stop_px: float = 0.1, coarse_stop_px: float = 0.8,
                  level_max_iterations: int = 15, margin: float = 0.45, min_margin_px: int = 12,
-                 affine_levels: int = 0, coarse_restart_zncc: float = 0.93, probe_zncc: float = 0.85):
+                 affine_levels: int = 0, coarse_restart_zncc: float = 0.93, probe_zncc: float = 0.85,
+                 final_retry_zncc: float = 0.8):
         T = np.asarray(template)
         if T.ndim != 2 or min(T.shape) < 8:
             raise ValueError(f"template must be a 2-D grey image of at least 8x8 px, got shape {T.shape}")
@@ -161,6 +163,8 @@ class ESM:
         self.affine_levels = int(affine_levels)
         self.coarse_restart_zncc = float(coarse_restart_zncc)
         self.probe_zncc = float(probe_zncc)
+        self.final_retry_zncc = float(final_retry_zncc)
+        self._coarse_result = None  # coarsest-level result of the last pass (for the retry)
         self.level_max_iterations = int(level_max_iterations)
         self.n_levels = pyramid_levels_for(self.width, self.height) if levels is None else int(levels)
         self.coarse_similarity = coarse_similarity
@@ -198,20 +202,37 @@ class ESM:
         following the previous frame's estimate may turn them off)."""
         if image.ndim != 2:
             raise ValueError("image must be grey (H, W)")
+        r = self._align(image, G0, restarts, False, self.max_iterations)
+        if (restarts and self.coarse_restart_zncc > 0 and self.final_retry_zncc > 0
+                and r.zncc < self.final_retry_zncc and r.iterations < self.max_iterations - self.n_levels):
+            # the result correlates poorly although the coarse fit looked fine: it was a false
+            # coarse minimum after all -- rerun from the coarse restarts and keep the better one
+            r2 = self._align(image, G0, True, True, self.max_iterations - r.iterations, avoid=self._coarse_result)
+            r2.iterations += r.iterations
+            if r2.zncc > r.zncc:
+                return r2
+            r.iterations = r2.iterations
+        return r
+
+    def _align(self, image, G0, restarts: bool, force_restart: bool, budget: int,
+               avoid: np.ndarray | None = None) -> AlignResult:
+        """One coarse-to-fine pass.  ``force_restart``: at the coarsest level, try only the
+        restart starts, all of them, skipping any that ends where ``avoid`` (a coarse result
+        of an earlier pass, level coordinates) did."""
+        self._coarse_result = None
         Gc = np.asarray(G0, dtype=float) @ self._to_centred  # centred template coords -> image px
         crop, ox, oy, full_inside = self._crop(image, Gc)
         if crop is None:
             return self._result(G0, 0, -1.0, False, 0.0)
         Gk = translation(-ox, -oy) @ Gc  # -> crop px
         crop_pyr = self._crop_pyramid(crop)
-        budget = self.max_iterations
         total = 0
         converged = False
         zncc = -1.0
         visible = 1.0
         top = self._start_level(Gk)
         levels = list(range(top, -1, -1))
-        if self.probe_zncc > 0 and top > 1:
+        if self.probe_zncc > 0 and top > 1 and not force_restart:
             # Probe: one step at the level below the top.  When the initial guess already
             # correlates well there (ZNCC >= probe_zncc) it lies inside that level's basin and the
             # top level would only spend iterations; otherwise the probe is dropped.
@@ -235,11 +256,15 @@ class ESM:
                 cap = min(cap, self.level_max_iterations)
             stop = self.stop_px if lev == 0 else self.coarse_stop_px
             Gl_start = Gl
-            Gl, n, ok, done, zncc, visible = self._run_level(L, img, Gl, cap, stop, not full_inside,
-                                                               lev == 0 or coarsest)
-            total += n
+            forced = force_restart and coarsest
+            if forced:
+                ok, zncc = False, -2.0
+            else:
+                Gl, n, ok, done, zncc, visible = self._run_level(L, img, Gl, cap, stop, not full_inside,
+                                                                   lev == 0 or coarsest)
+                total += n
             if (restarts and coarsest and self.coarse_restart_zncc > 0
-                    and (not ok or zncc < self.coarse_restart_zncc)):
+                    and (forced or not ok or zncc < self.coarse_restart_zncc)):
                 # a poor coarse fit is a false minimum of the tiny coarse template: restart from
                 # rotated / shifted guesses and keep the best-correlating one
                 best = (zncc if ok else -2.0, Gl)
@@ -249,12 +274,16 @@ class ESM:
                         break
                     G2, n2, ok2, _, z2, v2 = self._run_level(L, img, Gl_start @ R, cap, stop, not full_inside, True)
                     total += n2
+                    if forced and avoid is not None and self._same_place(G2, avoid, L):
+                        continue
                     if ok2 and z2 > best[0]:
                         best = (z2, G2)
-                        if z2 >= self.coarse_restart_zncc:
+                        if z2 >= self.coarse_restart_zncc and not forced:
                             break
                 if best[0] > -2.0:
                     Gl, ok = best[1], True
+            if coarsest:
+                self._coarse_result = Gl
             if not ok:
                 return self._result(self._external(Gk, ox, oy), total, -1.0, False, visible)
             if lev == 0:
@@ -263,6 +292,19 @@ class ESM:
             if lev > 0 and not full_inside:
                 full_inside = self._inside(Gk, crop.shape)
         return self._result(self._external(Gk, ox, oy), total, zncc, converged, visible)
+
+    def _same_place(self, Ga: np.ndarray, Gb: np.ndarray, L) -> bool:
+        """Both level homographies put every template corner within 1.5 level px."""
+        a, b = self._corners_level(Ga, L), self._corners_level(Gb, L)
+        return a is not None and b is not None and all(
+            math.hypot(p[0] - q[0], p[1] - q[1]) < 1.5 for p, q in zip(a, b))
+
+    @staticmethod
+    def _corners_level(G: np.ndarray, L) -> list[tuple[float, float]] | None:
+        c = G @ L.corners_h
+        if np.any(c[2] == 0):
+            return None
+        return list(zip((c[0] / c[2]).tolist(), (c[1] / c[2]).tolist()))
 
     def _start_level(self, Gk: np.ndarray) -> int:
         """The coarsest pyramid level worth using for this estimate: the template's image must
