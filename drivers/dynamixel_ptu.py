@@ -185,7 +185,6 @@ class DynamixelPTU:
         self._events: list[dict] = []
         self._events_lock = threading.Lock()
         self._faults: dict[int, list[str]] = {}
-        self._watchdog_tripped = False
         self._last_tx_ns = 0
         self._last_state: RobotState | None = None
         self._vel_limit_units = [1023, 1023]
@@ -375,19 +374,13 @@ class DynamixelPTU:
 
     @property
     def faults(self) -> tuple[str, ...]:
-        out = [f"{self._joint(i)} (ID {i}): {n}" for i, names in sorted(self._faults.items()) for n in names]
-        if self._watchdog_tripped:
-            out.append("bus watchdog tripped")
-        return tuple(out)
+        return tuple(f"{self._joint(i)} (ID {i}): {n}" for i, names in sorted(self._faults.items()) for n in names)
 
     def _mode(self) -> str:
         if self._port is None:
             return "disconnected"
-        if self._faults:
-            return "fault"
-        if self._watchdog_tripped:
-            return "protective_stop"
-        return "running"
+        # a tripped Bus Watchdog is re-armed on the spot (_check_watchdog_gap): no mode of its own
+        return "fault" if self._faults else "running"
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -644,7 +637,6 @@ class DynamixelPTU:
                     else:
                         self._resume(dxl_id)
                 self._faults.clear()
-                self._watchdog_tripped = False
                 names = ", ".join(f"{self._joint(i)} (ID {i})" for i in rebooted)
                 self._event("recovered", f"rebooted {names} and reconfigured" if rebooted else "reconfigured")
             finally:
