@@ -122,31 +122,23 @@ class Controller:
         return self.ticks * self.dt
 
     # -- inputs (from RTDE clients) ----------------------------------------------------
-    def write_inputs(self, names: list[str], values: list, recv_ns: int) -> None:
-        """Apply one input data package (names and flattened values in recipe order)."""
-        from .rtde_types import register_of
-
+    def write_inputs(self, fields: list[tuple], values: tuple, recv_ns: int) -> None:
+        """Apply one input data package: ``fields`` (name, register kind or None, index, count)
+        per recipe entry, ``values`` flattened in recipe order."""
         with self.lock:
             i = 0
-            for name in names:
-                reg = register_of(name)
-                if reg is not None:
-                    _, kind, idx = reg
-                    if kind == "int":
-                        self.in_int[idx] = int(values[i])
-                        if idx in self.last_write_ns:
-                            self.last_write_ns[idx] = recv_ns
-                    elif kind == "double":
-                        self.in_double[idx] = float(values[i])
-                    else:
-                        self.in_bits[idx] = bool(values[i])
-                    i += 1
-                elif name == "external_force_torque":
-                    self.in_misc[name] = tuple(values[i:i + 6])
-                    i += 6
+            for name, kind, idx, n in fields:
+                if kind == "int":
+                    self.in_int[idx] = int(values[i])
+                    if idx in self.last_write_ns:
+                        self.last_write_ns[idx] = recv_ns
+                elif kind == "double":
+                    self.in_double[idx] = float(values[i])
+                elif kind == "bit":
+                    self.in_bits[idx] = bool(values[i])
                 else:
-                    self.in_misc[name] = values[i]
-                    i += 1
+                    self.in_misc[name] = values[i] if n == 1 else tuple(values[i:i + n])
+                i += n
             self.in_seq += 1
             self.in_recv_ns = recv_ns
             self.stats["input_packages"] += 1

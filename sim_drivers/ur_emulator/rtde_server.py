@@ -25,7 +25,7 @@ import threading
 import time
 
 from .controller import Controller
-from .rtde_types import TYPE_CODES, input_type, output_type, struct_format
+from .rtde_types import TYPE_CODES, input_type, output_type, register_of, struct_format
 
 T_PROTOCOL_VERSION = ord("V")
 T_URCONTROL_VERSION = ord("v")
@@ -64,6 +64,9 @@ class _InputRecipe:
         self.rid = rid
         self.names = names
         self.struct = struct.Struct(struct_format(types))
+        # (name, register kind or None, index, number of values), parsed once per recipe
+        self.fields = [(n, *(register_of(n) or (None, None, None))[1:], TYPE_CODES[t][1])
+                       for n, t in zip(names, types)]
 
 
 class Faults:
@@ -195,7 +198,7 @@ class RTDEConnection:
                 wait = recv_ns + int(delay * 1e9) - time.monotonic_ns()
                 if wait > 0:
                     time.sleep(wait * 1e-9)
-            ctrl.write_inputs(recipe.names, values, recv_ns)
+            ctrl.write_inputs(recipe.fields, values, recv_ns)
         elif ptype == T_PROTOCOL_VERSION:
             (version,) = struct.unpack_from(">H", payload)
             self.reply(package(T_PROTOCOL_VERSION, bytes([1 if version == 2 else 0])))

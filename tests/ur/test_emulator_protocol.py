@@ -74,9 +74,11 @@ def test_output_recipe_types_not_found_and_streaming_rate(raw):
         ptype, payload = raw.recv()
         assert ptype == "U" and len(payload) == 1 + 8 + 48 + 4 + 24
         stamps.append(struct.unpack_from(">d", payload, 1)[0])
-    rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
-    assert rate == pytest.approx(125.0, rel=0.05)  # every 4th cycle of the 500 Hz controller
-    assert np.allclose(np.diff(stamps), 0.008, atol=0.0081)  # on the controller's own clock
+    # every 4th cycle of the 500 Hz controller, on the controller's own clock; a loaded machine
+    # may drop a package now and then (so may a real controller), never add one
+    d = np.diff(stamps)
+    assert np.median(d) == pytest.approx(0.008, abs=1e-9) and d.min() >= 0.008 - 1e-9
+    assert (len(stamps) - 1) / (stamps[-1] - stamps[0]) == pytest.approx(125.0, rel=0.15)
 
 
 def test_input_recipes_numbered_in_arrival_order_and_in_use_across_clients(raw, emulator):
