@@ -64,6 +64,7 @@ class CaptureCamera:
         self._running = False
         self._error: str | None = None
         self._pace_s = 0.0
+        self._closed = False
         self._counts = {"frames": 0, "dropped": 0, "failures": 0, "consecutive_failures": 0}
 
     # -- subclass hooks -------------------------------------------------------------------
@@ -81,6 +82,7 @@ class CaptureCamera:
         if self._running:
             return
         self._error = None
+        self._closed = False
         self._latest = None
         self._delivered_seq = -1
         self._start()
@@ -89,6 +91,7 @@ class CaptureCamera:
         self._thread.start()
 
     def close(self) -> None:
+        self._closed = self._closed or self._thread is not None
         self._running = False
         t, self._thread = self._thread, None
         if t is not None:
@@ -111,7 +114,7 @@ class CaptureCamera:
                 if self._error is not None:
                     raise HardwareError(self._error)
                 if not self._running:
-                    raise HardwareError(f"camera {self.name}: read before open()")
+                    raise HardwareError(f"camera {self.name}: {'closed' if self._closed else 'read before open()'}")
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise Timeout(f"camera {self.name}: no frame within {timeout_s:g} s")
