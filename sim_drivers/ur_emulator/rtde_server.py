@@ -317,9 +317,9 @@ class RTDEServer:
             rec = c.output
             if ticks < rec.next_tick:
                 continue
-            rec.next_tick += rec.decimation
-            if rec.next_tick <= ticks:  # far behind (a stall of the tick thread): resync
-                rec.next_tick = ticks + rec.decimation
+            # the next package one recipe period after this one: never closer together than
+            # the recipe's frequency, even after a late wake-up of the tick thread
+            rec.next_tick = ticks + rec.decimation
             with self.ctrl.lock:
                 data = rec.encode()
             if now < f.stall_until_ns:
