@@ -108,6 +108,8 @@ class CaptureCamera:
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
+                if self._closed:
+                    raise HardwareError(f"camera {self.name}: closed")
                 f = self._latest
                 if f is not None and f.seq > self._delivered_seq:
                     return self._deliver(f)
