@@ -190,6 +190,8 @@ def test_read_times_out_and_read_before_open(tmp_path):
             cam.read(0.5)
     finally:
         cam.close()
+    with pytest.raises(HardwareError, match="closed"):
+        cam.read(0.1)
     ctx = DriverContext(section="camera.options", clock_ns=time.monotonic_ns, config=_config(fps=2.0))
     slow = camera_driver_class("image-folder").from_config({"path": str(tmp_path)}, ctx)
     slow.open()
