@@ -179,3 +179,27 @@ def test_processing_stage_runs_esm_from_config():
     assert m.valid
     np.testing.assert_allclose(m.c_T_o[:3, 3], c_T_o[:3, 3], atol=2e-3)
     np.testing.assert_allclose(m.points_px, _truth(cfg, c_T_o), atol=0.1)
+
+
+@pytest.mark.parametrize("name, kind", [("esm", "texture"), ("aruco", "aruco")])
+def test_trackers_handle_lens_distortion(name, kind):
+    """A distorted camera: frames rendered through k1/k2 distortion; the points the tracker
+    reports must be the true distorted projections (what PnP with ``dist`` expects)."""
+    import cv2
+
+    cfg, tex = _scene(kind)
+    K = cfg.camera.K
+    dist = np.array([-0.3, 0.1, 0.0, 0.0, 0.0])
+    u, v = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    ideal = cv2.undistortPoints(np.stack([u.ravel(), v.ravel()], 1).reshape(-1, 1, 2), K, dist, P=K).reshape(H, W, 2)
+    info = CameraInfo(W, H, 30.0, K, dist)
+    trk = build(name, {}, info, cfg.target)
+    for k in range(6):
+        c_T_o = _pose(k / 30.0, dx=0.1)  # off-centre, where distortion is strong
+        f = _frame(tex, K, c_T_o, k)
+        img = cv2.remap(f.image, ideal[..., 0], ideal[..., 1], cv2.INTER_LINEAR)
+        r = trk.process(Frame(img, k, 0))
+        assert not r.lost, r.reason
+        rvec, _ = cv2.Rodrigues(c_T_o[:3, :3])
+        truth, _ = cv2.projectPoints(cfg.target.points, rvec, c_T_o[:3, 3], K, dist)
+        assert np.abs(r.points_px - truth.reshape(-1, 2)).max() < (0.15 if name == "esm" else 0.6)

@@ -24,7 +24,7 @@ from vsd.config_reader import Section, check_array
 from vsd.errors import ConfigError
 from vsd.interfaces import CameraInfo, Frame
 from vsd.vision.features import PlanarDetector, good_features, grey, klt_track, quad_mask, ransac_homography
-from vsd.vision.trackers import TrackResult, lost, map_points
+from vsd.vision.trackers import TrackResult, Undistorter, lost, map_points
 from vsd.vision.trackers.planar import texture_parts
 from vsd.vision.warp import apply_homography, is_plausible_quad
 
@@ -49,6 +49,7 @@ class KLTTracker:
         half = target.size_m / 2.0
         self.outline_o = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
         self.W, self.H = camera_info.width, camera_info.height
+        self.undistort = Undistorter(camera_info)
         self.roi_H = None
         self.detector = None
         self.texture_small = None
@@ -153,7 +154,7 @@ class KLTTracker:
         return lost(reason)
 
     def process(self, frame: Frame) -> TrackResult:
-        img = grey(frame.image)
+        img = self.undistort.image(grey(frame.image))
         recovered = False
         if self.Hc is None:
             H = self._acquire(img)
@@ -190,4 +191,5 @@ class KLTTracker:
         pts = map_points(H, self.points_o)
         if np.any((pts[:, 0] < 0) | (pts[:, 0] > self.W - 1) | (pts[:, 1] < 0) | (pts[:, 1] > self.H - 1)):
             return self._lose("left-image")
-        return TrackResult(pts, float(np.clip(quality, 0.0, 1.0)), False, H, 0, "", recovered)
+        return TrackResult(self.undistort.to_camera(pts), float(np.clip(quality, 0.0, 1.0)), False, H, 0, "",
+                           recovered)

@@ -20,7 +20,7 @@ from vsd.config_reader import Section, check_float
 from vsd.errors import ConfigError
 from vsd.interfaces import CameraInfo, Frame
 from vsd.vision.features import MarkerDetector, ransac_homography
-from vsd.vision.trackers import TrackResult, lost, map_points
+from vsd.vision.trackers import TrackResult, Undistorter, lost, map_points
 
 
 def marker_corners_m(size_m: float, centre_m=(0.0, 0.0)) -> np.ndarray:
@@ -70,6 +70,7 @@ class ArucoTracker:
             self.layout[marker_id] = marker_corners_m(side)
         self.points_o = np.asarray(target.points, float)
         self.W, self.H = camera_info.width, camera_info.height
+        self.undistort = Undistorter(camera_info)
         self.was_lost = True
 
     def process(self, frame: Frame) -> TrackResult:
@@ -78,7 +79,7 @@ class ArucoTracker:
         for mid, corners_m in self.layout.items():
             if mid in found:
                 src.append(corners_m)
-                dst.append(found[mid])
+                dst.append(self.undistort.to_ideal(found[mid]))  # the homography needs pinhole pixels
         if not src:
             self.was_lost = True
             return lost("not-detected")
@@ -103,7 +104,7 @@ class ArucoTracker:
             return lost("left-image")
         recovered, self.was_lost = self.was_lost, False
         quality = float(np.exp(-rms))
-        return TrackResult(pts, quality, False, H, 0, "", recovered)
+        return TrackResult(self.undistort.to_camera(pts), quality, False, H, 0, "", recovered)
 
 
 class AprilTagTracker(ArucoTracker):

@@ -37,7 +37,7 @@ from vsd.interfaces import CameraInfo, Frame
 from vsd.vision.esm import ESM
 from vsd.vision.features import PlanarDetector, grey
 from vsd.vision.lk import InverseCompositionalLK
-from vsd.vision.trackers import TrackResult, lost, map_points
+from vsd.vision.trackers import TrackResult, Undistorter, lost, map_points
 from vsd.vision.warp import apply_homography, homography_from_corners, is_plausible_quad, template_corners
 
 
@@ -78,6 +78,7 @@ class PlanarTracker:
         n_features = s.int("detect_features", 1500, lo=100, hi=20000)
         s.finish()
         self.camera_info = camera_info
+        self.undistort = Undistorter(camera_info)
         self.points_o = np.asarray(target.points, float)
         self.W, self.H = camera_info.width, camera_info.height
         self.roi = None
@@ -173,7 +174,7 @@ class PlanarTracker:
 
     # -- per frame --------------------------------------------------------------------------------
     def process(self, frame: Frame) -> TrackResult:
-        img = grey(frame.image)
+        img = self.undistort.image(grey(frame.image))
         recovered = False
         if self.aligner is None:  # first-frame template
             self._first_frame_template(img)
@@ -237,7 +238,9 @@ class PlanarTracker:
         self.G = r.G
         self.ever_tracked = True
         self.frames_since_loss = 0
-        return TrackResult(pts, float(np.clip(r.zncc, 0.0, 1.0)), False, H, iterations, "", recovered)
+        # H and the points live in the ideal pinhole image; report points in the camera's pixels
+        return TrackResult(self.undistort.to_camera(pts), float(np.clip(r.zncc, 0.0, 1.0)), False, H,
+                           iterations, "", recovered)
 
 
 def _quad_area(c: np.ndarray) -> float:
