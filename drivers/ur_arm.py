@@ -690,12 +690,13 @@ class URArm:
         try:
             c = link.control
             with self._cmd_lock:
+                ok = True  # no program: the controller already stopped the arm
                 if c.isProgramRunning():
                     a = self.settings.stop_acceleration
                     ok = c.servoStop(a) if self.settings.command == "servol" else c.speedStop(a)
-                else:
-                    ok = True  # no program: the controller already stopped the arm
-                self._halted = bool(ok)
+                # a refused stop with the program still playing may leave the arm moving: then
+                # the watchdog must stay hungry
+                self._halted = bool(ok) or not c.isProgramRunning()
         except Exception as exc:  # halt never raises
             log.warning("ur %s: halt: %s", self.settings.host, exc)
 

@@ -183,7 +183,7 @@ def test_stalled_data_raises_timeout_and_recovers(arm, emulator):
             arm.read_state(0.01)
             time.sleep(0.005)
     time.sleep(0.4)
-    assert arm.read_state(0.1).mode == "running"
+    assert arm.read_state(0.1).mode == "running", emulator.status()["events"][-5:]
 
 
 def test_disconnect_halts_reconnects_with_backoff_and_needs_reenable(arm, emulator):
