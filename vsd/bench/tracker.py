@@ -16,6 +16,8 @@ Protocol (one run measures everything it compares):
   template box plus a margin), the same initial guess and the same iteration budget; ECC uses
   OpenCV's default stopping criteria otherwise (epsilon 1e-3 for findTransformECC, OpenCV's
   ECCParameters defaults for findTransformECCMultiScale).
+* For reference, the course's inverse-compositional Lucas-Kanade (:mod:`vsd.vision.lk`, same
+  warps, pyramid and budget as ESM) runs on the same trials (``lk``; not part of the targets).
 * Corner error: mean Euclidean distance of the 4 template corners to the truth (px);
   converged when < 1 px.  Time: wall time of the per-frame call (ESM's template set-up is done
   once per template, as in tracking, and reported separately as ``esm_setup_ms``).  The CPU is
@@ -38,6 +40,7 @@ import numpy as np
 
 from vsd.sim_drivers.textures import natural_image
 from vsd.vision.esm import ESM
+from vsd.vision.lk import InverseCompositionalLK
 from vsd.vision.warp import apply_homography, homography_from_corners, template_corners, translation
 
 FRAME_W, FRAME_H = 640, 480
@@ -164,7 +167,8 @@ def summarize(errors, iterations, times_s) -> dict:
 
 
 def run(trials: int = 50, sizes=(100, 200), levels: list[Level] | None = None, seed: int = 1,
-        budget: int = 50, multiscale: bool = True, repeat: int = 3, progress=None) -> dict:
+        budget: int = 50, multiscale: bool = True, repeat: int = 3, progress=None,
+        with_lk: bool = True) -> dict:
     cv2.setNumThreads(1)
     levels = default_levels() if levels is None else levels
     has_ms = multiscale and hasattr(cv2, "findTransformECCMultiScale")
@@ -173,7 +177,7 @@ def run(trials: int = 50, sizes=(100, 200), levels: list[Level] | None = None, s
     for tsize in sizes:
         for li, level in enumerate(levels):
             rng = np.random.default_rng([seed, tsize, li])
-            res = {k: {"err": [], "it": [], "t": []} for k in ("esm", "ecc", "ecc_multiscale")}
+            res = {k: {"err": [], "it": [], "t": []} for k in ("esm", "ecc", "ecc_multiscale", "lk")}
             setup = []
             for _ in range(trials):
                 trial = make_trial(rng, ref, tsize, level)
@@ -184,6 +188,12 @@ def run(trials: int = 50, sizes=(100, 200), levels: list[Level] | None = None, s
                 res["esm"]["err"].append(corner_error(G, trial.G_true, tsize))
                 res["esm"]["it"].append(it)
                 res["esm"]["t"].append(dt)
+                if with_lk:  # the course's inverse-compositional LK, same warps and pyramid
+                    lk = InverseCompositionalLK(trial.template, max_iterations=budget)
+                    G, it, dt = _best_of(lambda: run_esm(lk, trial), repeat)
+                    res["lk"]["err"].append(corner_error(G, trial.G_true, tsize))
+                    res["lk"]["it"].append(it)
+                    res["lk"]["t"].append(dt)
                 roi = esm.roi(trial.frame.shape, trial.G0)
                 for key, ms in (("ecc", False), ("ecc_multiscale", True)):
                     if ms and not has_ms:
@@ -198,6 +208,8 @@ def run(trials: int = 50, sizes=(100, 200), levels: list[Level] | None = None, s
             if has_ms:
                 entry["ecc_multiscale"] = summarize(res["ecc_multiscale"]["err"], [], res["ecc_multiscale"]["t"])
                 entry["ecc_multiscale"]["median_iterations"] = None
+            if with_lk:
+                entry["lk"] = summarize(res["lk"]["err"], res["lk"]["it"], res["lk"]["t"])
             entry["esm_setup_ms"] = float(np.median(setup) * 1e3)
             entry["time_ratio_ecc_over_esm"] = entry["ecc"]["median_time_ms"] / entry["esm"]["median_time_ms"]
             out_levels.append(entry)
@@ -263,6 +275,9 @@ def format_table(result: dict) -> str:
     head = f"{'level':<24}{'tpl':>5} | {'ESM conv':>8} {'err px':>7} {'it':>4} {'ms':>6} | {'ECC conv':>8} {'err px':>7} {'ms':>6}"
     if ms:
         head += f" | {'ECCms conv':>10} {'err px':>7} {'ms':>6}"
+    lk = any("lk" in e for e in result["levels"])
+    if lk:
+        head += f" | {'LK conv':>7} {'err px':>7} {'it':>3} {'ms':>5}"
     lines = [head, "-" * len(head)]
 
     def f(v, w, p=3):
@@ -276,6 +291,10 @@ def format_table(result: dict) -> str:
         if ms:
             c = e["ecc_multiscale"]
             s += f" | {c['convergence_rate'] * 100:>9.0f}% {f(c['median_corner_error_px'], 7)} {c['median_time_ms']:>6.2f}"
+        if lk and "lk" in e:
+            c = e["lk"]
+            s += (f" | {c['convergence_rate'] * 100:>6.0f}% {f(c['median_corner_error_px'], 7)}"
+                  f" {f(c['median_iterations'], 3, 0)} {c['median_time_ms']:>5.2f}")
         lines.append(s)
     lines.append("")
     for k, v in result["targets"].items():
@@ -293,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="timed calls per trial and method (fastest kept)")
     ap.add_argument("--levels", nargs="+", help="only these level names (e.g. 20px/20deg/10pct sigma8px+photo)")
     ap.add_argument("--no-multiscale", action="store_true", help="skip cv2.findTransformECCMultiScale")
+    ap.add_argument("--no-lk", action="store_true", help="skip the inverse-compositional LK baseline")
     args = ap.parse_args(argv)
     levels = default_levels()
     if args.levels:
@@ -304,6 +324,7 @@ def main(argv: list[str] | None = None) -> int:
         levels = [known[n] for n in args.levels]
     result = run(trials=args.trials, sizes=tuple(args.sizes), levels=levels, seed=args.seed,
                  budget=args.budget, multiscale=not args.no_multiscale, repeat=max(1, args.repeat),
+                 with_lk=not args.no_lk,
                  progress=lambda e: print(f"  {e['level']}@{e['template_px']} done", file=sys.stderr, flush=True))
     print(format_table(result))
     if args.json:

@@ -151,7 +151,7 @@ class ESM:
                  coarse_similarity: bool = True, coarse_blur_sigma: float = 1.0,
                  photometric: bool = True, stop_px: float = 0.1, coarse_stop_px: float = 0.8,
                  level_max_iterations: int = 15, margin: float = 0.45, min_margin_px: int = 12,
-                 affine_levels: int = 0, coarse_restart_zncc: float = 0.93, probe_zncc: float = 0.85,
+                 affine_levels: int = 0, coarse_restart_zncc: float = 0.96, probe_zncc: float = 0.85,
                  final_retry_zncc: float = 0.8):
         T = np.asarray(template)
         if T.ndim != 2 or min(T.shape) < 8:
