@@ -33,6 +33,7 @@ import math
 import platform
 import sys
 import time
+import zlib
 from dataclasses import dataclass
 
 import cv2
@@ -175,8 +176,8 @@ def run(trials: int = 50, sizes=(100, 200), levels: list[Level] | None = None, s
     ref = reference_image(seed)
     out_levels = []
     for tsize in sizes:
-        for li, level in enumerate(levels):
-            rng = np.random.default_rng([seed, tsize, li])
+        for level in levels:
+            rng = np.random.default_rng([seed, tsize, zlib.crc32(level.name.encode())])  # same trials with --levels
             res = {k: {"err": [], "it": [], "t": []} for k in ("esm", "ecc", "ecc_multiscale", "lk")}
             setup = []
             for _ in range(trials):
