@@ -203,3 +203,22 @@ def test_trackers_handle_lens_distortion(name, kind):
         rvec, _ = cv2.Rodrigues(c_T_o[:3, :3])
         truth, _ = cv2.projectPoints(cfg.target.points, rvec, c_T_o[:3, 3], K, dist)
         assert np.abs(r.points_px - truth.reshape(-1, 2)).max() < (0.15 if name == "esm" else 0.6)
+
+
+def test_esm_with_a_texture_image_file(tmp_path):
+    """A real user's target: an image file printed target.size_m wide."""
+    import cv2
+
+    from vsd.sim_drivers.textures import natural_image
+
+    img = natural_image(600, 400, seed=21)  # a 3:2 picture
+    path = tmp_path / "poster.png"
+    cv2.imwrite(str(path), img)
+    cfg = _cfg("texture")
+    w_m = cfg.target.size_m
+    tex = render.PlanarTexture(img, img.shape[1] / w_m)
+    trk = build("esm", {"texture_file": str(path)}, _info(cfg), cfg.target)
+    errs = _run(trk, cfg, tex, 8)
+    assert errs.max() < 0.1
+    with pytest.raises(ConfigError, match="vision.options.texture_file"):
+        build("esm", {"texture_file": str(tmp_path / "missing.png")}, _info(cfg), cfg.target)

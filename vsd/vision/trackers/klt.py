@@ -8,7 +8,7 @@ remain, new corners are seeded inside the target's current outline.  Acquisition
 and after a loss) is the same as the planar trackers': ORB + RANSAC against the target's
 texture, or ``roi_px`` on the first frame.
 
-Options (``[vision.options]``): ``template`` ("texture" | "first-frame"), ``texture_seed``,
+Options (``[vision.options]``): ``template`` ("texture" | "first-frame"), ``texture_file``, ``texture_seed``,
 ``px_per_m``, ``roi_px`` (as for "esm"), ``max_corners`` (100), ``min_inliers`` (12),
 ``reseed_below`` (60), ``ransac_px`` (2.0), ``fb_max_px`` (1.0), ``win_px`` (21), ``levels`` (3),
 ``anchor`` (true: with a known texture, re-locate the corners every frame from a synthetic view
@@ -25,7 +25,7 @@ from vsd.errors import ConfigError
 from vsd.interfaces import CameraInfo, Frame
 from vsd.vision.features import PlanarDetector, good_features, grey, klt_track, quad_mask, ransac_homography
 from vsd.vision.trackers import TrackResult, Undistorter, lost, map_points
-from vsd.vision.trackers.planar import texture_parts
+from vsd.vision.trackers.planar import configured_texture, texture_parts
 from vsd.vision.warp import apply_homography, is_plausible_quad
 
 
@@ -34,6 +34,7 @@ class KLTTracker:
         s = Section(options, "vision.options")
         mode = s.str("template", "texture", choices=("texture", "first-frame"))
         seed = s.int("texture_seed", 0, lo=0)
+        texture_file = s.raw("texture_file", None)
         px_per_m = s.float("px_per_m", 4000.0, lo=100.0, hi=1e6)
         roi = s.raw("roi_px", None)
         self.max_corners = s.int("max_corners", 100, lo=8, hi=5000)
@@ -62,12 +63,7 @@ class KLTTracker:
             self.roi_H = cv2.getPerspectiveTransform(self.outline_o.astype(np.float32), roi.astype(np.float32)).astype(float)
         else:
             if template_source is None:
-                from vsd.sim_drivers.textures import target_texture
-                try:
-                    template_source = target_texture(target.kind, target.points, target.size_m,
-                                                     target.dot_radius_m, px_per_m, seed)
-                except ValueError as exc:
-                    raise ConfigError("target.kind", str(exc)) from None
+                template_source = configured_texture(target, texture_file, px_per_m, seed)
             tex, plane_from_texel = texture_parts(template_source)
             tex = grey(np.asarray(tex, np.uint8))
             h, w = tex.shape

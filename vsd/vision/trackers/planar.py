@@ -17,7 +17,9 @@ Policy per frame:
    re-acquires is flagged ``recovered``.
 
 Options (``[vision.options]``, all optional): ``template`` ("texture" | "first-frame"),
-``texture_seed`` (int, 0), ``px_per_m`` (texture resolution, 4000), ``roi_px`` (4x2 image
+``texture_file`` (an image of the printed target, ``target.size_m`` wide; default: the
+procedural texture of ``target.kind``), ``texture_seed`` (int, 0), ``px_per_m`` (texture
+resolution, 4000), ``roi_px`` (4x2 image
 corners, in the first frame, of the target square of side ``target.size_m`` centred on o, in the
 order (-x,-y), (+x,-y), (+x,+y), (-x,+y) of o: required for "first-frame"; with "texture" it
 replaces the first acquisition, e.g. when the start pose is known), ``template_px`` (template
@@ -56,6 +58,27 @@ def texture_parts(source) -> tuple[np.ndarray, np.ndarray]:
     raise TypeError(f"unsupported template source {type(source).__name__}")
 
 
+def configured_texture(target, texture_file, px_per_m: float, seed: int):
+    """The target's texture: an image file (``vision.options.texture_file``: the printed
+    target, width = ``target.size_m``, height from the aspect ratio) or else the procedural
+    texture of ``target.kind`` (:func:`vsd.sim_drivers.textures.target_texture`, as the
+    simulated camera renders it)."""
+    if texture_file is not None:
+        if not isinstance(texture_file, str) or not texture_file:
+            raise ConfigError("vision.options.texture_file", "must be a path to an image file")
+        img = cv2.imread(texture_file, cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise ConfigError("vision.options.texture_file", f"cannot read an image from {texture_file!r}")
+        h, w = img.shape
+        return img, target.size_m, target.size_m * h / w
+    from vsd.sim_drivers.textures import target_texture
+
+    try:
+        return target_texture(target.kind, target.points, target.size_m, target.dot_radius_m, px_per_m, seed)
+    except ValueError as exc:
+        raise ConfigError("target.kind", str(exc)) from None
+
+
 class PlanarTracker:
     """Base of the homography trackers; subclasses set ``aligner_class``."""
 
@@ -65,6 +88,7 @@ class PlanarTracker:
         s = Section(options, "vision.options")
         self.mode = s.str("template", "texture", choices=("texture", "first-frame"))
         seed = s.int("texture_seed", 0, lo=0)
+        texture_file = s.raw("texture_file", None)
         px_per_m = s.float("px_per_m", 4000.0, lo=100.0, hi=1e6)
         roi = s.raw("roi_px", None)
         template_px = s.int("template_px", 128, lo=16, hi=1024)
@@ -104,12 +128,7 @@ class PlanarTracker:
             self._n_features = n_features
         else:
             if template_source is None:
-                from vsd.sim_drivers.textures import target_texture
-                try:
-                    template_source = target_texture(target.kind, target.points, target.size_m,
-                                                     target.dot_radius_m, px_per_m, seed)
-                except ValueError as exc:
-                    raise ConfigError("target.kind", str(exc)) from None
+                template_source = configured_texture(target, texture_file, px_per_m, seed)
             tex, plane_from_texel = texture_parts(template_source)
             tex = grey(np.asarray(tex, np.uint8))
             th, tw = tex.shape
