@@ -100,6 +100,7 @@ class PTUSettings:
     geometry: kin.PanTiltGeometry
     retries: int
     missed_reads: int  # consecutive failed cyclic reads answered with the last state
+    velocity_dither: bool  # error-feedback rounding of Goal Velocity to its 0.229 rpm unit
     torque_off_on_close: bool
     auto_reboot: bool
     max_reboots: int
@@ -158,6 +159,7 @@ def _settings(options: dict, section: str, rate_hz: float, limits=None) -> PTUSe
         directions=dirs, zero_offsets_rad=np.radians(s.vec("zero_offsets_deg", 2, [0.0, 0.0], lo=-180, hi=180)),
         geometry=geom, retries=s.int("retries", 2, lo=0, hi=10),
         missed_reads=s.int("missed_reads", 4, lo=0, hi=50),
+        velocity_dither=s.bool("velocity_dither", True),
         torque_off_on_close=s.bool("torque_off_on_close", True),
         auto_reboot=s.bool("auto_reboot", False), max_reboots=s.int("max_reboots", 3, lo=0, hi=100),
         rate_hz=rate_hz, emulator=emu)
@@ -192,6 +194,7 @@ class DynamixelPTU:
         self._armed: set[int] = set()
         self._recovering = False
         self._missed = 0
+        self._residual = [0.0, 0.0]
         self._health_ns = 0
         self._temperature_limit_c = [80, 80]
         self._hot = set()
@@ -642,6 +645,7 @@ class DynamixelPTU:
             finally:
                 self._recovering = False
         self._missed = 0
+        self._residual = [0.0, 0.0]
         self._health_ns = 0
         self._temperature_limit_c = [80, 80]
         self._hot = set()
@@ -777,7 +781,16 @@ class DynamixelPTU:
             st = self.settings
             units = []
             for j in range(2):
-                u = int(round(st.directions[j] * v[j] / ct.VELOCITY_UNIT_RAD_S))
+                x = st.directions[j] * v[j] / ct.VELOCITY_UNIT_RAD_S
+                if st.velocity_dither and x != 0.0:
+                    # error feedback: the 0.024 rad/s steps average to the commanded velocity over
+                    # a few cycles (the servo's own velocity loop low-passes them)
+                    x += self._residual[j]
+                    u = int(round(x))
+                    self._residual[j] = max(-0.5, min(0.5, x - u))
+                else:
+                    u = int(round(x))
+                    self._residual[j] = 0.0
                 lim = self._vel_limit_units[j]
                 units.append(max(-lim, min(lim, u)))
             self._sync_write_velocity(units)
