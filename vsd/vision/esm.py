@@ -38,18 +38,15 @@ import numpy as np
 
 from vsd.vision.warp import (
     _I3,
-    expm3,
     SIMILARITY_BASIS,
     SL3_GENERATORS,
     MomentSystem,
-    apply_homography,
-    central_gradients,
+    expm3,
     is_plausible_quad,
     pyramid,
     pyramid_levels_for,
     template_corners,
     translation,
-    warp_patch,
 )
 
 
