@@ -55,6 +55,21 @@ _ALERT = 0x80
 _EVENT_LIMIT = 256
 
 
+def dither(x: float, residual: float) -> tuple[int, float]:
+    """Error-feedback rounding of ``x`` (servo units) -> (integer units, new residual).
+
+    The Goal Velocity unit is 0.229 rpm (0.024 rad/s): plain rounding makes a dead band of half a
+    unit and a steady error of up to that.  Carrying the rounding error to the next cycle makes
+    the commands average to ``x`` over a few cycles (the servo's velocity loop low-passes the
+    steps).  Exactly 0 stays 0 (halt is exact) and resets the residual.
+    """
+    if x == 0.0:
+        return 0, 0.0
+    x += residual
+    u = int(round(x))
+    return u, max(-0.5, min(0.5, x - u))
+
+
 class _PortHandler(sdk.PortHandler):
     """The SDK's PortHandler with a monotonic clock, a configurable latency allowance and a
     blocking wait for reply bytes (no busy-polling of the ``timeout=0`` port)."""
@@ -782,15 +797,10 @@ class DynamixelPTU:
             units = []
             for j in range(2):
                 x = st.directions[j] * v[j] / ct.VELOCITY_UNIT_RAD_S
-                if st.velocity_dither and x != 0.0:
-                    # error feedback: the 0.024 rad/s steps average to the commanded velocity over
-                    # a few cycles (the servo's own velocity loop low-passes them)
-                    x += self._residual[j]
-                    u = int(round(x))
-                    self._residual[j] = max(-0.5, min(0.5, x - u))
+                if st.velocity_dither:
+                    u, self._residual[j] = dither(x, self._residual[j])
                 else:
                     u = int(round(x))
-                    self._residual[j] = 0.0
                 lim = self._vel_limit_units[j]
                 units.append(max(-lim, min(lim, u)))
             self._sync_write_velocity(units)

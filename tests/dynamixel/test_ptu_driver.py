@@ -383,3 +383,16 @@ def test_status_return_level_health_and_temperature_warning(emulator):
         assert s.mode == "running"
     finally:
         ptu.close()
+
+
+def test_velocity_dither_averages_to_the_command():
+    from vsd.drivers.dynamixel_ptu import dither
+
+    for x in (0.3, 1.5, -2.7, 10.04):
+        r, units = 0.0, []
+        for _ in range(200):
+            u, r = dither(x, r)
+            units.append(u)
+        assert np.mean(units) == pytest.approx(x, abs=0.01)
+        assert set(units) <= {math.floor(x), math.ceil(x)}
+    assert dither(0.0, 0.4) == (0, 0.0)
