@@ -222,3 +222,19 @@ def test_esm_with_a_texture_image_file(tmp_path):
     assert errs.max() < 0.1
     with pytest.raises(ConfigError, match="vision.options.texture_file"):
         build("esm", {"texture_file": str(tmp_path / "missing.png")}, _info(cfg), cfg.target)
+
+
+def test_velocity_prediction_saves_iterations_on_fast_motion():
+    cfg, tex = _scene("texture")
+    its = {}
+    for predict in ("none", "velocity"):
+        trk = build("esm", {"predict": predict}, _info(cfg), cfg.target)
+        total = 0
+        for k in range(12):
+            c_T_o = _pose(0.0, dx=-0.06 + 0.011 * k)  # ~15 px per frame, steady
+            r = trk.process(_frame(tex, cfg.camera.K, c_T_o, k))
+            assert not r.lost, r.reason
+            assert np.abs(r.points_px - _truth(cfg, c_T_o)).max() < 0.1
+            total += r.iterations if k > 2 else 0
+        its[predict] = total
+    assert its["velocity"] < its["none"]
