@@ -292,7 +292,10 @@ class URArm:
         self._stop = threading.Event()
         self._supervisor: threading.Thread | None = None
         self._emulator = None
-        self._last_v = np.zeros(6)
+        self._last_v = [0.0] * 6  # the last commanded twist (plain floats, see _limited)
+        self._vmax = [float(x) for x in info.max_velocity]
+        self._dv_max = [float(x) * self._period_ns * 1e-9 for x in info.max_acceleration]
+        self._status_cache: tuple = (None, 0, None, "", ())  # (link, stamp, latch, mode, faults)
         self._last_cmd_ns = 0
         self._servo_target: np.ndarray | None = None
         self._last_ts = None
@@ -436,7 +439,7 @@ class URArm:
         with self._link_lock:
             self._link = link
         self._latch = None
-        self._last_v = np.zeros(6)
+        self._last_v = [0.0] * 6
         self._servo_target = None
         self._last_ts = None
         self._halted = True
@@ -577,6 +580,7 @@ class URArm:
             q = np.asarray(r.getActualQ(), dtype=float)
             dq = np.asarray(r.getActualQd(), dtype=float)
             mode, faults = self._status(link)
+            self._status_cache = (link, self._clock_ns(), self._latch, mode, faults)
         except (RuntimeError, ValueError) as exc:
             raise HardwareError(f"ur: reading state: {exc}") from None
         state = RobotState(stamp_ns=self._last_ts_ns, q=q, dq=dq,
@@ -595,20 +599,21 @@ class URArm:
                           v_b=np.zeros(6), mode=mode, faults=faults)
 
     # -- commands ----------------------------------------------------------------------------
-    def _limited(self, v: np.ndarray, now_ns: int) -> np.ndarray:
-        """Hard limits: velocity (direction kept), and the change since the last command."""
-        info = self.info
-        ratio = float(np.max(np.abs(v) / info.max_velocity))
+    def _limited(self, v: list[float]) -> list[float]:
+        """Hard limits: velocity (direction kept), and the change since the last command.
+
+        Plain floats: six numpy operations on (6,) arrays cost ~10x more per control cycle."""
+        ratio = max(abs(x) / m for x, m in zip(v, self._vmax))
         if ratio > 1.0:
-            v = v / ratio
+            v = [x / ratio for x in v]
             self.counters["clipped_velocity"] += 1
         # One control period's worth of change per command, whatever the loop's lateness: a late
         # loop then accelerates more slowly, never faster (speedL ramps at speedl_acceleration).
-        dv = v - self._last_v
-        step = info.max_acceleration * (self._period_ns * 1e-9)
-        ratio = float(np.max(np.abs(dv) / step))
+        last = self._last_v
+        dv = [x - y for x, y in zip(v, last)]
+        ratio = max(abs(d) / s for d, s in zip(dv, self._dv_max))
         if ratio > 1.0:
-            v = self._last_v + dv / ratio
+            v = [y + d / ratio for y, d in zip(last, dv)]
             self.counters["clipped_acceleration"] += 1
         return v
 
@@ -617,7 +622,7 @@ class URArm:
         if self._latch is None and mode != "running":
             self._latch = mode.replace("_", " ")
             self._event(mode, f"{'; '.join(faults)}; motion needs an explicit re-enable")
-        self._last_v = np.zeros(6)
+        self._last_v = [0.0] * 6
         self._servo_target = None
         if mode in ("protective_stop", "emergency_stop"):
             raise SafetyStop(text)
@@ -634,14 +639,18 @@ class URArm:
         link = self._link
         if link is None:
             self._refuse("disconnected", ("RTDE connection lost",))
-        try:
-            mode, faults = self._status(link)
-        except (RuntimeError, ValueError) as exc:
-            raise HardwareError(f"ur: reading status: {exc}") from None
+        now = self._clock_ns()
+        cached = self._status_cache
+        if cached[0] is link and now - cached[1] < self._period_ns and cached[2] == self._latch:
+            mode, faults = cached[3], cached[4]  # read by read_state this cycle
+        else:
+            try:
+                mode, faults = self._status(link)
+            except (RuntimeError, ValueError) as exc:
+                raise HardwareError(f"ur: reading status: {exc}") from None
         if mode != "running":
             self._refuse(mode, faults)
-        now = self._clock_ns()
-        v = self._limited(v, now)
+        v = self._limited(v.tolist())
         st = self.settings
         try:
             with self._cmd_lock:
@@ -651,9 +660,9 @@ class URArm:
                     self._watchdog_armed = True
                 self._halted = False
                 if st.command == "speedl":
-                    ok = link.control.speedL(v.tolist(), st.speedl_acceleration, st.speedl_time)
+                    ok = link.control.speedL(v, st.speedl_acceleration, st.speedl_time)
                 else:
-                    ok = self._servo(link, v, now)
+                    ok = self._servo(link, np.array(v), now)
         except (RuntimeError, ValueError) as exc:
             raise HardwareError(f"ur: {st.command}: {exc}") from None
         if not ok:
@@ -682,7 +691,7 @@ class URArm:
 
     def halt(self) -> None:
         """speedStop (servoStop in servoL mode): decelerate at ``stop_acceleration``.  Never raises."""
-        self._last_v = np.zeros(6)
+        self._last_v = [0.0] * 6
         self._servo_target = None
         link = self._link
         if link is None:
@@ -755,7 +764,7 @@ class URArm:
         except RuntimeError as exc:
             raise HardwareError(f"ur: reenable: {exc}") from None
         self._latch = None
-        self._last_v = np.zeros(6)
+        self._last_v = [0.0] * 6
         self._servo_target = None
         self._halted = True
         self._event("reenabled", "the arm accepts motion again", logging.INFO)
