@@ -10,7 +10,8 @@ What makes it fast and wide-basined here (see shared/reference/esm-tracker-notes
 
 * it works on a crop of the image around the current estimate (template box plus a margin);
 * coarse-to-fine on a Gaussian pyramid; the coarsest level is solved for a similarity only
-  (4 DOF, better conditioned) on slightly blurred images;
+  (4 DOF, better conditioned) on slightly blurred images; a small or strongly foreshortened
+  target starts on a finer level (it must keep ~11 px across on the top level used);
 * an initial guess that already correlates well on the level below the top (a probe step,
   ZNCC >= ``probe_zncc``) starts there: small motions do not pay for the coarsest level;
 * a poor fit on the coarsest level (ZNCC below ``coarse_restart_zncc``: the ~13 px coarse
@@ -476,7 +477,13 @@ class ESM:
         m = L.moments.moments(L.weights)
         if want_zncc:
             e = L.X2
-            zncc = 1.0 - 0.5 * float(np.vdot(e, e)) / n_valid if self.photometric else -1.0
+            if self.photometric:  # both sides zero-mean, unit-variance: mean(e^2) = 2 - 2 zncc
+                zncc = 1.0 - 0.5 * float(np.vdot(e, e)) / n_valid
+            else:  # raw intensities: var(P - T) = sP^2 + sT^2 - 2 cov(P, T)
+                mp, sp = (float(v[0, 0]) for v in cv2.meanStdDev(L.P_interior, mask=None if mask is None else mask[1:-1, 1:-1]))
+                mt, st = (float(v[0, 0]) for v in cv2.meanStdDev(L.T_interior, mask=None if mask is None else mask[1:-1, 1:-1]))
+                var_e = float(np.vdot(e, e)) / n_valid - (mp - mt) ** 2
+                zncc = (sp * sp + st * st - var_e) / max(2.0 * sp * st, 1e-12)
         else:
             zncc = -1.0
         # One product gives the level's normal equations [Hs (dof x dof) | g (dof)] from the 125
