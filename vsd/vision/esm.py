@@ -109,12 +109,7 @@ class _TemplateLevel:
         G8 = SL3_GENERATORS.reshape(8, 9).T
         self.step_map = np.vstack([-4.0 * G8 @ basis, -4.0 * cj @ basis])  # (17, dof)
         # (3x25 Hessian moments, 2x25 gradient moments) -> [B^T H B (dof*dof), B^T g (dof)]
-        ms = self.moments
-        Hm = np.einsum("ia,ijk,jb->abk", basis, ms._hess_map.reshape(8, 8, -1), basis).reshape(dof * dof, -1)
-        gm = basis.T @ ms._grad_map
-        self.normal_map = np.zeros((dof * dof + dof, Hm.shape[1] + gm.shape[1]))
-        self.normal_map[:dof * dof, :Hm.shape[1]] = Hm
-        self.normal_map[dof * dof:, Hm.shape[1]:] = gm
+        self.normal_map = self.moments.normal_map(dof)
         hi = self.h - 2
         wi = self.w - 2
         self.fields = np.full((3, hi, wi), 0.0, dtype=np.float32)   # gx, gy, e (touched now)

@@ -231,14 +231,23 @@ class MomentSystem:
         r = self.radius
         self.Vx = np.stack([(xs / r) ** a for a in range(self.DEG)], axis=1).astype(np.float32)  # (w,5)
         self.VyT = np.stack([(ys / r) ** b for b in range(self.DEG)], axis=0).astype(np.float32)  # (5,h)
-        rescale = np.array([[r ** (a + b) for a in range(self.DEG)] for b in range(self.DEG)])  # [b, a]
-        self._hess_map = self._build_hessian_map() * np.tile(rescale.reshape(-1), 3)[None, :]
-        self._grad_map = self._build_gradient_map() * np.tile(rescale.reshape(-1), 2)[None, :]
+        rescale = np.array([[r ** (a + b) for a in range(self.DEG)] for b in range(self.DEG)]).reshape(-1)
+        self.rescale = np.concatenate([np.tile(rescale, 3), np.tile(rescale, 2)])  # per moment column
+        self._hess_map = _UNIT_MAPS[8][0] * self.rescale[None, :75]
+        self._grad_map = _UNIT_MAPS[8][1] * self.rescale[None, 75:]
         self.n_pixels = (width - 2) * (height - 2)
         # the same maps restricted to the similarity sub-algebra: B^T (J^T J) B and B^T J^T e
-        B = SIMILARITY_BASIS
-        self._hess_map_sim = np.einsum("ia,ijk,jb->abk", B, self._hess_map.reshape(8, 8, -1), B).reshape(16, -1)
-        self._grad_map_sim = B.T @ self._grad_map
+        self._hess_map_sim = _UNIT_MAPS[4][0] * self.rescale[None, :75]
+        self._grad_map_sim = _UNIT_MAPS[4][1] * self.rescale[None, 75:]
+
+    def normal_map(self, dof: int) -> np.ndarray:
+        """(dof*dof + dof, 125): all 5x25 moments -> [B^T J^T J B (flat), B^T J^T e] for the
+        sub-algebra of ``dof`` parameters (4 similarity, 6 affine, 8 full SL(3))."""
+        Hm, gm = _UNIT_MAPS[dof]
+        out = np.zeros((dof * dof + dof, 125))
+        out[:dof * dof, :75] = Hm
+        out[dof * dof:, 75:] = gm
+        return out * self.rescale[None, :]
 
     @classmethod
     def _build_hessian_map(cls) -> np.ndarray:
@@ -308,6 +317,20 @@ class MomentSystem:
             for (a, b), c in _FIELD_Y[i].items():
                 J[:, i] += c * gyf * X ** a * Y ** b
         return J
+
+
+def _unit_maps() -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Constant moment -> normal-equation maps (unscaled coordinates) per sub-algebra."""
+    H = MomentSystem._build_hessian_map()
+    g = MomentSystem._build_gradient_map()
+    out = {}
+    for dof, B in ((4, SIMILARITY_BASIS), (6, np.eye(8)[:, :6]), (8, np.eye(8))):
+        Hd = np.einsum("ia,ijk,jb->abk", B, H.reshape(8, 8, -1), B).reshape(dof * dof, -1)
+        out[dof] = (Hd, B.T @ g)
+    return out
+
+
+_UNIT_MAPS = _unit_maps()  # computed once at import; read-only
 
 
 def warp_patch(image: np.ndarray, M: np.ndarray, width: int, height: int,
