@@ -563,14 +563,21 @@ class DynamixelPTU:
                 self._write(dxl_id, ct.ADDR_BUS_WATCHDOG, 1, st.bus_watchdog_ms // 20, "Bus Watchdog")
             self._armed.add(dxl_id)
 
-    def _resume(self, dxl_id: int) -> None:
-        """A healthy servo after a stop: goal 0 and torque on, keeping torque if it has it (a
-        tilt axis must not drop the camera); a tripped Bus Watchdog is cleared with torque off
-        first, or clearing it would resume the old Goal Velocity."""
-        if self._read(dxl_id, ct.ADDR_BUS_WATCHDOG, 1, "Bus Watchdog", signed=True) == -1:
+    def _disarm(self, dxl_id: int) -> None:
+        """Bus Watchdog off and goal 0, keeping torque; a tripped watchdog is cleared with torque
+        off first, or clearing it would resume the old Goal Velocity."""
+        wd = self._read(dxl_id, ct.ADDR_BUS_WATCHDOG, 1, "Bus Watchdog", signed=True)
+        if wd == -1:
             self._write(dxl_id, ct.ADDR_TORQUE_ENABLE, 1, 0, "Torque Enable")
+        if wd != 0:
             self._write(dxl_id, ct.ADDR_BUS_WATCHDOG, 1, 0, "Bus Watchdog")
         self._write(dxl_id, ct.ADDR_GOAL_VELOCITY, 4, 0, "Goal Velocity")
+        self._armed.discard(dxl_id)
+
+    def _resume(self, dxl_id: int) -> None:
+        """A healthy servo after a stop: watchdog disarmed, goal 0, torque on, keeping torque if
+        it has it (a tilt axis must not drop the camera)."""
+        self._disarm(dxl_id)
         if self._read(dxl_id, ct.ADDR_TORQUE_ENABLE, 1, "Torque Enable") != 1:
             self._write(dxl_id, ct.ADDR_TORQUE_ENABLE, 1, 1, "Torque Enable")
         self._armed.discard(dxl_id)
@@ -645,27 +652,26 @@ class DynamixelPTU:
                 raise HardwareError("dynamixel: reenable() before open()")
             self._recovering = True
             try:
-                rebooted = []
-                for dxl_id in self.settings.ids:
-                    bits = self._read(dxl_id, ct.ADDR_HARDWARE_ERROR, 1, "Hardware Error Status", note_alert=False)
-                    if bits:
-                        self._reboot(dxl_id)
-                        rebooted.append(dxl_id)
-                        self._configure(dxl_id)
-                    else:
+                ids = self.settings.ids
+                faulted = [i for i in ids
+                           if self._read(i, ct.ADDR_HARDWARE_ERROR, 1, "Hardware Error Status", note_alert=False)]
+                # disarm the healthy servos' Bus Watchdog first: the reboots below keep the bus
+                # busy for longer than its period (the next command re-arms it)
+                for dxl_id in ids:
+                    if dxl_id not in faulted:
+                        self._disarm(dxl_id)
+                for dxl_id in faulted:
+                    self._reboot(dxl_id)
+                    self._configure(dxl_id)
+                for dxl_id in ids:
+                    if dxl_id not in faulted:
                         self._resume(dxl_id)
                 self._faults.clear()
-                names = ", ".join(f"{self._joint(i)} (ID {i})" for i in rebooted)
-                self._event("recovered", f"rebooted {names} and reconfigured" if rebooted else "reconfigured")
+                self._residual = [0.0, 0.0]
+                names = ", ".join(f"{self._joint(i)} (ID {i})" for i in faulted)
+                self._event("recovered", f"rebooted {names} and reconfigured" if faulted else "reconfigured")
             finally:
                 self._recovering = False
-        self._missed = 0
-        self._residual = [0.0, 0.0]
-        self._health_ns = 0
-        self._temperature_limit_c = [80, 80]
-        self._hot = set()
-        #: latest [pan, tilt] supply voltage (V) and temperature (deg C), read about once a second
-        self.health = {"input_voltage_v": [float("nan")] * 2, "temperature_c": [float("nan")] * 2}
 
     def close(self) -> None:
         with self._lock:

@@ -50,6 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="control socket path (default LINK.ctl; empty string disables it)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random fault draws")
     p.add_argument("--tau-ms", type=float, default=12.0, help="motor velocity time constant (ms)")
+    p.add_argument("--boot-ms", type=float, default=50.0, help="time a servo is deaf after a reboot (ms)")
     p.add_argument("--initial-deg", type=_id_value, action="append", default=[],
                    metavar="ID:DEG", help="initial shaft angle of a servo (deg, 0 = centre 2048)")
     g = p.add_argument_group("fault injection (also settable at run time over the control socket)")
@@ -75,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"vsd emulate dynamixel: --return-delay-us must be in 0..508, got {args.return_delay_us}",
               file=sys.stderr)
         return 2
-    chain = Chain(args.ids, args.model, now_s=time.monotonic(), seed=args.seed, tau_s=args.tau_ms / 1000.0)
+    chain = Chain(args.ids, args.model, now_s=time.monotonic(), seed=args.seed, tau_s=args.tau_ms / 1000.0,
+                  boot_time_s=args.boot_ms / 1000.0)
     for s in chain.servos:
         s.set_value("Baud Rate", baud_code(args.baud))
         s.set_value("Return Delay Time", args.return_delay_us // 2)

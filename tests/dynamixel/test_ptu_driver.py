@@ -396,3 +396,20 @@ def test_velocity_dither_averages_to_the_command():
         assert np.mean(units) == pytest.approx(x, abs=0.01)
         assert set(units) <= {math.floor(x), math.ceil(x)}
     assert dither(0.0, 0.4) == (0, 0.0)
+
+
+@pytest.mark.emulator_args("--boot-ms", "300")
+def test_recovery_longer_than_the_watchdog_does_not_trip_the_healthy_servo(emulator):
+    ptu = make_ptu(emulator.link, bus_watchdog_ms=100)
+    ptu.open()
+    try:
+        drive(ptu, (0.2, 0.2), 0.1)  # armed on both
+        emulator.control().call(op="hardware_error", id=2, bits=1 << 5)
+        assert ptu.read_state(0.05).mode == "fault"
+        ptu.reenable()  # the tilt servo stays deaf for 300 ms: 3 watchdog periods
+        assert emulator.control().servo(1)["bus_watchdog"] == 0  # pan disarmed, not tripped
+        s = drive(ptu, (0.3, 0.0), 0.3)
+        assert s.mode == "running" and s.dq[0] == pytest.approx(0.3, abs=0.05)
+        assert [x["bus_watchdog"] for x in emulator.control().status()["servos"]] == [5, 5]
+    finally:
+        ptu.close()
