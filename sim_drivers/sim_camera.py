@@ -82,7 +82,9 @@ class SimCamera:
         s.finish()
         if context.pose_source is None:
             raise ConfigError("camera.driver", "the simulated camera needs a simulated or emulated robot pose")
-        texture = target_render_texture(cfg.target, cfg.sim.seed)
+        # The printed target is the same whatever the noise seed: trackers that build their
+        # template from the config (vision.options.texture_seed, default 0) must see this one.
+        texture = target_render_texture(cfg.target, seed=0)
         c = cfg.camera
         info = CameraInfo(width=c.width, height=c.height, fps=c.fps, K=c.K, dist=c.dist)
         clock = context.extras["clock"]
