@@ -304,7 +304,7 @@ class URArm:
         self._retired: list[_Link] = []  # disconnected links, destroyed in close() (see _Link.dispose)
         self.events: collections.deque = collections.deque(maxlen=100)
         self.counters = {"commands": 0, "clipped_velocity": 0, "clipped_acceleration": 0,
-                         "reconnects": 0, "disconnects": 0}
+                         "reconnects": 0, "disconnects": 0, "busy_skips": 0}
 
     # -- construction ---------------------------------------------------------------------
     @classmethod
@@ -652,19 +652,27 @@ class URArm:
             self._refuse(mode, faults)
         v = self._limited(v.tolist())
         st = self.settings
+        if not self._cmd_lock.acquire(timeout=self._period_ns * 0.25e-9):
+            # Held by the supervisor feeding the watchdog of the halted arm (ur-rtde's kick
+            # waits for the script's "ready", which a stalled stream delays) or by a halt() of
+            # another thread: skip this cycle rather than block the control thread.  The arm is
+            # at rest or being stopped, and the limiter state is left as it was.
+            self.counters["busy_skips"] += 1
+            return
         try:
-            with self._cmd_lock:
-                if not self._watchdog_armed:
-                    if not link.control.setWatchdog(st.watchdog_hz):
-                        self._refuse("program_stopped", ("could not arm the RTDE watchdog",))
-                    self._watchdog_armed = True
-                self._halted = False
-                if st.command == "speedl":
-                    ok = link.control.speedL(v, st.speedl_acceleration, st.speedl_time)
-                else:
-                    ok = self._servo(link, np.array(v), now)
+            if not self._watchdog_armed:
+                if not link.control.setWatchdog(st.watchdog_hz):
+                    self._refuse("program_stopped", ("could not arm the RTDE watchdog",))
+                self._watchdog_armed = True
+            self._halted = False
+            if st.command == "speedl":
+                ok = link.control.speedL(v, st.speedl_acceleration, st.speedl_time)
+            else:
+                ok = self._servo(link, np.array(v), now)
         except (RuntimeError, ValueError) as exc:
             raise HardwareError(f"ur: {st.command}: {exc}") from None
+        finally:
+            self._cmd_lock.release()
         if not ok:
             mode, faults = self._status(self._link)
             self._refuse(mode if mode != "running" else "program_stopped",
@@ -696,18 +704,23 @@ class URArm:
         link = self._link
         if link is None:
             return
+        if not self._cmd_lock.acquire(timeout=0.1):
+            if self._halted:
+                return  # the supervisor is feeding the watchdog of an arm already at rest
+            self._cmd_lock.acquire()
         try:
             c = link.control
-            with self._cmd_lock:
-                ok = True  # no program: the controller already stopped the arm
-                if c.isProgramRunning():
-                    a = self.settings.stop_acceleration
-                    ok = c.servoStop(a) if self.settings.command == "servol" else c.speedStop(a)
-                # a refused stop with the program still playing may leave the arm moving: then
-                # the watchdog must stay hungry
-                self._halted = bool(ok) or not c.isProgramRunning()
+            ok = True  # no program: the controller already stopped the arm
+            if c.isProgramRunning():
+                a = self.settings.stop_acceleration
+                ok = c.servoStop(a) if self.settings.command == "servol" else c.speedStop(a)
+            # a refused stop with the program still playing may leave the arm moving: then
+            # the watchdog must stay hungry
+            self._halted = bool(ok) or not c.isProgramRunning()
         except Exception as exc:  # halt never raises
             log.warning("ur %s: halt: %s", self.settings.host, exc)
+        finally:
+            self._cmd_lock.release()
 
     # -- re-enable ----------------------------------------------------------------------------
     def reenable(self, timeout_s: float | None = None) -> None:
