@@ -63,26 +63,37 @@ def test_connects_and_streams_the_emulated_pose(arm, emulator):
     assert arm.info.control_rate_hz == 500.0 and arm.info.command_space == "twist"
 
 
+def cruise(states: list[RobotState], after_s: float) -> tuple[RobotState, RobotState, float]:
+    """The first state ``after_s`` into the run (past the ramp), the last one, and the time
+    between them (s, from the driver's stamps): robust to a loaded machine slowing the ramp."""
+    t0 = states[0].stamp_ns
+    first = next(s for s in states if s.stamp_ns - t0 >= after_s * 1e9)
+    return first, states[-1], (states[-1].stamp_ns - first.stamp_ns) * 1e-9
+
+
 def test_speedl_moves_the_tcp_by_about_v_t_along_the_axis(arm):
     s0 = arm.read_state(0.1)
-    v, t = 0.03, 0.6
-    drive(arm, twist(0.0, v, 0.0, 0.0, 0.0, 0.0), t)
+    v = 0.03
+    states = drive(arm, twist(0.0, v, 0.0, 0.0, 0.0, 0.0), 0.6)
+    a, b, dt = cruise(states, 0.2)  # the ramp at the 1 m/s^2 limit takes 30 ms
+    d = b.b_T_e[:3, 3] - a.b_T_e[:3, 3]
+    assert d[1] == pytest.approx(v * dt, rel=0.05)
     arm.halt()
     s1 = arm.read_state(0.1)
-    d = s1.b_T_e[:3, 3] - s0.b_T_e[:3, 3]
-    # ramps: driver acceleration limit 1 m/s^2 up, speedStop 4 m/s^2 down (~0.5 mm lost, 0.1 gained)
-    assert d[1] == pytest.approx(v * t, rel=0.1)
-    assert abs(d[0]) < 1e-3 and abs(d[2]) < 1e-3
+    total = s1.b_T_e[:3, 3] - s0.b_T_e[:3, 3]
+    assert total[1] == pytest.approx(v * 0.6, rel=0.25)
+    assert abs(total[0]) < 1e-3 and abs(total[2]) < 1e-3
     assert np.allclose(s1.b_T_e[:3, :3], s0.b_T_e[:3, :3], atol=1e-4)
 
 
 def test_angular_twist_turns_about_the_base_z_axis(arm):
     s0 = arm.read_state(0.1)
-    drive(arm, twist(0.0, 0.0, 0.0, 0.0, 0.0, 0.2), 0.5)
+    states = drive(arm, twist(0.0, 0.0, 0.0, 0.0, 0.0, 0.2), 0.5)
+    a, b, dt = cruise(states, 0.2)  # the ramp at 3 rad/s^2 takes 70 ms
+    w = thetau_from_rot(b.b_T_e[:3, :3] @ a.b_T_e[:3, :3].T)
+    assert w[2] == pytest.approx(0.2 * dt, rel=0.05) and abs(w[0]) < 2e-3 and abs(w[1]) < 2e-3
     arm.halt()
     s1 = arm.read_state(0.1)
-    w = thetau_from_rot(s1.b_T_e[:3, :3] @ s0.b_T_e[:3, :3].T)
-    assert w[2] == pytest.approx(0.1, rel=0.15) and abs(w[0]) < 5e-3 and abs(w[1]) < 5e-3
     assert np.linalg.norm(s1.b_T_e[:3, 3] - s0.b_T_e[:3, 3]) < 1e-3  # about the TCP point
 
 
