@@ -8,4 +8,16 @@ the command line or the JSON fault port (see fault_port.py).  Each instance bind
 rtde_server, line_servers (dashboard, script port), script (the control script), controller
 (modes, registers, watchdog, safety), arm + kinematics (the model), emulator (wiring),
 cli, process (start/stop as a child process).
+
+Fidelity.  Measured against ur-rtde 1.6.5 (it connects, streams and commands unmodified): the
+wire protocol, recipe numbering, the NOT_FOUND / IN_USE replies, the handshake order, the
+dashboard strings ur-rtde compares, the status/latch protocol of the script.  Modelled from UR's
+documentation: speedl/stopl ramps, servoj-like tracking (first order, time constant = lookahead),
+movel/movej trapezoids, joint speed scaling, the watchdog's "stop" action.  Inferred, not
+checked against a real controller: the program is PAUSED by a protective stop and needs a new
+script after the unlock; an emergency stop ends the program and powers the arm off; the 5 s
+unlock rule's reply text; decelerations of the safety stops (PROTECTIVE_STOP_DECEL,
+EMERGENCY_STOP_DECEL in controller.py).  Not modelled: dynamics, forces, I/O, tool
+communication, the primary/secondary client interfaces (30001/30002), URScript other than
+ur_rtde's control script (a received program is reported and ignored).
 """
