@@ -21,6 +21,7 @@ import socket
 import struct
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -257,7 +258,9 @@ def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="vsd bench ur", description=__doc__.splitlines()[0])
     p.add_argument("--samples", type=int, default=2000, help="speedL commands per round-trip variant")
     p.add_argument("--duration", type=float, default=15.0, help="daemon seconds measured per variant")
-    p.add_argument("--config", default="configs/ur-emulated.toml", help="the emulated-UR daemon config")
+    default_config = Path(__file__).resolve().parents[2] / "configs" / "ur-emulated.toml"
+    p.add_argument("--config", default=str(default_config), help="the emulated-UR daemon config "
+                   "(default: the repository's configs/ur-emulated.toml)")
     p.add_argument("--rt-priority", type=int, default=70, help="emulator SCHED_FIFO priority (0: normal)")
     p.add_argument("--skip-daemon", action="store_true", help="only the round trip")
     p.add_argument("--json", help="write the results to this file")
