@@ -208,6 +208,8 @@ class DynamixelPTU:
         self._reboots = 0
         self._armed: set[int] = set()
         self._recovering = False
+        self._stale_handed_out = False
+        self._state_gen = 0
         self._missed = 0
         self._residual = [0.0, 0.0]
         self._health_ns = 0
@@ -672,6 +674,13 @@ class DynamixelPTU:
                 self._event("recovered", f"rebooted {names} and reconfigured" if faulted else "reconfigured")
             finally:
                 self._recovering = False
+        if self._stale_handed_out:
+            # another thread (the control loop) got "recovering" states meanwhile: return once it
+            # has read a fresh state, so that no stale fault state can reach it after we return
+            gen, deadline = self._state_gen, time.monotonic() + 0.2
+            while self._state_gen == gen and time.monotonic() < deadline:
+                time.sleep(0.001)
+            self._stale_handed_out = False
 
     def close(self) -> None:
         with self._lock:
@@ -708,6 +717,7 @@ class DynamixelPTU:
             # still, without waiting for it (the control loop keeps its period)
             s = self._last_state
             if self._recovering and s is not None:
+                self._stale_handed_out = True
                 return replace(s, stamp_ns=self._clock_ns(), dq=np.zeros(2), v_b=np.zeros(6), mode="fault",
                                faults=self.faults + ("recovering (servo reboot in progress)",))
             raise Timeout(f"dynamixel: bus busy for more than {timeout_s:g} s")
@@ -748,6 +758,7 @@ class DynamixelPTU:
         q = np.array([self._units_to_q(j, data[i][1]) for j, i in enumerate(st.ids)])
         dq = np.array([st.directions[j] * data[i][0] * ct.VELOCITY_UNIT_RAD_S for j, i in enumerate(st.ids)])
         self.counters["cycles"] += 1
+        self._state_gen += 1
         state = RobotState(stamp_ns=(t0 + t1) // 2, q=q, dq=dq, b_T_e=kin.forward(q, st.geometry),
                            v_b=kin.base_twist(q, dq, st.geometry), mode=self._mode(), faults=self.faults)
         self._last_state = state
