@@ -156,23 +156,49 @@ def parse_settings(options: dict, section: str, max_acceleration: np.ndarray) ->
 
 
 def probe_rtde(host: str, timeout_s: float) -> None:
-    """Raw-socket check that an RTDE server answers the protocol request (HardwareError if not).
+    """Raw-socket check that the RTDE server answers the handshake *and streams* (HardwareError
+    if not), within ``timeout_s``.
 
-    Keeps ur-rtde's GIL-holding constructors from being called against a dead controller.
+    ur-rtde's constructors hold the GIL and wait without a timeout for the first data package,
+    so a controller that accepts but never streams would freeze the whole interpreter; this
+    probe (protocol v2, a one-field output recipe at 10 Hz, start, one data package) catches
+    it before ur-rtde is called.
     """
+    deadline = time.monotonic() + timeout_s
+
+    def package(sock, buf: bytearray) -> tuple[int, bytes]:
+        while True:
+            if len(buf) >= 3:
+                size, ptype = struct.unpack_from(">HB", buf)
+                if len(buf) >= size:
+                    payload = bytes(buf[3:size])
+                    del buf[:size]
+                    return ptype, payload
+            sock.settimeout(max(0.001, deadline - time.monotonic()))
+            chunk = sock.recv(4096)
+            if not chunk:
+                raise ConnectionError("connection closed")
+            buf += chunk
+
+    def request(sock, buf, ptype: str, payload: bytes) -> bytes:
+        sock.sendall(struct.pack(">HB", len(payload) + 3, ord(ptype)) + payload)
+        rtype, reply = package(sock, buf)
+        if rtype != ord(ptype) or not reply or reply[0] == 0:
+            raise ConnectionError(f"{ptype} request refused ({chr(rtype)} {reply[:40]!r})")
+        return reply
+
     try:
         with socket.create_connection((host, 30004), timeout=timeout_s) as sock:
-            sock.sendall(struct.pack(">HBH", 5, ord("V"), 2))
-            reply = b""
-            while len(reply) < 4:
-                chunk = sock.recv(4 - len(reply))
-                if not chunk:
-                    break
-                reply += chunk
-    except OSError as exc:
-        raise HardwareError(f"ur: cannot reach the RTDE server at {host}:30004: {exc}") from None
-    if len(reply) < 4 or reply[2] != ord("V") or reply[3] != 1:
-        raise HardwareError(f"ur: {host}:30004 did not accept RTDE protocol version 2 (reply {reply!r})")
+            buf = bytearray()
+            request(sock, buf, "V", struct.pack(">H", 2))
+            request(sock, buf, "O", struct.pack(">d", 10.0) + b"timestamp")
+            request(sock, buf, "S", b"")
+            while True:
+                ptype, _ = package(sock, buf)
+                if ptype == ord("U"):
+                    return
+    except (OSError, ConnectionError, struct.error) as exc:
+        raise HardwareError(f"ur: the RTDE server at {host}:30004 does not answer and stream: {exc}") from None
 
 
 def _thread_ids() -> set[int]:

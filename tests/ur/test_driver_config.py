@@ -71,3 +71,22 @@ def test_open_against_nothing_fails_fast_with_a_hardware_error():
     arm.halt()
     with pytest.raises(HardwareError):
         arm.read_state(0.1)
+
+
+@pytest.mark.timeout(20)
+def test_open_refuses_a_controller_that_never_streams_instead_of_freezing():
+    # ur-rtde's constructor would wait forever for the first data package holding the GIL;
+    # the driver's probe sees the silent stream first
+    from .conftest import EmulatedUR
+
+    emu = EmulatedUR("127.0.0.68", ["--fault", "stall:60@0"])
+    try:
+        time.sleep(0.2)
+        arm = build({"host": emu.address, "connect_timeout_s": 1.0})
+        t = time.monotonic()
+        with pytest.raises(HardwareError, match="does not answer and stream"):
+            arm.open()
+        assert time.monotonic() - t < 2.0
+        assert emu.status()["runtime_state"] == "STOPPED"  # ur-rtde was never started
+    finally:
+        emu.close()
