@@ -395,7 +395,7 @@ class URArm:
         import rtde_receive
 
         st = self.settings
-        probe_rtde(st.host, min(st.connect_timeout_s, 2.0))
+        probe_rtde(st.host, min(0.8 * st.connect_timeout_s, 2.0))  # inside the connect deadline
         freq = CONTROL_RATE_HZ[st.series]
         threads_before = _thread_ids()
         fds_before = _fds()
