@@ -13,6 +13,8 @@ from vsd.drivers.ur_arm import mode_from_status
 from vsd.errors import ConfigError, HardwareError
 from vsd.registry import DriverContext, robot_driver_class
 
+pytestmark = pytest.mark.timeout(20)
+
 
 def build(options: dict, overrides: dict | None = None):
     cfg = load_config(None, overrides)

@@ -11,6 +11,8 @@ from vsd.geometry.se3 import hom, rpy_to_rot, thetau_from_rot
 from vsd.sim_drivers.ur_emulator.arm import ArmModel, JointLimit, trapezoid
 from vsd.sim_drivers.ur_emulator.kinematics import HOME_Q, MODELS, forward, inverse, jacobian
 
+pytestmark = pytest.mark.timeout(30)
+
 
 def test_ur5e_forward_kinematics_matches_the_dh_table_by_hand():
     m = MODELS["ur5e"]
