@@ -24,14 +24,27 @@ def vsd_run(address: str, port: int, *args: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "vsd.cli.main", "run", "--config", CONFIG,
            "--set", f'robot.options.host="{address}"', "--set", "robot.options.start_emulator=false",
            "--set", f'zenoh.listen=["tcp/127.0.0.1:{port}"]', *args]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    # its own process group: the daemon's spawned vision process is in it too, so cleanup can
+    # end both (a SIGKILLed daemon leaves its vision child behind otherwise)
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                            start_new_session=True)
+
+
+def kill_group(proc: subprocess.Popen) -> None:
+    """SIGKILL the daemon's process group (the daemon and its vision child), by its id."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    if proc.poll() is None:
+        proc.wait(timeout=5)
 
 
 def finish(proc: subprocess.Popen, timeout_s: float) -> str:
     try:
         out, _ = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
-        os.kill(proc.pid, signal.SIGKILL)
+        kill_group(proc)
         out, _ = proc.communicate()
         raise AssertionError(f"vsd run did not finish in {timeout_s} s:\n{out.decode()[-3000:]}")
     return out.decode()
@@ -52,9 +65,7 @@ def test_daemon_converges_through_the_emulated_ur(tmp_path):
         assert np.abs(st["tcp_speed"]).max() < 1e-9  # at rest after the exit
         assert any("stopScript" in e["event"] for e in st["events"])
     finally:
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait()
+        kill_group(proc)
         emu.close()
 
 
@@ -83,7 +94,30 @@ def test_sigterm_leaves_the_arm_at_rest_before_the_daemon_exits():
         assert np.abs(st["tcp_speed"]).max() < 1e-9
         assert st["runtime_state"] == "STOPPED" and st["stats"]["watchdog_trips"] == 0
     finally:
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait()
+        kill_group(proc)
+        emu.close()
+
+
+@pytest.mark.timeout(60)
+def test_a_killed_daemon_is_stopped_by_the_controller_watchdog():
+    emu = EmulatedUR("127.0.0.69", ["--config", CONFIG, "--rt-priority", "70"])
+    proc = vsd_run(emu.address, 7469, "--duration", "30", "--set", 'sim.target_motion="circle"',
+                   "--set", "sim.motion_amplitude_m=0.05", "--set", "sim.motion_period_s=4.0")
+    try:
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end and np.abs(emu.status()["tcp_speed"]).max() < 0.005:
+            time.sleep(0.05)
+        assert np.abs(emu.status()["tcp_speed"]).max() >= 0.005, "the arm never moved"
+        os.kill(proc.pid, signal.SIGKILL)  # no halt, no speedStop: speedL is latched
+        t_kill = time.monotonic()
+        proc.wait(timeout=10)
+        while emu.status()["runtime_state"] == "PLAYING":
+            assert time.monotonic() - t_kill < 1.0, "the program kept playing"
+            time.sleep(0.01)
+        st = emu.status()
+        assert st["stats"]["watchdog_trips"] == 1
+        time.sleep(0.3)  # the controller's stop ramp
+        assert np.abs(emu.status()["tcp_speed"]).max() < 1e-9
+    finally:
+        kill_group(proc)
         emu.close()
