@@ -101,13 +101,15 @@ def test_hard_limits_velocity_and_acceleration_are_honoured(arm):
     vmax = arm.info.max_velocity
     amax = arm.info.max_acceleration
     t_start = time.monotonic_ns()
-    states = drive(arm, twist(0.0, 0.0, -5.0, 0.0, 0.0, 0.0), 0.4)  # 20x the limit
+    states = drive(arm, twist(0.0, 0.0, -5.0, 0.0, 0.0, 0.0), 0.6)  # 20x the limit
     speeds = np.abs(np.array([s.v_b[2] for s in states]))
     elapsed = (np.array([s.stamp_ns for s in states]) - t_start) * 1e-9
     assert np.max(speeds) <= vmax[2] * 1.01
     assert np.max(speeds) > 0.9 * vmax[2]  # it did get there
-    # the ramp: never ahead of the acceleration limit (one 2 ms cycle of slack for stamping)
-    assert np.all(speeds <= amax[2] * (elapsed + 0.002) + 1e-6)
+    # the ramp: never ahead of the acceleration limit.  Slack of two 2 ms cycles: a state's
+    # stamp is when the driver first saw its timestamp, and the speed getter may already
+    # return the next package's value
+    assert np.all(speeds <= amax[2] * (elapsed + 0.004) + 1e-6)
     assert arm.counters["clipped_velocity"] > 0
     arm.halt()
     # a non-finite command is refused, halts, and never moves the arm
@@ -117,7 +119,7 @@ def test_hard_limits_velocity_and_acceleration_are_honoured(arm):
     time.sleep(0.05)
     assert np.allclose(arm.read_state(0.1).b_T_e, before.b_T_e, atol=1e-6)
     # back up, so later tests have room
-    drive(arm, twist(0.0, 0.0, 0.2, 0.0, 0.0, 0.0), 0.45)
+    drive(arm, twist(0.0, 0.0, 0.25, 0.0, 0.0, 0.0), 0.65)
     arm.halt()
 
 
