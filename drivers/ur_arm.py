@@ -800,6 +800,12 @@ class URArm:
                         raise HardwareError("ur: re-uploading the control script failed")
                 self._wait(c.isProgramRunning, deadline, "control script running")
                 self._watchdog_armed = False  # a new script: armed again before the next motion
+            # The receive stream is a separate RTDE connection and may lag the control one by a
+            # package: clear the latch only once the state the control loop reads says running,
+            # or the daemon would see a stale "program stopped" right after this returns.
+            self._wait(lambda: mode_from_status(True, r.getRobotMode(), r.getSafetyMode(),
+                                                r.getRuntimeState(), None)[0] == "running",
+                       deadline, "the robot state to report running")
         except RuntimeError as exc:
             raise HardwareError(f"ur: reenable: {exc}") from None
         self._latch = None
