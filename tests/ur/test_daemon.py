@@ -121,3 +121,41 @@ def test_a_killed_daemon_is_stopped_by_the_controller_watchdog():
     finally:
         kill_group(proc)
         emu.close()
+
+
+@pytest.mark.timeout(60)
+def test_protective_stop_halts_the_daemon_until_vsd_enable():
+    emu = EmulatedUR("127.0.0.71", ["--config", CONFIG, "--rt-priority", "70", "--unlock-delay", "0.4"])
+    proc = vsd_run(emu.address, 7471, "--duration", "40", "--set", 'sim.target_motion="circle"',
+                   "--set", "sim.motion_amplitude_m=0.05", "--set", "sim.motion_period_s=4.0")
+
+    def moving() -> bool:
+        return float(np.abs(emu.status()["tcp_speed"]).max()) >= 0.005
+
+    def wait(pred, timeout_s: float) -> bool:
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            if pred():
+                return True
+            time.sleep(0.05)
+        return False
+
+    try:
+        assert wait(moving, 20), "the arm never moved"
+        emu.faults.call("protective_stop", reason="test bump")
+        assert wait(lambda: not moving(), 2)
+        time.sleep(1.0)  # past the unlock delay: nothing but an explicit enable may move it
+        st = emu.status()
+        assert st["safety_mode"] == "PROTECTIVE_STOP" and not moving()
+        enable = subprocess.run([sys.executable, "-m", "vsd.cli.main", "enable", "-e", "tcp/127.0.0.1:7471",
+                                 "-n", "ur-emulated", "--timeout", "10"],
+                                capture_output=True, text=True, timeout=30)
+        assert enable.returncode == 0, enable.stdout + enable.stderr
+        assert wait(moving, 10), "the arm did not move again after vsd enable"
+        assert emu.status()["safety_mode"] == "NORMAL"
+        os.kill(proc.pid, signal.SIGTERM)
+        out = finish(proc, 15)
+        assert proc.returncode == 0, out[-3000:]
+    finally:
+        kill_group(proc)
+        emu.close()
