@@ -48,8 +48,9 @@ def test_overrun_counts_missed_ticks_and_keeps_the_grid():
     lateness = sched.wait()
     # Woke at t0 + 6.5 P: deadlines 2P..5P were missed (4), 6P is served 0.5 P late, 7P is next.
     assert sched.stats.missed == 4
-    assert lateness == int(0.5 * PERIOD)
+    assert lateness == int(0.5 * PERIOD)  # against the deadline now served
     sched.done()
+    assert sched.stats.max_lateness_ns == int(4.5 * PERIOD)  # stats: against the first one missed
     sched.wait()
     assert clock.now_ns() == t0 + 7 * PERIOD
 

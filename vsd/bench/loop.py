@@ -37,12 +37,14 @@ def run_variant(name: str, duration_s: float, fps: float, port: int, config: str
     d.start()
     try:
         time.sleep(1.0)  # warm-up, not counted
-        warm_cycles = d.stats.cycles
+        warm_cycles, warm_missed, warm_overruns = d.stats.cycles, d.stats.missed, d.stats.overruns
         d.wait(duration_s=duration_s)
     finally:
         d.shutdown()
     s = d.stats.summary(skip=warm_cycles)
     s["cycles"] = s["cycles"] - warm_cycles
+    s["missed_deadlines"] -= warm_missed
+    s["overruns"] -= warm_overruns
     s["frames"] = d.frames
     s["frames_dropped"] = d.frames_dropped
     s["realtime"] = {"fifo": d.realtime.fifo, "memory_locked": d.realtime.memory_locked,

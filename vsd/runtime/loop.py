@@ -83,6 +83,7 @@ class FixedPeriodScheduler:
         self.next_deadline_ns = 0
         self.cycle_start_ns = 0
         self.last_lateness_ns = 0
+        self.raw_lateness_ns = 0
 
     def start(self, t0_ns: int | None = None) -> None:
         now = self.clock.now_ns() if t0_ns is None else t0_ns
@@ -100,6 +101,9 @@ class FixedPeriodScheduler:
             clock.sleep_until(deadline)
             now = clock.now_ns()
         lateness = now - deadline
+        # Stats keep the raw lateness against the first deadline not met (a 6 ms stall shows as
+        # 6 ms, not as "missed 2, 2 ms late").
+        self.raw_lateness_ns = lateness
         # Re-grid after an overrun: skip the deadlines already passed, count them as missed.
         if lateness >= self.period_ns:
             skipped = lateness // self.period_ns
@@ -117,5 +121,5 @@ class FixedPeriodScheduler:
         compute = end - self.cycle_start_ns
         if end > self.next_deadline_ns:
             self.stats.overruns += 1
-        self.stats.record(self.last_lateness_ns, compute)
+        self.stats.record(self.raw_lateness_ns, compute)
         return compute
