@@ -67,7 +67,7 @@ class TelemetryBus:
         s = self.session
         enc = zenoh.Encoding.APPLICATION_JSON
         self._state_pub = s.declare_publisher(keys.state(self.name), encoding=enc,
-                                              congestion_control=zenoh.CongestionControl.DROP)
+                                              congestion_control=zenoh.CongestionControl.DROP, express=True)
         self._events_pub = s.declare_publisher(keys.events(self.name), encoding=enc)
         self._decl += [self._state_pub, self._events_pub]
         self._decl.append(s.declare_queryable(keys.status(self.name), self._on_status))
