@@ -3,7 +3,7 @@
 Commands: a base-frame TCP twist ``[vx, vy, vz, wx, wy, wz]`` (m/s, rad/s; the linear
 velocity of the TCP point) sent with ``speedL`` every control cycle (``command = "servol"``
 integrates it into a servoL target pose instead).  speedL latches the velocity on the robot,
-so the driver arms the RTDE watchdog before the first motion command (``watchdog_hz``: the control script stops
+so the driver arms the RTDE watchdog before the first non-zero command (``watchdog_hz``: the control script stops
 the program when no command arrives for 1/f s) and calls ``speedStop`` on every exit path.
 
 State: ``b_T_e`` is the robot's TCP pose (``actual_TCP_pose``, rotation vector), ``v_b``
@@ -309,9 +309,9 @@ class URArm:
         # supervisor may keep the watchdog fed (a daemon pausing its commands must not stop the
         # program; a dead process still does, and a latched velocity is never kept alive)
         self._halted = True
-        # The watchdog is armed right before the first motion command of each control script
+        # The watchdog is armed right before the first non-zero command of each control script
         # (not at connect: the daemon's start-up may hold the GIL longer than 1/f while the arm
-        # is at rest, and a tripped watchdog needs a re-enable)
+        # is at rest, and a tripped watchdog needs a re-enable; a latched zero speed is harmless)
         self._watchdog_armed = False
         self._latch: str | None = None
         self._open = False
@@ -475,7 +475,7 @@ class URArm:
         self._supervisor = threading.Thread(target=self._supervise, name="ur-supervisor", daemon=True)
         self._supervisor.start()
         self._event("connected", f"{st.series}, {self.info.control_rate_hz:g} Hz; watchdog {st.watchdog_hz:g} Hz "
-                    "armed with the first motion command", logging.INFO)
+                    "armed with the first motion", logging.INFO)
 
     def close(self) -> None:
         if not self._open:
@@ -686,7 +686,7 @@ class URArm:
             self.counters["busy_skips"] += 1
             return
         try:
-            if not self._watchdog_armed:
+            if not self._watchdog_armed and any(v):
                 if not link.control.setWatchdog(st.watchdog_hz):
                     self._refuse("program_stopped", ("could not arm the RTDE watchdog",))
                 self._watchdog_armed = True

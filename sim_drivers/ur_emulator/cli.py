@@ -10,10 +10,12 @@ port listens; SIGTERM / SIGINT stop it.
 from __future__ import annotations
 
 import argparse
+import errno
 import math
 import signal
 import sys
 import threading
+import time
 
 import numpy as np
 
@@ -118,11 +120,16 @@ def run(args) -> int:
                            unlock_delay_s=args.unlock_delay, seed=args.seed,
                            echo_registers=not args.no_echo_registers, scheduled_faults=faults,
                            rt_priority=args.rt_priority)
-    try:
-        emu = URControllerEmulator(opts)
-    except OSError as exc:
-        print(f"vsd emulate ur: cannot bind {args.address}: {exc.strerror or exc}", file=sys.stderr)
-        return 1
+    emu = None
+    for attempt in range(50):  # a predecessor on this address may still be closing its sockets
+        try:
+            emu = URControllerEmulator(opts)
+            break
+        except OSError as exc:
+            if exc.errno != errno.EADDRINUSE or attempt == 49:
+                print(f"vsd emulate ur: cannot bind {args.address}: {exc.strerror or exc}", file=sys.stderr)
+                return 1
+            time.sleep(0.1)
     stop = lambda *_: emu._stop.set()  # noqa: E731
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)

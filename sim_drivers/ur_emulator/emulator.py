@@ -62,10 +62,19 @@ class URControllerEmulator:
         self.faults = Faults(options.seed)
         refuse = lambda: self.faults.refuse_until_ns  # noqa: E731
         a = options.address
-        self.rtde = RTDEServer(self.ctrl, a, 30004, self.faults, rt_priority=options.rt_priority)
-        self.dashboard = DashboardServer(self.ctrl, a, 29999, refuse)
-        self.script = ScriptServer(self.ctrl, a, 30003, refuse)
-        self.fault_port = FaultPort(self, a, options.fault_port)
+        made = []
+        try:  # bind everything or nothing (a caller may retry while the address frees up)
+            self.rtde = RTDEServer(self.ctrl, a, 30004, self.faults, rt_priority=options.rt_priority)
+            made.append(self.rtde)
+            self.dashboard = DashboardServer(self.ctrl, a, 29999, refuse)
+            made.append(self.dashboard)
+            self.script = ScriptServer(self.ctrl, a, 30003, refuse)
+            made.append(self.script)
+            self.fault_port = FaultPort(self, a, options.fault_port)
+        except OSError:
+            for server in made:
+                server.close()
+            raise
         self._stop = threading.Event()
         self._tick_thread = threading.Thread(target=self._run_ticks, name="control-cycle", daemon=True)
         self._fault_thread = threading.Thread(target=self._run_scheduled, name="faults", daemon=True)
