@@ -95,3 +95,22 @@ def test_unknown_driver_is_a_clear_error(tmp_path):
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [
         "vsd: config error: robot.driver: no robot driver named 'kuka' (known: dynamixel-ptu, sim-arm, sim-ptu, ur)"]
+
+
+def test_bad_camera_options_are_a_config_error_before_anything_opens():
+    r = _vsd("run", "--duration", "1", "--set", "camera.options.bogus=1", "--set",
+             "zenoh.listen=['tcp/127.0.0.1:17543']")
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1] == "vsd: config error: camera.options.bogus: unknown key"
+
+
+def test_a_missing_camera_is_a_hardware_error_with_one_line(tmp_path):
+    text = default_config_text()
+    i, j = text.index("[camera]"), text.index("[target]")
+    text = text[:i] + '[camera]\ndriver = "image-folder"\n[camera.options]\npath = "/nonexistent/frames"\n\n' + text[j:]
+    text = text.replace('listen = ["tcp/127.0.0.1:7447"]', 'listen = ["tcp/127.0.0.1:17544"]')
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    r = _vsd("run", "--config", str(p), "--duration", "2")
+    assert r.returncode == 1
+    assert r.stderr.strip().splitlines()[-1].startswith("vsd: vision process: camera: cannot open /nonexistent/frames")

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vsd.errors import HardwareError, SafetyStop, VsdError
+from vsd.errors import ConfigError, HardwareError, SafetyStop, VsdError
 from vsd.interfaces import RobotCommand
 from vsd.registry import DriverContext, robot_driver_class
 from vsd.runtime.clock import MonotonicClock
@@ -108,7 +108,7 @@ class Daemon:
                             extras={"clock": self.clock, "t0_ns": self.t0_ns})
         robot_cls = robot_driver_class(cfg.robot.driver)
         self.robot = robot_cls.from_config(cfg.robot.options, ctx)  # ConfigError before any I/O
-        self.controller = ServoController(cfg, self.robot.info, getattr(self.robot, "jacobian", None))
+        self._validate_camera_config()
         try:
             self.robot.open()
             state = self.robot.read_state(timeout_s=1.0)
@@ -118,6 +118,9 @@ class Daemon:
         except Exception as exc:
             self._close_robot()
             raise HardwareError(f"robot {cfg.robot.driver}: {type(exc).__name__}: {exc}") from exc
+        # After open: drivers narrow their info to what the hardware reports (e.g. the servos'
+        # own Velocity Limit), and the limiter must know the narrowed limits.
+        self.controller = ServoController(cfg, self.robot.info, getattr(self.robot, "jacobian", None))
         self._publish_pose(state)
         self._start_vision()
         self._start_bus()
@@ -131,6 +134,20 @@ class Daemon:
         self._control_started = True
         t.start()
         self._threads.append(t)
+
+    def _validate_camera_config(self) -> None:
+        """Build (never open) the camera driver here too, so a bad ``[camera.options]`` is a
+        config error before any hardware is touched, not a failure inside the vision process."""
+        from vsd.registry import camera_driver_class
+        from vsd.vision.processing import build_tracker
+        from vsd.interfaces import CameraInfo
+
+        cfg = self.cfg
+        ctx = DriverContext(section="camera.options", clock_ns=self.clock.now_ns, config=cfg,
+                            pose_source=lambda: None, extras={"clock": self.clock, "t0_ns": self.t0_ns})
+        cam = camera_driver_class(cfg.camera.driver).from_config(cfg.camera.options, ctx)
+        info = getattr(cam, "info", None) or CameraInfo(cfg.camera.width, cfg.camera.height, cfg.camera.fps, cfg.camera.K)
+        build_tracker(cfg, info)  # [vision.options] too
 
     def _start_vision(self) -> None:
         cfg = self.cfg
@@ -153,14 +170,22 @@ class Daemon:
                 if time.monotonic() > t_end:
                     raise HardwareError("vision process did not start within 30 s")
             try:
-                msg = self._errors.get_nowait()
+                kind, msg = self._errors.get_nowait()
             except queue.Empty:
-                msg = None
+                kind = msg = None
             if msg:
+                if kind == "config":  # already "config error: <key>: <problem>"
+                    raise _PassThroughConfigError(msg.split("vision process: ", 1)[-1])
                 raise HardwareError(msg)
         else:
             self._mp_stop = threading.Event()
             pipeline = VisionPipeline(cfg, self.t0_ns, self._meas_slot, self._pose_slot, self._mp_stop)
+            try:
+                pipeline.open()
+            except VsdError:
+                raise
+            except Exception as exc:
+                raise HardwareError(f"camera {cfg.camera.driver}: {type(exc).__name__}: {exc}") from exc
             self._vision_pipeline = pipeline
             t = threading.Thread(target=pipeline.run, name="vsd-vision", daemon=True)
             t.start()
@@ -210,7 +235,7 @@ class Daemon:
 
     def _check_vision(self) -> None:
         try:
-            msg = self._errors.get_nowait()
+            _kind, msg = self._errors.get_nowait()
         except (queue.Empty, OSError, ValueError):
             return
         self.fault = msg
@@ -478,6 +503,13 @@ class Daemon:
 
 class _Backoff(Exception):
     pass
+
+
+class _PassThroughConfigError(ConfigError):
+    """A ConfigError raised in the vision process, re-raised here with its own message."""
+
+    def __init__(self, message: str):
+        Exception.__init__(self, message)
 
 
 def state_message(s: Snapshot, daemon: Daemon) -> dict:

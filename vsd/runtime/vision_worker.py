@@ -18,7 +18,7 @@ import traceback
 
 import numpy as np
 
-from vsd.errors import Timeout
+from vsd.errors import Timeout, VsdError
 from vsd.runtime.clock import MonotonicClock
 from vsd.runtime.slots import LatestSlot, SharedArraySlot
 from vsd.vision.measurement import encode, record_size
@@ -89,8 +89,14 @@ class VisionPipeline:
                 continue
             self.frames.put(frame)
 
-    def run(self) -> None:
+    def open(self) -> None:
+        """Open the camera (raises: a missing device fails the daemon's start, exit 1)."""
         self.camera.open()
+        self._opened = True
+
+    def run(self) -> None:
+        if not getattr(self, "_opened", False):
+            self.open()
         acq = threading.Thread(target=self._acquire, name="vsd-acquisition", daemon=True)
         acq.start()
         first_seq = None
@@ -128,11 +134,18 @@ def vision_process_main(raw_config: dict, source: str, t0_ns: int, meas_name: st
         meas = SharedArraySlot(meas_n, name=meas_name)
         pose = SharedArraySlot(POSE_RECORD, name=pose_name)
         pipeline = VisionPipeline(cfg, t0_ns, meas, pose, stop_event)
+        pipeline.open()
         ready_event.set()
         pipeline.run()
     except BaseException as exc:  # report to the parent, which decides
+        from vsd.errors import ConfigError as _ConfigError
+
+        kind = "config" if isinstance(exc, _ConfigError) else "hardware"
+        text = str(exc) if isinstance(exc, VsdError) else f"{type(exc).__name__}: {exc}"
         try:
-            error_queue.put(f"vision process: {type(exc).__name__}: {exc}")
+            error_queue.put((kind, f"vision process: {text}"))
+            error_queue.close()
+            error_queue.join_thread()  # flushed into the pipe before the parent looks
         except Exception:
             pass
         ready_event.set()
