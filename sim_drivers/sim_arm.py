@@ -15,7 +15,6 @@ Time comes from an explicit clock (``context.clock_ns``); the state is advanced 
 from __future__ import annotations
 
 import math
-import threading
 
 import cv2
 import numpy as np
@@ -23,21 +22,19 @@ import numpy as np
 from vsd.config_reader import Section
 from vsd.errors import HardwareError
 from vsd.interfaces import RobotCommand, RobotInfo, RobotState
+from vsd.sim_drivers.clocked import ClockedVelocityModel
 
 
-class SimArm:
+class SimArm(ClockedVelocityModel):
     def __init__(self, info: RobotInfo, b_T_e0: np.ndarray, clock_ns, acceleration: float,
                  acceleration_rot: float, watchdog_s: float):
+        super().__init__(clock_ns, info.control_rate_hz, 6, watchdog_s)
         self.info = info
-        self._clock_ns = clock_ns
         self._b_T_e0 = b_T_e0.copy()
         self._acc = acceleration
         self._acc_rot = acceleration_rot
-        self._watchdog_ns = int(watchdog_s * 1e9)
-        self._dt_ns = int(round(1e9 / info.control_rate_hz))
-        self._lock = threading.Lock()
-        self._open = False
-        self._reset()
+        self._b_T_e = self._b_T_e0.copy()
+        self._v_b = np.zeros(6)
 
     @classmethod
     def from_config(cls, options: dict, context) -> "SimArm":
@@ -54,25 +51,7 @@ class SimArm:
                          max_acceleration=lim.acceleration, max_jerk=lim.jerk)
         return cls(info, cfg.sim.b_T_e0, context.clock_ns, acc, acc_rot, watchdog_s)
 
-    def _reset(self) -> None:
-        self._b_T_e = self._b_T_e0.copy()
-        self._v_b = np.zeros(6)
-        self._target = np.zeros(6)
-        self._t_ns = self._clock_ns()
-        self._last_cmd_ns = self._t_ns
-
     # -- driver interface -------------------------------------------------------------
-    def open(self) -> None:
-        with self._lock:
-            self._t_ns = self._clock_ns()
-            self._last_cmd_ns = self._t_ns
-            self._open = True
-
-    def close(self) -> None:
-        if self._open:
-            self.halt()
-        self._open = False
-
     def read_state(self, timeout_s: float = 0.1) -> RobotState:
         if not self._open:
             raise HardwareError("sim-arm: read_state before open()")
@@ -97,42 +76,21 @@ class SimArm:
         ratio = float(np.max(np.abs(v) / self.info.max_velocity))
         if ratio > 1.0:
             v = v / ratio
-        with self._lock:
-            self._advance()
-            self._target = v
-            self._last_cmd_ns = self._t_ns
-
-    def halt(self) -> None:
-        try:
-            with self._lock:
-                self._advance()
-                self._target = np.zeros(6)
-        except Exception:  # halt never raises
-            pass
+        self._set_target(v)
 
     # -- model --------------------------------------------------------------------------
-    def _advance(self) -> None:
-        now = self._clock_ns()
-        dt_ns = self._dt_ns
-        dt = dt_ns * 1e-9
-        while self._t_ns + dt_ns <= now:
-            self._t_ns += dt_ns
-            target = self._target
-            if self._t_ns - self._last_cmd_ns > self._watchdog_ns:
-                target = np.zeros(6)
-            dv = target - self._v_b
-            for sl, a_max in ((slice(0, 3), self._acc), (slice(3, 6), self._acc_rot)):
-                part = dv[sl]
-                n = math.sqrt(float(np.dot(part, part)))
-                if n > a_max * dt:
-                    part *= a_max * dt / n
-            self._v_b = self._v_b + dv
-            T = self._b_T_e
-            T[:3, 3] += self._v_b[:3] * dt
-            if self._v_b[3:].any():
-                R, _ = cv2.Rodrigues(self._v_b[3:] * dt)  # exp([w] dt), base-frame angular velocity
-                T[:3, :3] = np.matmul(R, T[:3, :3])
+    def _step(self, target: np.ndarray, dt: float) -> None:
+        """One substep: the speedL ramp towards ``target``, then the pose integration."""
+        dv = target - self._v_b
+        for sl, a_max in ((slice(0, 3), self._acc), (slice(3, 6), self._acc_rot)):
+            part = dv[sl]
+            n = math.hypot(part[0], part[1], part[2])  # (np.dot would release the GIL: BLAS)
+            if n > a_max * dt:
+                part *= a_max * dt / n
+        self._v_b = self._v_b + dv
+        T = self._b_T_e
+        T[:3, 3] += self._v_b[:3] * dt
+        if self._v_b[3:].any():
+            R, _ = cv2.Rodrigues(self._v_b[3:] * dt)  # exp([w] dt), base-frame angular velocity
+            T[:3, :3] = np.matmul(R, T[:3, :3])
 
-    @property
-    def target_velocity(self) -> np.ndarray:
-        return self._target.copy()

@@ -14,37 +14,28 @@ Feedback faults (mock-hardware lessons, ros2_control GenericSystem): ``feedback_
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 
 from vsd.config_reader import Section
 from vsd.errors import ConfigError, HardwareError, Timeout
 from vsd.geometry import ptu as kin
 from vsd.interfaces import RobotCommand, RobotInfo, RobotState
+from vsd.sim_drivers.clocked import ClockedVelocityModel
 
 
-class SimPTU:
+class SimPTU(ClockedVelocityModel):
     def __init__(self, info: RobotInfo, geometry: kin.PanTiltGeometry, q0: np.ndarray, clock_ns,
                  watchdog_s: float = 0.1, feedback_offset_rad=(0.0, 0.0), feedback_noise_rad: float = 0.0,
                  feedback_lost_after_s: float = 0.0, seed: int = 0):
+        super().__init__(clock_ns, info.control_rate_hz, 2, watchdog_s)
         self.info = info
         self.geometry = geometry
         self._q0 = np.asarray(q0, float).copy()
-        self._clock_ns = clock_ns
-        self._watchdog_ns = int(watchdog_s * 1e9)
-        self._dt_ns = int(round(1e9 / info.control_rate_hz))
-        self._lock = threading.Lock()
-        self._open = False
         self._q = self._q0.copy()
         self._dq = np.zeros(2)
-        self._target = np.zeros(2)
-        self._t_ns = clock_ns()
-        self._last_cmd_ns = self._t_ns
         self._offset = np.asarray(feedback_offset_rad, float)
         self._noise = feedback_noise_rad
         self._lost_after_ns = int(feedback_lost_after_s * 1e9)
-        self._open_ns = self._t_ns
         self._rng = np.random.default_rng(seed)
 
     @classmethod
@@ -80,18 +71,6 @@ class SimPTU:
         return cls(info, geom, q0, context.clock_ns, watchdog_s, offset, float(noise), lost, seed)
 
     # -- driver interface ---------------------------------------------------------------
-    def open(self) -> None:
-        with self._lock:
-            self._t_ns = self._clock_ns()
-            self._last_cmd_ns = self._t_ns
-            self._open_ns = self._t_ns
-            self._open = True
-
-    def close(self) -> None:
-        if self._open:
-            self.halt()
-        self._open = False
-
     def read_state(self, timeout_s: float = 0.05) -> RobotState:
         if not self._open:
             raise HardwareError("sim-ptu: read_state before open()")
@@ -114,43 +93,22 @@ class SimPTU:
         if v.shape != (2,) or not np.all(np.isfinite(v)):
             raise ValueError(f"sim-ptu: joint velocity must be 2 finite values [pan, tilt] (rad/s), got {cmd.values!r}")
         v = np.clip(v, -self.info.max_velocity, self.info.max_velocity)
-        with self._lock:
-            self._advance()
-            self._target = v
-            self._last_cmd_ns = self._t_ns
-
-    def halt(self) -> None:
-        try:
-            with self._lock:
-                self._advance()
-                self._target = np.zeros(2)
-        except Exception:  # halt never raises
-            pass
+        self._set_target(v)
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """(6,2) e_J_q of the tilt link in its own frame (see vsd.geometry.ptu)."""
         return kin.jacobian(np.asarray(q, float), self.geometry)
 
     # -- model --------------------------------------------------------------------------
-    def _advance(self) -> None:
-        now = self._clock_ns()
-        dt_ns = self._dt_ns
-        dt = dt_ns * 1e-9
+    def _step(self, target: np.ndarray, dt: float) -> None:
+        """One substep: each joint ramps towards ``target`` at its acceleration limit and stops
+        hard at its position limits (moving away from a limit is allowed)."""
         a = self.info.max_acceleration * dt
         lim = self.info.joint_position_limits_rad
-        while self._t_ns + dt_ns <= now:
-            self._t_ns += dt_ns
-            target = self._target
-            if self._watchdog_ns and self._t_ns - self._last_cmd_ns > self._watchdog_ns:
-                target = np.zeros(2)
-            self._dq = self._dq + np.clip(target - self._dq, -a, a)
-            q = self._q + self._dq * dt
-            low, high = q < lim[:, 0], q > lim[:, 1]
-            if np.any(low | high):
-                q = np.clip(q, lim[:, 0], lim[:, 1])
-                self._dq = np.where((low & (self._dq < 0)) | (high & (self._dq > 0)), 0.0, self._dq)
-            self._q = q
-
-    @property
-    def target_velocity(self) -> np.ndarray:
-        return self._target.copy()
+        self._dq = self._dq + np.clip(target - self._dq, -a, a)
+        q = self._q + self._dq * dt
+        low, high = q < lim[:, 0], q > lim[:, 1]
+        if np.any(low | high):
+            q = np.clip(q, lim[:, 0], lim[:, 1])
+            self._dq = np.where((low & (self._dq < 0)) | (high & (self._dq > 0)), 0.0, self._dq)
+        self._q = q
