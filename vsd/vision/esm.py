@@ -48,6 +48,7 @@ from vsd.vision.warp import (
     pyramid_levels_for,
     template_corners,
     translation,
+    warp_visible,
 )
 
 
@@ -428,19 +429,9 @@ class ESM:
                  want_zncc: bool = True):
         """One ESM step at a level.  Returns (new Gl, corner motion of the step (level px),
         ZNCC before the step, visible fraction)."""
-        M = Gl @ L.Tc
-        P = cv2.warpPerspective(img, M, L.dsize, dst=L.P, flags=_WARP_FLAGS, borderMode=cv2.BORDER_REPLICATE)
-        mask = None
-        visible = 1.0
-        if need_mask:
-            ones = np.ones(img.shape, np.uint8)
-            mfull = cv2.warpPerspective(ones, M, L.dsize, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            visible = float(mfull.mean())
-            if visible < 0.999:
-                mask = mfull
-            if visible < 0.05:
-                return Gl, float("nan"), -1.0, visible
+        P, mask, visible = warp_visible(img, Gl @ L.Tc, L.dsize, need_mask, dst=L.P)
+        if P is None:
+            return Gl, float("nan"), -1.0, visible
         kT, offT = L.kT, L.offT
         if self.photometric:
             mean, std = cv2.meanStdDev(P, mask=mask)

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from vsd.vision.esm import ESM, _TemplateLevel
-from vsd.vision.warp import SIMILARITY_BASIS, sl3_exp_step
+from vsd.vision.warp import SIMILARITY_BASIS, sl3_exp_step, warp_visible
 
 
 class InverseCompositionalLK(ESM):
@@ -42,20 +42,9 @@ class InverseCompositionalLK(ESM):
 
     def _iterate(self, L: _TemplateLevel, img: np.ndarray, Gl: np.ndarray, need_mask: bool,
                  want_zncc: bool = True):
-        M = Gl @ L.Tc
-        P = cv2.warpPerspective(img, M, (L.w, L.h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                borderMode=cv2.BORDER_REPLICATE)
-        mask = None
-        visible = 1.0
-        if need_mask:
-            ones = np.ones(img.shape, np.uint8)
-            mfull = cv2.warpPerspective(ones, M, (L.w, L.h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            visible = float(mfull.mean())
-            if visible < 0.999:
-                mask = mfull
-            if visible < 0.05:
-                return Gl, float("nan"), -1.0, visible
+        P, mask, visible = warp_visible(img, Gl @ L.Tc, (L.w, L.h), need_mask)
+        if P is None:
+            return Gl, float("nan"), -1.0, visible
         kT, offT = L.kT, L.offT
         if self.photometric:
             mean, std = cv2.meanStdDev(P, mask=mask)

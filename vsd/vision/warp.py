@@ -339,3 +339,26 @@ def warp_patch(image: np.ndarray, M: np.ndarray, width: int, height: int,
     (bilinear): patch[r, c] = image(M (c, r)).  float32 (H, W)."""
     return cv2.warpPerspective(image, M, (width, height),
                                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=border)
+
+
+def warp_visible(image: np.ndarray, M: np.ndarray, dsize: tuple[int, int], need_mask: bool,
+                 dst: np.ndarray | None = None, min_visible: float = 0.05):
+    """The patch ESM and LK iterate on, with what of it lies inside the image.
+
+    Returns ``(patch, mask, visible)``: ``patch`` = image sampled at ``M @ [c, r, 1]``
+    (bilinear, border replicated; written into ``dst`` when given); ``visible`` the fraction of
+    the patch inside the image (1 when ``need_mask`` is False); ``mask`` a uint8 (H, W) mask of
+    those pixels, or None when all are visible.  ``patch`` is None when less than
+    ``min_visible`` is inside (nothing to align).
+    """
+    patch = cv2.warpPerspective(image, M, dsize, dst=dst, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_REPLICATE)
+    if not need_mask:
+        return patch, None, 1.0
+    ones = np.ones(image.shape, np.uint8)
+    inside = cv2.warpPerspective(ones, M, dsize, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    visible = float(inside.mean())
+    if visible < min_visible:
+        return None, None, visible
+    return patch, (inside if visible < 0.999 else None), visible
