@@ -5,7 +5,7 @@ import pytest
 
 from vsd.config import load_config
 from vsd.geometry.camera import project, transform_points
-from vsd.geometry.se3 import hom, inv, rpy_to_rot
+from vsd.geometry.se3 import hom, rpy_to_rot
 from vsd.interfaces import CameraInfo, Frame
 from vsd.sim_drivers.render import RenderOptions, dots_texture, render_planar
 from vsd.vision.processing import Processor

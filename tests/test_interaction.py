@@ -4,7 +4,7 @@ import numpy as np
 
 from vsd.control.interaction import point_interaction_matrix
 from vsd.control.laws import Features, Goal, ibvs
-from vsd.geometry.se3 import exp_twist, inv
+from vsd.geometry.se3 import exp_twist
 
 
 def project_xy(P):

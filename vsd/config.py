@@ -14,11 +14,10 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from vsd.config_reader import Section, parse_pose
+from vsd.config_reader import Section
 from vsd.errors import ConfigError
 from vsd.geometry.camera import intrinsics
 

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 
-import numpy as np
-
 from tests.contract.harness import CameraImpl, RobotImpl
 from vsd.config import load_config
 from vsd.registry import DriverContext, camera_driver_class, robot_driver_class

@@ -2,7 +2,6 @@
 hidden, recovery, and telemetry seen by an independent zenoh session."""
 
 import json
-import threading
 import time
 
 import numpy as np

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import gc
 import json
-import logging
 import signal
 import sys
-import threading
 
 from vsd.errors import ConfigError, DriverNotFound, HardwareError
 
@@ -111,11 +109,10 @@ def _run(args, load_config, Daemon, notifier, WatchdogPinger) -> int:
         print(f"vsd: {exc}", file=sys.stderr)
         return 2
     daemon = Daemon(cfg)
-    stop = threading.Event()
+    stop_event = daemon.stop_event  # the handler holds the event, not the daemon
 
     def on_signal(signum, frame):
-        daemon.request_stop()
-        stop.set()
+        stop_event.set()
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
