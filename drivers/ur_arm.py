@@ -201,6 +201,16 @@ def probe_rtde(host: str, timeout_s: float) -> None:
         raise HardwareError(f"ur: the RTDE server at {host}:30004 does not answer and stream: {exc}") from None
 
 
+def _on_fifo_thread() -> bool:
+    """True on a SCHED_FIFO/SCHED_RR thread (Linux: pid 0 is the calling thread)."""
+    import os
+
+    try:
+        return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+    except (OSError, AttributeError):
+        return False
+
+
 def _thread_ids() -> set[int]:
     import os
 
@@ -313,6 +323,13 @@ class URArm:
         # (not at connect: the daemon's start-up may hold the GIL longer than 1/f while the arm
         # is at rest, and a tripped watchdog needs a re-enable; a latched zero speed is harmless)
         self._watchdog_armed = False
+        # Arming happens in the supervisor thread: setWatchdog is a blocking ur-rtde command
+        # that busy-waits for the script's reply, which ur-rtde's own SCHED_OTHER receive thread
+        # must deliver -- from a SCHED_FIFO control thread that is a priority inversion (measured:
+        # 50-110 ms stalls and tripped watchdogs with the other core busy)
+        self._arm_request = threading.Event()
+        self._halt_request = threading.Event()  # halt() from a SCHED_FIFO thread, done here
+        self._wake = threading.Event()
         self._latch: str | None = None
         self._open = False
         self._stop = threading.Event()
@@ -330,7 +347,8 @@ class URArm:
         self._retired: list[_Link] = []  # disconnected links, destroyed in close() (see _Link.dispose)
         self.events: collections.deque = collections.deque(maxlen=100)
         self.counters = {"commands": 0, "clipped_velocity": 0, "clipped_acceleration": 0,
-                         "reconnects": 0, "disconnects": 0, "busy_skips": 0}
+                         "reconnects": 0, "disconnects": 0, "busy_skips": 0,
+                         "waiting_for_watchdog": 0}
 
     # -- construction ---------------------------------------------------------------------
     @classmethod
@@ -472,6 +490,9 @@ class URArm:
         self._watchdog_armed = False
         self._open = True
         self._stop.clear()
+        self._wake.clear()
+        self._arm_request.clear()
+        self._halt_request.clear()
         self._supervisor = threading.Thread(target=self._supervise, name="ur-supervisor", daemon=True)
         self._supervisor.start()
         self._event("connected", f"{st.series}, {self.info.control_rate_hz:g} Hz; watchdog {st.watchdog_hz:g} Hz "
@@ -481,9 +502,10 @@ class URArm:
         if not self._open:
             self._kill_emulator()
             return
-        self.halt()
+        self.halt(wait=True)
         self._open = False
         self._stop.set()
+        self._wake.set()
         if self._supervisor is not None:
             self._supervisor.join(timeout=5.0)
         with self._link_lock:
@@ -512,11 +534,19 @@ class URArm:
         st = self.settings
         backoff = st.backoff_min_s
         interval_s = min(0.02, 0.25 / st.watchdog_hz)
-        while not self._stop.wait(interval_s):
+        while not self._stop.is_set():
+            self._wake.wait(interval_s)
+            self._wake.clear()
+            if self._stop.is_set():
+                return
             link = self._link
             if link is not None:
                 if link.connected():
-                    if self._halted:
+                    if self._halt_request.is_set():
+                        self._halt_now(block=True)
+                    elif self._arm_request.is_set():
+                        self._arm_watchdog(link)
+                    elif self._halted:
                         self._kick(link)
                     continue
                 with self._link_lock:
@@ -549,6 +579,23 @@ class URArm:
             self._last_ts = None
             self.counters["reconnects"] += 1
             self._event("reconnected", "motion needs an explicit re-enable")
+
+    def _arm_watchdog(self, link: _Link) -> None:
+        """setWatchdog off the control thread; the control thread skips commands meanwhile."""
+        with self._cmd_lock:
+            try:
+                if not self._watchdog_armed:
+                    if link.control.setWatchdog(self.settings.watchdog_hz):
+                        # let the script's "ready" reach ur-rtde before the next speedL, so the
+                        # control thread's realtime command does not spin waiting for it
+                        time.sleep(3 * self._period_ns * 1e-9)
+                        self._watchdog_armed = True
+                    else:
+                        self._event("watchdog_failed", "setWatchdog refused (control script not running)")
+            except Exception as exc:
+                self._event("watchdog_failed", f"setWatchdog: {exc}")
+            finally:
+                self._arm_request.clear()
 
     def _kick(self, link: _Link) -> None:
         with self._cmd_lock:
@@ -678,7 +725,7 @@ class URArm:
             self._refuse(mode, faults)
         v = self._limited(v.tolist())
         st = self.settings
-        if not self._cmd_lock.acquire(timeout=self._period_ns * 0.25e-9):
+        if self._halt_request.is_set() or not self._cmd_lock.acquire(timeout=self._period_ns * 0.25e-9):
             # Held by the supervisor feeding the watchdog of the halted arm (ur-rtde's kick
             # waits for the script's "ready", which a stalled stream delays) or by a halt() of
             # another thread: skip this cycle rather than block the control thread.  The arm is
@@ -687,9 +734,12 @@ class URArm:
             return
         try:
             if not self._watchdog_armed and any(v):
-                if not link.control.setWatchdog(st.watchdog_hz):
-                    self._refuse("program_stopped", ("could not arm the RTDE watchdog",))
-                self._watchdog_armed = True
+                # no motion before the watchdog is armed: the supervisor arms it (a few ms);
+                # until then this cycle's command is skipped (the arm stays at rest)
+                self.counters["waiting_for_watchdog"] += 1
+                self._arm_request.set()
+                self._wake.set()
+                return
             self._halted = False
             if st.command == "speedl":
                 ok = link.control.speedL(v, st.speedl_acceleration, st.speedl_time)
@@ -723,23 +773,44 @@ class URArm:
         return link.control.servoL(p.tolist(), 0.0, 0.0, period_s, self.settings.servo_lookahead_s,
                                    self.settings.servo_gain)
 
-    def halt(self) -> None:
-        """speedStop (servoStop in servoL mode): decelerate at ``stop_acceleration``.  Never raises."""
+    def halt(self, wait: bool | None = None) -> None:
+        """speedStop (servoStop in servoL mode): decelerate at ``stop_acceleration``.  Never raises.
+
+        Blocks until the controller reports the arm at rest -- except, by default, on a
+        SCHED_FIFO thread (the daemon's control thread): ur-rtde busy-waits for the script's
+        reply, which its own SCHED_OTHER receive thread must deliver, so there the stop is
+        handed to the supervisor thread and halt returns at once (commands are skipped until
+        the stop is done).  ``wait`` forces either behaviour.
+        """
         self._last_v = [0.0] * 6
         self._servo_target = None
+        if self._link is None:
+            return
+        if wait is None:
+            wait = not _on_fifo_thread()
+        if not wait:
+            self._halt_request.set()
+            self._wake.set()
+            return
+        self._halt_now(block=True)
+
+    def _halt_now(self, block: bool) -> None:
         link = self._link
         if link is None:
             return
         if not self._cmd_lock.acquire(timeout=0.1):
-            if self._halted:
+            if self._halted or not block:
                 return  # the supervisor is feeding the watchdog of an arm already at rest
             self._cmd_lock.acquire()
         try:
+            self._halt_request.clear()
             c = link.control
             ok = True  # no program: the controller already stopped the arm
             if c.isProgramRunning():
                 a = self.settings.stop_acceleration
                 ok = c.servoStop(a) if self.settings.command == "servol" else c.speedStop(a)
+                # let the script's "ready" reach ur-rtde before the next realtime command
+                time.sleep(3 * self._period_ns * 1e-9)
             # a refused stop with the program still playing may leave the arm moving: then
             # the watchdog must stay hungry
             self._halted = bool(ok) or not c.isProgramRunning()
