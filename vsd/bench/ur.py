@@ -1,6 +1,7 @@
 """``vsd bench ur``: the UR driver path against the emulated controller (real ur-rtde client).
 
-1. Command round trip: ``URArm.write_command`` (speedL) at 500 Hz, each with a distinct target,
+1. Command round trip: ``URArm.write_command`` (speedL) at ~500 Hz (each command at a seeded
+   random phase of its 2 ms slot, see ``_phase``), each with a distinct target,
    until the emulator's control script applies it (the emulator logs arrival and apply times on
    the shared CLOCK_MONOTONIC; matched by the target value).  Also: the time the call takes on
    the control thread, and the closed loop "speedL until the driver sees the controller's echo"
@@ -25,8 +26,17 @@ from pathlib import Path
 
 import numpy as np
 
-ROUND_TRIP_ADDRESS = "127.0.0.80"
-DAEMON_ADDRESS = "127.0.0.81"
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _address() -> str:
+    """A free loopback address for an emulator (the ports are fixed), in 127.0.0.200-231."""
+    from vsd.sim_drivers.ur_emulator.process import free_loopback_address
+
+    return free_loopback_address(200, 32)
 
 
 def _pct(values_ns: list[float]) -> dict:
@@ -90,12 +100,20 @@ def _match(log: list, sent: dict) -> tuple[list, list]:
     return arrive, apply
 
 
+def _phase(k: int) -> float:
+    """A seeded offset in [0, 1.8 ms) of command k from its 2 ms slot.  The emulator applies a
+    command at its next 2 ms cycle, so with a fixed phase between the two loops "call -> apply"
+    would measure that phase; a spread phase makes the variants comparable (median ~ transport
+    + half a cycle)."""
+    return float(np.random.default_rng(k).uniform(0.0, 0.0018))
+
+
 def _values(n: int) -> np.ndarray:
     """Distinct, tiny vx targets (m/s): the arm barely moves over the whole run."""
     return 1e-4 + np.arange(n) * 1e-9
 
 
-def _driver_pass(fc, samples: int, options: dict, offset: float) -> tuple[list, list, list]:
+def _driver_pass(fc, address: str, samples: int, options: dict, offset: float) -> tuple[list, list, list]:
     """URArm.write_command at 500 Hz with distinct targets: (arrival, apply, call duration) ns."""
     from vsd.config import load_config
     from vsd.interfaces import RobotCommand
@@ -104,7 +122,7 @@ def _driver_pass(fc, samples: int, options: dict, offset: float) -> tuple[list, 
     period = 0.002
     ctx = DriverContext(section="robot.options", clock_ns=time.monotonic_ns, config=load_config(None))
     arm = robot_driver_class("ur").from_config(
-        {"host": ROUND_TRIP_ADDRESS, "speedl_acceleration": 2.0, **options}, ctx)
+        {"host": address, "speedl_acceleration": 2.0, **options}, ctx)
     arm.open()
     try:
         arm.write_command(RobotCommand("twist", np.zeros(6)))  # arms the watchdog
@@ -118,7 +136,7 @@ def _driver_pass(fc, samples: int, options: dict, offset: float) -> tuple[list, 
             arm.write_command(RobotCommand("twist", np.array([vx, 0, 0, 0, 0, 0])))
             call_ns.append(time.monotonic_ns() - t)
             arm.read_state(0.1)
-            time.sleep(max(0.0, t0 + (k + 1) * period - time.monotonic()))
+            time.sleep(max(0.0, t0 + (k + 1) * period + _phase(k) - time.monotonic()))
         time.sleep(0.05)
         arrive, apply = _match(fc.call("apply_log", clear=True)["log"], sent)
         arm.halt()
@@ -136,18 +154,19 @@ def bench_round_trip(samples: int, rt_priority: int) -> dict:
 
     period = 0.002
     args = ["--rt-priority", str(rt_priority)] if rt_priority else []
-    with emulator_process(ROUND_TRIP_ADDRESS, args, stderr=None) as _proc, FaultClient(ROUND_TRIP_ADDRESS) as fc:
+    address = _address()
+    with emulator_process(address, args, stderr=None) as _proc, FaultClient(address) as fc:
         # baseline: a raw socket client writing the same speedL package
-        _start_program(ROUND_TRIP_ADDRESS)
+        _start_program(address)
         time.sleep(0.1)
-        raw = _RawClient(ROUND_TRIP_ADDRESS)
+        raw = _RawClient(address)
         fc.call("apply_log", clear=True)
         sent: dict = {}
         t0 = time.monotonic()
         for k, vx in enumerate(_values(samples)):
             sent[round(float(vx), 12)] = time.monotonic_ns()
             raw.speedl([vx, 0, 0, 0, 0, 0], 2.0)
-            time.sleep(max(0.0, t0 + (k + 1) * period - time.monotonic()))
+            time.sleep(max(0.0, t0 + (k + 1) * period + _phase(k) - time.monotonic()))
         time.sleep(0.05)
         raw.close()
         fc.call("stop_program")
@@ -155,11 +174,11 @@ def bench_round_trip(samples: int, rt_priority: int) -> dict:
         time.sleep(0.2)
 
         # ur-rtde's own sockets as it leaves them (Nagle on): arrival only
-        nagle_arrive, nagle_apply = _driver_pass(fc, samples // 2, {"tcp_nodelay": False}, 2e-3)[:2]
+        nagle_arrive, nagle_apply = _driver_pass(fc, address, samples // 2, {"tcp_nodelay": False}, 2e-3)[:2]
         # the driver as configured: URArm.write_command through ur-rtde
         cfg = load_config(None)
         ctx = DriverContext(section="robot.options", clock_ns=time.monotonic_ns, config=cfg)
-        arm = robot_driver_class("ur").from_config({"host": ROUND_TRIP_ADDRESS, "speedl_acceleration": 2.0}, ctx)
+        arm = robot_driver_class("ur").from_config({"host": address, "speedl_acceleration": 2.0}, ctx)
         arm.open()
         try:
             arm.write_command(RobotCommand("twist", np.zeros(6)))  # arms the watchdog
@@ -174,7 +193,7 @@ def bench_round_trip(samples: int, rt_priority: int) -> dict:
                 arm.write_command(RobotCommand("twist", v))
                 call_ns.append(time.monotonic_ns() - t)
                 arm.read_state(0.1)
-                time.sleep(max(0.0, t0 + (k + 1) * period - time.monotonic()))
+                time.sleep(max(0.0, t0 + (k + 1) * period + _phase(k) - time.monotonic()))
             time.sleep(0.05)
             drv_arrive, drv_apply = _match(fc.call("apply_log", clear=True)["log"], sent)
 
@@ -239,9 +258,9 @@ def _daemon_run(config: str | None, overrides: dict, duration_s: float) -> dict:
 
 def bench_daemon(duration_s: float, config: str) -> dict:
     moving = {"target_motion": "circle", "motion_amplitude_m": 0.02, "motion_period_s": 6.0}
-    ur = _daemon_run(config, {"robot": {"options": {"host": DAEMON_ADDRESS, "start_emulator": True}},
-                              "zenoh": {"listen": ["tcp/127.0.0.1:7461"]}, "sim": moving}, duration_s)
-    sim = _daemon_run(None, {"zenoh": {"listen": ["tcp/127.0.0.1:7462"]}, "sim": moving}, duration_s)
+    ur = _daemon_run(config, {"robot": {"options": {"host": _address(), "start_emulator": True}},
+                              "zenoh": {"listen": [f"tcp/127.0.0.1:{_free_port()}"]}, "sim": moving}, duration_s)
+    sim = _daemon_run(None, {"zenoh": {"listen": [f"tcp/127.0.0.1:{_free_port()}"]}, "sim": moving}, duration_s)
     out = {"duration_s": duration_s, "ur_emulated": ur, "baseline_sim_arm": sim}
     def ratio(a, b):
         return None if not b else round(a / b, 2)
