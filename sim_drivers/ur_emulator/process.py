@@ -7,11 +7,36 @@ import contextlib
 import os
 import select
 import signal
+import socket
 import subprocess
 import sys
 import time
 
 from vsd.errors import HardwareError
+
+
+EMULATOR_PORTS = (30004, 29999, 30003, 30200)
+
+
+def free_loopback_address(first: int, count: int = 32) -> str:
+    """A 127.0.0.N (N in [first, first + count)) whose emulator ports are all free right now.
+
+    The ports are fixed, so concurrent test sessions on one machine must not share an address;
+    the scan starts at an offset from this process's PID to make collisions unlikely."""
+    start = os.getpid() % count
+    for k in range(count):
+        address = f"127.0.0.{first + (start + k) % count}"
+        socks = []
+        try:
+            for port in EMULATOR_PORTS:
+                socks.append(socket.create_server((address, port)))
+        except OSError:
+            continue
+        finally:
+            for sock in socks:
+                sock.close()
+        return address
+    raise HardwareError(f"no free loopback address in 127.0.0.{first}..{first + count - 1}")
 
 
 class EmulatorProcess:

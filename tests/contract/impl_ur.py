@@ -1,7 +1,8 @@
 """The UR driver in the robot contract suite: against the emulated controller (always), and
 against a real arm when ``VSD_UR_HOST`` names one (``VSD_UR_SERIES`` = e-series | cb3).
 
-``make()`` starts the emulator as its own process on 127.0.0.70 (ur-rtde's constructors hold
+``make()`` starts the emulator as its own process on a free 127.0.0.N in 164-195 (the ports
+are fixed; concurrent sessions must not share an address; ur-rtde's constructors hold
 the GIL, so it cannot live in the test process), yields an unopened URArm and a real-time ``advance``,
 and kills the emulator by PID on exit.
 """
@@ -16,7 +17,6 @@ from tests.contract.harness import RobotImpl
 from vsd.config import load_config
 from vsd.registry import DriverContext, robot_driver_class
 
-CONTRACT_ADDRESS = "127.0.0.70"
 
 
 class Pacer:
@@ -44,10 +44,11 @@ def _arm(host: str, series: str, **options):
 
 @contextmanager
 def make_emulated_ur():
-    from vsd.sim_drivers.ur_emulator.process import emulator_process
+    from vsd.sim_drivers.ur_emulator.process import emulator_process, free_loopback_address
 
-    with emulator_process(CONTRACT_ADDRESS):
-        arm = _arm(CONTRACT_ADDRESS, "e-series")
+    address = free_loopback_address(164, 32)
+    with emulator_process(address):
+        arm = _arm(address, "e-series")
         try:
             yield arm, Pacer()
         finally:

@@ -1,5 +1,6 @@
 """Fixtures of the UR tests: an emulator process per module on its own 127.0.0.N address (the
-ports are fixed), killed by PID; a URArm opened against it."""
+ports are fixed; a free one in 127.0.0.100-163 is picked, so concurrent sessions do not collide),
+killed by PID; a URArm opened against it."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 from vsd.config import load_config
 from vsd.registry import DriverContext, robot_driver_class
 from vsd.sim_drivers.ur_emulator.fault_port import FaultClient
-from vsd.sim_drivers.ur_emulator.process import EmulatorProcess
+from vsd.sim_drivers.ur_emulator.process import EmulatorProcess, free_loopback_address
 
 
 def make_arm(address: str, series: str = "e-series", **options):
@@ -22,7 +23,8 @@ def make_arm(address: str, series: str = "e-series", **options):
 
 
 class EmulatedUR:
-    def __init__(self, address: str, args: list[str]):
+    def __init__(self, address: str | None, args: list[str]):
+        address = address or free_loopback_address(100, 64)
         self.address = address
         self.proc = EmulatorProcess(address, args)
         try:
@@ -41,7 +43,7 @@ class EmulatedUR:
 
 @pytest.fixture(scope="module")
 def emulator(request):
-    address, args = getattr(request.module, "EMULATOR", ("127.0.0.60", []))
+    address, args = getattr(request.module, "EMULATOR", (None, []))
     emu = EmulatedUR(address, ["--unlock-delay", "0.4", *args])
     try:
         yield emu

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -18,6 +19,13 @@ import pytest
 from .conftest import EmulatedUR
 
 CONFIG = str(Path(__file__).resolve().parents[2] / "configs" / "ur-emulated.toml")
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1 for the daemon's zenoh listener."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def vsd_run(address: str, port: int, *args: str) -> subprocess.Popen:
@@ -52,9 +60,9 @@ def finish(proc: subprocess.Popen, timeout_s: float) -> str:
 
 @pytest.mark.timeout(60)
 def test_daemon_converges_through_the_emulated_ur(tmp_path):
-    emu = EmulatedUR("127.0.0.63", ["--config", CONFIG, "--rt-priority", "70"])
+    emu = EmulatedUR(None, ["--config", CONFIG, "--rt-priority", "70"])
     summary = tmp_path / "summary.json"
-    proc = vsd_run(emu.address, 7463, "--until-converged", "--duration", "30", "--summary-json", str(summary))
+    proc = vsd_run(emu.address, free_port(), "--until-converged", "--duration", "30", "--summary-json", str(summary))
     try:
         out = finish(proc, 45)
         assert proc.returncode == 0, out[-3000:]
@@ -71,9 +79,9 @@ def test_daemon_converges_through_the_emulated_ur(tmp_path):
 
 @pytest.mark.timeout(60)
 def test_sigterm_leaves_the_arm_at_rest_before_the_daemon_exits():
-    emu = EmulatedUR("127.0.0.64", ["--config", CONFIG, "--rt-priority", "70"])
+    emu = EmulatedUR(None, ["--config", CONFIG, "--rt-priority", "70"])
     # the target circles, so the arm is moving when the signal arrives
-    proc = vsd_run(emu.address, 7464, "--duration", "30", "--set", 'sim.target_motion="circle"',
+    proc = vsd_run(emu.address, free_port(), "--duration", "30", "--set", 'sim.target_motion="circle"',
                    "--set", "sim.motion_amplitude_m=0.05", "--set", "sim.motion_period_s=4.0")
     try:
         t_end = time.monotonic() + 20
@@ -100,8 +108,8 @@ def test_sigterm_leaves_the_arm_at_rest_before_the_daemon_exits():
 
 @pytest.mark.timeout(60)
 def test_a_killed_daemon_is_stopped_by_the_controller_watchdog():
-    emu = EmulatedUR("127.0.0.69", ["--config", CONFIG, "--rt-priority", "70"])
-    proc = vsd_run(emu.address, 7469, "--duration", "30", "--set", 'sim.target_motion="circle"',
+    emu = EmulatedUR(None, ["--config", CONFIG, "--rt-priority", "70"])
+    proc = vsd_run(emu.address, free_port(), "--duration", "30", "--set", 'sim.target_motion="circle"',
                    "--set", "sim.motion_amplitude_m=0.05", "--set", "sim.motion_period_s=4.0")
     try:
         t_end = time.monotonic() + 20
@@ -125,8 +133,9 @@ def test_a_killed_daemon_is_stopped_by_the_controller_watchdog():
 
 @pytest.mark.timeout(60)
 def test_protective_stop_halts_the_daemon_until_vsd_enable():
-    emu = EmulatedUR("127.0.0.71", ["--config", CONFIG, "--rt-priority", "70", "--unlock-delay", "0.4"])
-    proc = vsd_run(emu.address, 7471, "--duration", "40", "--set", 'sim.target_motion="circle"',
+    emu = EmulatedUR(None, ["--config", CONFIG, "--rt-priority", "70", "--unlock-delay", "0.4"])
+    port = free_port()
+    proc = vsd_run(emu.address, port, "--duration", "40", "--set", 'sim.target_motion="circle"',
                    "--set", "sim.motion_amplitude_m=0.05", "--set", "sim.motion_period_s=4.0")
 
     def moving() -> bool:
@@ -147,7 +156,7 @@ def test_protective_stop_halts_the_daemon_until_vsd_enable():
         time.sleep(1.0)  # past the unlock delay: nothing but an explicit enable may move it
         st = emu.status()
         assert st["safety_mode"] == "PROTECTIVE_STOP" and not moving()
-        enable = subprocess.run([sys.executable, "-m", "vsd.cli.main", "enable", "-e", "tcp/127.0.0.1:7471",
+        enable = subprocess.run([sys.executable, "-m", "vsd.cli.main", "enable", "-e", f"tcp/127.0.0.1:{port}",
                                  "-n", "ur-emulated", "--timeout", "10"],
                                 capture_output=True, text=True, timeout=30)
         assert enable.returncode == 0, enable.stdout + enable.stderr

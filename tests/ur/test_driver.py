@@ -15,7 +15,7 @@ from vsd.errors import HardwareError, SafetyStop, Timeout
 from vsd.geometry.se3 import thetau_from_rot
 from vsd.interfaces import RobotCommand, RobotState
 
-EMULATOR = ("127.0.0.60", [])
+EMULATOR = (None, [])  # a free loopback address
 pytestmark = pytest.mark.timeout(30)
 
 

@@ -64,9 +64,9 @@ def test_mode_mapping_follows_safety_robot_and_program_state():
 
 @pytest.mark.timeout(20)
 def test_open_against_nothing_fails_fast_with_a_hardware_error():
-    arm = build({"host": "127.0.0.66", "connect_timeout_s": 2.0})
+    arm = build({"host": "127.0.0.250", "connect_timeout_s": 2.0})  # outside the emulators' ranges
     t = time.monotonic()
-    with pytest.raises(HardwareError, match="127.0.0.66"):
+    with pytest.raises(HardwareError, match="127.0.0.250"):
         arm.open()
     assert time.monotonic() - t < 2.5
     arm.close()  # idempotent, nothing to stop
@@ -81,7 +81,7 @@ def test_open_refuses_a_controller_that_never_streams_instead_of_freezing():
     # the driver's probe sees the silent stream first
     from .conftest import EmulatedUR
 
-    emu = EmulatedUR("127.0.0.68", ["--fault", "stall:60@0"])
+    emu = EmulatedUR(None, ["--fault", "stall:60@0"])
     try:
         time.sleep(0.2)
         arm = build({"host": emu.address, "connect_timeout_s": 1.0})

@@ -14,7 +14,7 @@ from vsd.interfaces import RobotCommand
 
 from .conftest import EmulatedUR, make_arm
 
-EMULATOR = ("127.0.0.61", [])
+EMULATOR = (None, [])  # a free loopback address
 pytestmark = pytest.mark.timeout(30)
 
 
@@ -130,7 +130,7 @@ def test_fault_port_rejects_bad_requests_without_dying(emulator):
 
 @pytest.mark.timeout(40)
 def test_cb3_controller_streams_at_125_hz_and_speedl_moves():
-    emu = EmulatedUR("127.0.0.62", ["--controller-version", "3.15"])
+    emu = EmulatedUR(None, ["--controller-version", "3.15"])
     arm = make_arm(emu.address, series="cb3")
     try:
         assert arm.info.control_rate_hz == 125.0
@@ -244,7 +244,7 @@ def test_injected_latency_and_drop_rate_shape_the_stream(raw, emulator):
 
 @pytest.mark.timeout(20)
 def test_faults_scheduled_on_the_command_line():
-    emu = EmulatedUR("127.0.0.65", ["--fault", "protective_stop@0.3", "--fault", "set_drop_rate:0.25@0.1"])
+    emu = EmulatedUR(None, ["--fault", "protective_stop@0.3", "--fault", "set_drop_rate:0.25@0.1"])
     try:
         time.sleep(0.5)
         st = emu.status()
