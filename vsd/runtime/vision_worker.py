@@ -12,6 +12,7 @@ wake-ups (DESIGN.md measurements: p99 94 -> 15 us, missed 0.14 % -> 0.01 %).
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 import traceback
@@ -70,6 +71,7 @@ class VisionPipeline:
         self.frames = LatestSlot()
         self.n_points = cfg.target.points.shape[0]
         self.read_failures = 0
+        self.watch_parent = False  # set in the vision process
         self._record = np.zeros(record_size(self.n_points))
 
     def _acquire(self) -> None:
@@ -101,9 +103,12 @@ class VisionPipeline:
         acq.start()
         first_seq = None
         processed = 0
+        parent = os.getppid()
         try:
             while not self.stop_event.is_set():
                 frame = self.frames.take(timeout_s=0.1)
+                if self.watch_parent and os.getppid() != parent:
+                    break  # the daemon died without stopping us
                 if frame is None:
                     continue
                 if first_seq is None:
@@ -120,9 +125,25 @@ class VisionPipeline:
             self.camera.close()
 
 
+def _die_with_parent() -> None:
+    """A SIGKILLed daemon must not leave its vision process running: ask the kernel for SIGTERM
+    when the parent dies (Linux PR_SET_PDEATHSIG), and the processing loop also watches the
+    parent pid (see VisionPipeline.run) where prctl is unavailable."""
+    try:
+        import ctypes
+        import ctypes.util
+        import signal
+
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except Exception:
+        pass
+
+
 def vision_process_main(raw_config: dict, source: str, t0_ns: int, meas_name: str, meas_n: int,
                         pose_name: str, stop_event, ready_event, error_queue) -> None:
     """Entry point of the spawned vision process."""
+    _die_with_parent()
     import cv2
 
     cv2.setNumThreads(1)  # OpenCV's pool only slows small images next to a FIFO control loop
@@ -134,6 +155,7 @@ def vision_process_main(raw_config: dict, source: str, t0_ns: int, meas_name: st
         meas = SharedArraySlot(meas_n, name=meas_name)
         pose = SharedArraySlot(POSE_RECORD, name=pose_name)
         pipeline = VisionPipeline(cfg, t0_ns, meas, pose, stop_event)
+        pipeline.watch_parent = True
         pipeline.open()
         ready_event.set()
         pipeline.run()
