@@ -1,7 +1,7 @@
 """``vsd sim``: the closed loop offline, no realtime pacing, with JSON and the course's plots.
 
     vsd sim --law LAW (--case CASE | --case-file FILE) [--gain G] [--dt S]
-            [--max-iterations N] [--json FILE] [--plot FILE] [--render]
+            [--max-iterations N] [--json FILE] [--plot FILE] [--render [--tracker NAME]]
     vsd sim --compare (--case CASE | --case-file FILE) --plot FILE [--json FILE]
 
 Exit codes: 0 the simulation ran (whether the law converged is in the output), 2 usage or
@@ -49,7 +49,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--tolerance-px", type=float, default=1.0,
                    help="convergence: every point within this many pixels of its goal")
     p.add_argument("--render", action="store_true",
-                   help="rendered camera and the real dot tracker instead of the ideal camera")
+                   help="rendered camera and a real tracker instead of the ideal camera")
+    p.add_argument("--tracker", default="dots", choices=("dots", "esm", "lk", "klt"),
+                   help="with --render: the dot target and the dot tracker (default), or a textured "
+                        "target tracked by ESM, LK or KLT")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON ('-' = stdout)")
     p.add_argument("--plot", metavar="FILE", help="write the three-panel plot (PNG/SVG/PDF)")
     p.set_defaults(func=run)
@@ -112,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     results = []
     for law in laws:
         try:
-            measurer = measurer_factory(case) if measurer_factory else None
+            measurer = measurer_factory(case, args.tracker) if measurer_factory else None
         except ValueError as exc:
             return _usage(str(exc))
         r = simulate(case, law, gain=schedule, dt=args.dt, max_iterations=args.max_iterations,

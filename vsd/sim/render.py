@@ -81,6 +81,73 @@ class RenderedCamera:
                            c_T_o=c_T_o_est @ inv(self.w_T_o), uv=uv)
 
 
-def rendered_measurer(case: Case) -> RenderedCamera:
-    """The factory `vsd sim --render` uses (ValueError for a non-planar target)."""
-    return RenderedCamera(case)
+class TrackedCamera:
+    """A Measurer for textured targets: render a photo-like texture on the target plane, track
+    it with a tracker of :mod:`vsd.vision.trackers` ("esm", "lk", "klt"), PnP for the pose.
+
+    The texture covers the points' square extended by 60 %, facing the desired camera (o's z
+    away from it).  The first view is found by the tracker's own detection, or from the known
+    start pose with ``start_known`` (its ROI).  ``max_point_error_px`` records the tracking
+    error against the truth along the run (the simulation knows it).
+    """
+
+    def __init__(self, case: Case, tracker_name: str = "esm", start_known: bool = False, seed: int = 0,
+                 opts: RenderOptions | None = None):
+        from vsd.config import TargetConfig
+        from vsd.geometry.camera import project, transform_points
+        from vsd.interfaces import CameraInfo
+        from vsd.sim_drivers.render import PlanarTexture
+        from vsd.sim_drivers.textures import textured_target
+        from vsd.vision.trackers import build
+
+        self.case = case
+        w_T_o = target_frame(case.points_w)
+        if (inv(w_T_o) @ case.w_T_cd)[2, 3] > 0:  # face the desired camera (o's z away from it)
+            w_T_o = w_T_o @ np.diag([1.0, -1.0, -1.0, 1.0])
+        self.w_T_o = w_T_o
+        pts = (case.points_w - w_T_o[:3, 3]) @ w_T_o[:3, :3]
+        pts[:, 2] = 0.0
+        self.points_o = pts
+        size = 2.0 * float(np.abs(pts[:, :2]).max()) * 1.6
+        tex = textured_target(size, 800, seed=3)
+        self.texture = PlanarTexture(tex.image, tex.px_per_m[0])
+        h = size / 2
+        square = np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]])
+        roi = project(case.K, transform_points(inv(case.w_T_c0) @ w_T_o, square))
+        options = {"roi_px": roi.tolist()} if start_known else {}  # else: found by detection
+        self.tracker = build(tracker_name, options, CameraInfo(case.width, case.height, 30.0, case.K),
+                             TargetConfig("texture", pts, 0.01, size), tex)
+        self.opts = opts or RenderOptions(noise_sigma=2.0, blur_sigma_px=0.7)
+        self.seed = seed
+        self.max_point_error_px = 0.0
+        self.lost = 0
+        self._project = project
+        self._transform = transform_points
+
+    def measure(self, w_T_c: np.ndarray, iteration: int) -> Measurement | None:
+        from vsd.interfaces import Frame
+
+        c_T_o = inv(w_T_c) @ self.w_T_o
+        img = render_planar(self.texture, self.case.K, c_T_o, self.case.width, self.case.height,
+                            self.opts, np.random.default_rng(self.seed + iteration))
+        r = self.tracker.process(Frame(img, iteration, 0))
+        if r is None or r.lost:
+            self.lost += 1
+            return None
+        truth = self._project(self.case.K, self._transform(c_T_o, self.points_o))
+        self.max_point_error_px = max(self.max_point_error_px, float(np.abs(r.points_px - truth).max()))
+        pose = pose_from_points(self.points_o, r.points_px, self.case.K)
+        if pose is None:
+            return None
+        c_T_o_est, _ = pose
+        return Measurement(xy=pixels_to_normalized(self.case.K, r.points_px),
+                           Z=point_depths(c_T_o_est, self.points_o),
+                           c_T_o=c_T_o_est @ inv(self.w_T_o), uv=r.points_px)
+
+
+def rendered_measurer(case: Case, tracker: str = "dots"):
+    """The factory `vsd sim --render [--tracker NAME]` uses (ValueError for a non-planar target):
+    the dot target with the dot tracker, or a textured target with ESM, LK or KLT."""
+    if tracker == "dots":
+        return RenderedCamera(case)
+    return TrackedCamera(case, tracker)
