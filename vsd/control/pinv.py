@@ -20,6 +20,30 @@ import numpy as np
 #: symmetric case) from producing huge commands along it.
 RCOND = 1e-6
 
+#: Well-conditioned fast path: when the eigenvalues of A^T A say s_min / s_max is above this
+#: (so the normal equations lose at most ~8 of 16 digits), solve them instead of running an
+#: SVD.  Why: numpy releases the GIL around LAPACK's gesdd, and on the daemon's control thread
+#: another Python thread may then take the interpreter for up to a switch interval; eigvalsh
+#: and solve on 6x6 hold it in practice (measured: tests/test_laws_gil.py).  Below this ratio
+#: -- near a singularity, where the threshold above decides the rank -- the SVD is used.
+WELL_CONDITIONED = 1e-4
+
+
+def _well_conditioned(A: np.ndarray, rcond: float):
+    """``(AtA, s_max, s_min)`` when the fast path applies, else None."""
+    m, n = A.shape
+    if m < n or not np.all(np.isfinite(A)):
+        return None
+    AtA = np.matmul(A.T, A)
+    lam = np.linalg.eigvalsh(AtA)  # ascending
+    lam_max = float(lam[-1])
+    if not lam_max > 0.0:
+        return None
+    ratio2 = float(lam[0]) / lam_max
+    if ratio2 < max(WELL_CONDITIONED, rcond) ** 2:
+        return None
+    return AtA, lam_max ** 0.5, float(lam[0]) ** 0.5
+
 
 def pinv_rank(A: np.ndarray, rcond: float = RCOND) -> tuple[np.ndarray, int, float]:
     """Moore-Penrose pseudo-inverse of A (m,n) by SVD.
@@ -28,6 +52,10 @@ def pinv_rank(A: np.ndarray, rcond: float = RCOND) -> tuple[np.ndarray, int, flo
     condition)`` where condition is ``s_max / s_min`` over the kept values (inf if rank 0).
     Uses np.matmul (not np.dot) so the call does not release the GIL on small matrices.
     """
+    fast = _well_conditioned(A, rcond)
+    if fast is not None:  # full column rank, far from the threshold: A^+ = (A^T A)^-1 A^T
+        AtA, s_max, s_min = fast
+        return np.linalg.solve(AtA, A.T), A.shape[1], s_max / s_min
     U, s, Vt = np.linalg.svd(A, full_matrices=False)
     if s.size == 0 or not s[0] > 0.0:  # also catches NaN
         return np.zeros((A.shape[1], A.shape[0])), 0, float("inf")
@@ -42,6 +70,10 @@ def solve_pinv(A: np.ndarray, b: np.ndarray, rcond: float = RCOND) -> tuple[np.n
     """``A^+ b`` (least squares, minimum norm) with the threshold above, without forming A^+:
     (m,n), (m,) -> ((n,), rank, condition).  The laws' hot path: one SVD, three small
     matmuls (singular values come sorted, so the kept ones are a leading slice)."""
+    fast = _well_conditioned(A, rcond)
+    if fast is not None:  # full column rank, far from the threshold: solve the normal equations
+        AtA, s_max, s_min = fast
+        return np.linalg.solve(AtA, np.matmul(b, A)), A.shape[1], s_max / s_min
     U, s, Vt = np.linalg.svd(A, full_matrices=False)
     s_max = float(s[0]) if s.size else 0.0
     if not s_max > 0.0:  # also catches NaN
