@@ -23,6 +23,8 @@ import socket
 import threading
 import time
 
+from .acceptor import Acceptor
+
 DEFAULT_PORT = 30200
 
 
@@ -77,24 +79,13 @@ def apply_fault(emu, cmd: str, args: dict) -> dict:
 class FaultPort:
     def __init__(self, emu, address: str, port: int = DEFAULT_PORT):
         self.emu = emu
-        self.listener = socket.create_server((address, port))
-        self.listener.settimeout(0.2)
-        self.running = True
-        self.thread = threading.Thread(target=self._accept, name="fault-accept", daemon=True)
+        self._acceptor = Acceptor(address, port, "fault", self._connected)
 
     def start(self) -> None:
-        self.thread.start()
+        self._acceptor.start()
 
-    def _accept(self) -> None:
-        while self.running:
-            try:
-                sock, _ = self.listener.accept()
-            except socket.timeout:
-                continue
-            except OSError:
-                break
-            sock.settimeout(None)
-            threading.Thread(target=self._serve, args=(sock,), name="fault-conn", daemon=True).start()
+    def _connected(self, sock: socket.socket, peer) -> None:
+        threading.Thread(target=self._serve, args=(sock,), name="fault-conn", daemon=True).start()
 
     def _serve(self, sock: socket.socket) -> None:
         with sock:
@@ -114,11 +105,7 @@ class FaultPort:
                     return
 
     def close(self) -> None:
-        self.running = False
-        try:
-            self.listener.close()
-        except OSError:
-            pass
+        self._acceptor.close()
 
 
 class FaultClient:

@@ -15,8 +15,8 @@ import re
 import socket
 import sys
 import threading
-import time
 
+from .acceptor import Acceptor
 from .controller import (ROBOT_MODE, ROBOT_MODE_NAME, RUNTIME_NAME, RUNTIME_PLAYING,
                          SAFETY_MODE_NAME, Controller)
 
@@ -26,33 +26,18 @@ class _LineServer:
 
     def __init__(self, ctrl: Controller, address: str, port: int, refuse_until=lambda: 0):
         self.ctrl = ctrl
-        self.listener = socket.create_server((address, port))
-        self.listener.settimeout(0.2)
-        self.running = True
         self.conns: list[socket.socket] = []
         self.lock = threading.Lock()
-        self.refuse_until = refuse_until
-        self.thread = threading.Thread(target=self._accept, name=f"{self.name}-accept", daemon=True)
+        self._acceptor = Acceptor(address, port, self.name, self._connected, refuse_until)
 
     def start(self) -> None:
-        self.thread.start()
+        self._acceptor.start()
 
-    def _accept(self) -> None:
-        while self.running:
-            try:
-                sock, peer = self.listener.accept()
-            except socket.timeout:
-                continue
-            except OSError:
-                break
-            if time.monotonic_ns() < self.refuse_until():
-                sock.close()
-                continue
-            sock.settimeout(None)
-            with self.lock:
-                self.conns.append(sock)
-            threading.Thread(target=self._serve_guarded, args=(sock,), name=f"{self.name}-{peer[1]}",
-                             daemon=True).start()
+    def _connected(self, sock: socket.socket, peer) -> None:
+        with self.lock:
+            self.conns.append(sock)
+        threading.Thread(target=self._serve_guarded, args=(sock,), name=f"{self.name}-{peer[1]}",
+                         daemon=True).start()
 
     def _serve_guarded(self, sock: socket.socket) -> None:
         try:
@@ -82,11 +67,7 @@ class _LineServer:
         return len(conns)
 
     def close(self) -> None:
-        self.running = False
-        try:
-            self.listener.close()
-        except OSError:
-            pass
+        self._acceptor.close()
         self.drop_all()
 
 

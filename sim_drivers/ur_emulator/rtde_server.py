@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 
+from .acceptor import Acceptor
 from .controller import Controller
 from .rtde_types import TYPE_CODES, input_type, output_type, register_of, struct_format
 
@@ -264,31 +265,17 @@ class RTDEServer:
         self.faults = faults or Faults()
         self.conns: list[RTDEConnection] = []
         self.lock = threading.Lock()
-        self.listener = socket.create_server((address, port), reuse_port=False)
-        self.listener.settimeout(0.2)
-        self.running = True
-        self.thread = threading.Thread(target=self._accept, name="rtde-accept", daemon=True)
+        self._acceptor = Acceptor(address, port, "rtde", self._connected, lambda: self.faults.refuse_until_ns)
 
     def start(self) -> None:
-        self.thread.start()
+        self._acceptor.start()
 
-    def _accept(self) -> None:
-        while self.running:
-            try:
-                sock, peer = self.listener.accept()
-            except socket.timeout:
-                continue
-            except OSError:
-                break
-            if time.monotonic_ns() < self.faults.refuse_until_ns:
-                sock.close()
-                continue
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            sock.settimeout(None)
-            conn = RTDEConnection(self, sock, peer)
-            with self.lock:
-                self.conns.append(conn)
-            threading.Thread(target=conn.run, name=f"rtde-{peer[1]}", daemon=True).start()
+    def _connected(self, sock: socket.socket, peer) -> None:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn = RTDEConnection(self, sock, peer)
+        with self.lock:
+            self.conns.append(conn)
+        threading.Thread(target=conn.run, name=f"rtde-{peer[1]}", daemon=True).start()
 
     def forget(self, conn: RTDEConnection) -> None:
         with self.lock:
@@ -344,11 +331,7 @@ class RTDEServer:
                      "output_fields": len(c.output.names) if c.output else 0} for c in self.conns]
 
     def close(self) -> None:
-        self.running = False
-        try:
-            self.listener.close()
-        except OSError:
-            pass
+        self._acceptor.close()
         self.drop_all()
 
 
