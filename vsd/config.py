@@ -9,7 +9,6 @@ validated by the driver or tracker that owns them, when it is built (still befor
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -366,7 +365,3 @@ def merge(base: dict, over: dict) -> dict:
         else:
             out[k] = v
     return out
-
-
-def finite(x: float) -> bool:
-    return math.isfinite(x)

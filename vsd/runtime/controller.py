@@ -38,12 +38,12 @@ from vsd.geometry.se3 import inv, twist_transform
 from vsd.interfaces import RobotInfo, RobotState
 from vsd.vision.measurement import Measurement
 
-MODES = ("servoing", "converged", "target_lost", "disabled", "stopped", "fault")
 
 
 @dataclass
 class StepStatus:
-    """What the last step did (read by telemetry; plain values)."""
+    """What the last step did (read by telemetry; plain values).  ``mode`` is one of
+    :data:`vsd.modes.SERVO_MODES`."""
 
     mode: str = "disabled"
     feature_error_px: float = float("nan")

@@ -35,9 +35,6 @@ from vsd.vision.measurement import decode, record_size
 
 log = logging.getLogger("vsd")
 
-MODE_CODES = {m: i for i, m in enumerate(("servoing", "converged", "target_lost", "disabled", "stopped", "fault"))}
-
-
 @dataclass
 class Snapshot:
     """One telemetry sample taken by the control thread (plain values, cheap to make)."""
@@ -91,7 +88,6 @@ class Daemon:
         self.stall_s = 0.0  # debug hook: make the control thread stall once (tests of the watchdog)
         self._threads: list[threading.Thread] = []
         self._vision_proc = None
-        self._vision_pipeline = None
         self._meas_slot = self._pose_slot = None
         self._errors: "mp.Queue | queue.Queue" = queue.Queue()
         self.frames_dropped = 0
@@ -170,12 +166,12 @@ class Daemon:
                 if time.monotonic() > t_end:
                     raise HardwareError("vision process did not start within 30 s")
             try:
-                kind, msg = self._errors.get_nowait()
+                detail, msg = self._errors.get_nowait()
             except queue.Empty:
-                kind = msg = None
+                detail = msg = None
+            if detail is not None:
+                raise ConfigError(*detail)
             if msg:
-                if kind == "config":  # already "config error: <key>: <problem>"
-                    raise _PassThroughConfigError(msg.split("vision process: ", 1)[-1])
                 raise HardwareError(msg)
         else:
             self._mp_stop = threading.Event()
@@ -186,7 +182,6 @@ class Daemon:
                 raise
             except Exception as exc:
                 raise HardwareError(f"camera {cfg.camera.driver}: {type(exc).__name__}: {exc}") from exc
-            self._vision_pipeline = pipeline
             t = threading.Thread(target=pipeline.run, name="vsd-vision", daemon=True)
             t.start()
             self._threads.append(t)
@@ -235,7 +230,7 @@ class Daemon:
 
     def _check_vision(self) -> None:
         try:
-            _kind, msg = self._errors.get_nowait()
+            _detail, msg = self._errors.get_nowait()
         except (queue.Empty, OSError, ValueError):
             return
         self.fault = msg
@@ -504,12 +499,6 @@ class Daemon:
 class _Backoff(Exception):
     pass
 
-
-class _PassThroughConfigError(ConfigError):
-    """A ConfigError raised in the vision process, re-raised here with its own message."""
-
-    def __init__(self, message: str):
-        Exception.__init__(self, message)
 
 
 def state_message(s: Snapshot, daemon: Daemon) -> dict:

@@ -162,10 +162,11 @@ def vision_process_main(raw_config: dict, source: str, t0_ns: int, meas_name: st
     except BaseException as exc:  # report to the parent, which decides
         from vsd.errors import ConfigError as _ConfigError
 
-        kind = "config" if isinstance(exc, _ConfigError) else "hardware"
         text = str(exc) if isinstance(exc, VsdError) else f"{type(exc).__name__}: {exc}"
+        # A config error travels as (key, problem) so the parent re-raises the same ConfigError.
+        detail = (exc.key, exc.problem) if isinstance(exc, _ConfigError) else None
         try:
-            error_queue.put((kind, f"vision process: {text}"))
+            error_queue.put((detail, f"vision process: {text}"))
             error_queue.close()
             error_queue.join_thread()  # flushed into the pipe before the parent looks
         except Exception:

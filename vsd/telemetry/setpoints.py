@@ -31,9 +31,10 @@ from typing import Any, Protocol, Sequence
 
 import numpy as np
 
+from vsd.modes import SERVO_MODES as MODES
+
 log = logging.getLogger("vsd.setpoints")
 
-MODES = ("servoing", "disabled", "stopped", "target_lost", "converged", "fault")
 ENGAGED_MODES = frozenset({"servoing", "target_lost", "converged"})  # the servo commands motion
 
 MAX_PAYLOAD_BYTES = 8192  # a 100-point desired_features payload is about 2.5 kB
