@@ -1,57 +1,19 @@
 """The processing stage: frame -> target points -> pose and depth -> Measurement.
 
-Trackers are looked up by name (``vision.tracker``): the built-in "dots" tracker here, and
-the trackers of :mod:`vsd.vision.trackers` (ESM, LK, ArUco, KLT) when that package provides
-them.  A tracker turns a Frame into a TrackResult (points in target order, quality, lost);
-this stage adds PnP (IPPE) for the pose and the per-point depth the laws need.
+Trackers are looked up by name (``vision.tracker``) in the registry of
+:mod:`vsd.vision.trackers` (dots, ESM, LK, ArUco, AprilTag, KLT).  A tracker turns a Frame into
+a TrackResult (points in target order, quality, lost); this stage adds PnP (IPPE) for the pose and the per-point depth the laws need.
 """
 
 from __future__ import annotations
 
-import importlib
 import time
-from dataclasses import dataclass
-
 import numpy as np
 
-from vsd.config_reader import Section
-from vsd.errors import ConfigError
 from vsd.geometry.camera import project, transform_points
 from vsd.interfaces import CameraInfo, Frame
-from vsd.vision.blobs import detect_dots, order_dots, polygon_winding
 from vsd.vision.measurement import Measurement
 from vsd.vision.pose import point_depths, pose_from_points
-
-
-@dataclass
-class DotsResult:
-    points_px: np.ndarray | None
-    quality: float
-    lost: bool
-    H: np.ndarray | None = None
-    iterations: int = 0
-
-
-class DotsTracker:
-    """Detects the target's dots in every frame (no temporal state, so it recovers at once).
-
-    Options (``[vision.options]``): ``min_area_px`` (int, default 6).
-    """
-
-    def __init__(self, options: dict, camera_info: CameraInfo, target, goal_px: np.ndarray):
-        s = Section(options, "vision.options")
-        self.min_area_px = s.int("min_area_px", 6, lo=1, hi=100000)
-        s.finish()
-        self.n = target.points.shape[0]
-        self.winding = polygon_winding(goal_px)
-
-    def process(self, frame: Frame) -> DotsResult:
-        img = frame.image if frame.image.ndim == 2 else frame.image[..., 1]
-        cents, areas = detect_dots(img, min_area_px=self.min_area_px)
-        pts = order_dots(cents, areas, self.n, self.winding)
-        if pts is None:
-            return DotsResult(None, 0.0, True)
-        return DotsResult(pts, 1.0, False)
 
 
 def goal_pixels(cfg) -> np.ndarray:
@@ -60,18 +22,13 @@ def goal_pixels(cfg) -> np.ndarray:
 
 
 def build_tracker(cfg, camera_info: CameraInfo):
+    """The tracker named by ``vision.tracker`` (ConfigError naming the key when unknown)."""
+    from vsd.vision.trackers import tracker_class
+
     name = cfg.vision.tracker
-    if name == "dots":
-        return DotsTracker(cfg.vision.options, camera_info, cfg.target, goal_pixels(cfg))
-    try:
-        registry = importlib.import_module("vsd.vision.trackers").TRACKERS
-    except ImportError:
-        registry = {}
-    if name not in registry:
-        known = ", ".join(sorted({"dots", *registry}))
-        raise ConfigError("vision.tracker", f"unknown tracker {name!r} (known: {known})")
-    module_name, _, attr = registry[name].partition(":")
-    cls = getattr(importlib.import_module(module_name), attr)
+    cls = tracker_class(name)
+    if name == "dots":  # orders its dots by the goal polygon's winding
+        return cls(cfg.vision.options, camera_info, cfg.target, goal_px=goal_pixels(cfg))
     return cls(cfg.vision.options, camera_info, cfg.target)
 
 

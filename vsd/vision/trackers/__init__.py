@@ -25,6 +25,7 @@ import numpy as np
 from vsd.errors import ConfigError
 
 TRACKERS: dict[str, str] = {
+    "dots": "vsd.vision.trackers.dots:DotsTracker",
     "esm": "vsd.vision.trackers.planar:ESMTracker",
     "lk": "vsd.vision.trackers.planar:LKTracker",
     "aruco": "vsd.vision.trackers.markers:ArucoTracker",
