@@ -23,6 +23,7 @@ update per cycle).  In order:
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from dataclasses import dataclass
 
@@ -38,6 +39,8 @@ from vsd.geometry.se3 import inv, twist_transform
 from vsd.interfaces import RobotInfo, RobotState
 from vsd.vision.measurement import Measurement
 
+PENDING_CAPACITY = 64  # setpoint changes waiting for one cycle (a few per cycle in a flood)
+REQUEST_KINDS = ("stop", "disable", "enable")
 
 
 @dataclass
@@ -124,7 +127,13 @@ class ServoController:
                             np.minimum(lim.acceleration, info.max_acceleration),
                             np.minimum(lim.jerk, info.max_jerk))
         self.limiter = VelocityLimiter(n, 1.0 / cfg.robot.rate_hz, *self.hard_limits)
-        self.pending: deque = deque(maxlen=256)
+        # Setpoint changes waiting for the next cycle.  Bounded by submit() refusing (never by
+        # dropping what was accepted); stop/disable/enable are sequence-numbered requests.
+        self.pending: deque = deque()
+        self.pending_capacity = PENDING_CAPACITY
+        self._request_seq = itertools.count(1)
+        self._requests = dict.fromkeys(REQUEST_KINDS, 0)
+        self._requests_seen = dict.fromkeys(REQUEST_KINDS, 0)
         self.history = PoseHistory()
         self.enabled = True
         self.stopped = False
@@ -165,35 +174,57 @@ class ServoController:
         self._goal_changed = True
 
     # -- setpoints (called from other threads: queue, applied in step) --------------------
-    def submit(self, name: str, *args) -> None:
+    def submit(self, name: str, *args) -> bool:
+        """Queue a change for the next cycle (any thread).  ``stop``, ``disable`` and ``enable``
+        are never refused nor lost: each is a sequence-numbered request (the latest of each kind
+        counts, and their order is kept: stop then enable ends enabled, enable then stop ends
+        stopped).  Any other change is queued, or refused (False) while ``pending_capacity``
+        changes are already waiting: the caller answers "busy" instead of dropping it later."""
+        if name in self._requests:
+            self._requests[name] = next(self._request_seq)  # atomic under the GIL
+            return True
+        if len(self.pending) >= self.pending_capacity:
+            return False
         self.pending.append((name, args))
+        return True
 
     def _apply_pending(self, now_s: float) -> None:
         while self.pending:
             name, args = self.pending.popleft()
-            if name == "enable":
-                self.enabled, self.stopped = True, False
-                self._servoing = False
-            elif name == "disable":
-                self.enabled = False
-            elif name == "stop":
-                self.enabled, self.stopped = False, True
-                self.limiter.reset()  # the driver's own halt() decelerates the robot
-            elif name == "law":
-                self.law_name, self.law = args[0], get_law(args[0])
-                self._servoing = False  # blend from the current command into the new law
-            elif name == "gain":
-                self.gain, self.adaptive = args
-            elif name == "goal_pixels":
-                self.set_goal_pixels(*args)
-            elif name == "teach":
-                m = self._last_meas
-                if m is not None and m.valid:
-                    self.set_goal_pixels(m.points_px, m.Z, m.c_T_o)
-            elif name == "limits":
-                self.limiter.set_limits(*args)
-            elif name == "timeout":
-                self.timeout_s = args[0]
+            self._apply(name, args)
+        req, seen = self._requests, self._requests_seen
+        s, d, e = req["stop"], req["disable"], req["enable"]
+        if s != seen["stop"] or d != seen["disable"] or e != seen["enable"]:
+            new = sorted((seq, kind) for kind, seq in (("stop", s), ("disable", d), ("enable", e))
+                         if seq != seen[kind])
+            seen["stop"], seen["disable"], seen["enable"] = s, d, e
+            for _, kind in new:
+                self._apply(kind, ())
+
+    def _apply(self, name: str, args: tuple) -> None:
+        if name == "enable":
+            self.enabled, self.stopped = True, False
+            self._servoing = False
+        elif name == "disable":
+            self.enabled = False
+        elif name == "stop":
+            self.enabled, self.stopped = False, True
+            self.limiter.reset()  # the driver's own halt() decelerates the robot
+        elif name == "law":
+            self.law_name, self.law = args[0], get_law(args[0])
+            self._servoing = False  # blend from the current command into the new law
+        elif name == "gain":
+            self.gain, self.adaptive = args
+        elif name == "goal_pixels":
+            self.set_goal_pixels(*args)
+        elif name == "teach":
+            m = self._last_meas
+            if m is not None and m.valid:
+                self.set_goal_pixels(m.points_px, m.Z, m.c_T_o)
+        elif name == "limits":
+            self.limiter.set_limits(*args)
+        elif name == "timeout":
+            self.timeout_s = args[0]
 
     # -- the step -----------------------------------------------------------------------------
     def current_gain(self, error_x: float) -> float:
