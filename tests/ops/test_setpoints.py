@@ -215,7 +215,7 @@ def test_binary_garbage_oversize_and_deep_nesting_rejected():
     assert_rejected(fake, h, "gain", b"\xff\xfe\x00\x01", contains="UTF-8")
     assert_rejected(fake, h, "gain", b"0.5\x00", contains="control characters")
     assert_rejected(fake, h, "desired_features", b"[" * 100_000, contains="too large")
-    assert_rejected(fake, h, "desired_features", b" " * (MAX_PAYLOAD_BYTES - 2000) + b"[" * 1000 + b"]" * 1000,
+    assert_rejected(fake, h, "desired_features", b"[" * 1000 + b" " * (MAX_PAYLOAD_BYTES - 2000) + b"]" * 1000,
                     contains="arrays/objects")
     assert_rejected(fake, h, "limits", b"[" * 500 + b"]" * 500)
 
@@ -261,3 +261,59 @@ def test_reasons_never_contain_nan_or_break_json():
     for payload in ["1e308", "-1e308", "1e-320"]:
         r = send(h, "gain", payload)
         assert not math.isnan(r["value"]) if r["value"] is not None else True
+
+
+# -- issue 10 item 7: subnormal limits, non-JSON numbers, padding ---------------------------------
+
+@pytest.mark.parametrize("field,payload,words", [
+    ("limits", '{"velocity": [1e-320, 0.1, 0.1, 0.5, 0.5, 0.5]}', "limits.velocity[0]"),
+    ("limits", '{"acceleration": [1.0, 1.0, 1.0, 3.0, 3.0, 5e-324]}', "limits.acceleration[5]"),
+    ("limits", '{"jerk": [1e-5, 1, 1, 1, 1, 1]}', "limits.jerk[0] = 1e-05 is below the floor 0.0001"),
+    ("limits", '{"velocity": [1e-300, 0.1, 0.1, 0.5, 0.5, 0.5]}', "below the floor"),
+    ("gain", "1e-320", "subnormal"),
+    ("target_lost_timeout_s", "1e-320", "subnormal"),
+])
+def test_subnormal_and_below_floor_values_rejected_with_the_field(field, payload, words):
+    fake, h = make("servoing")
+    assert_rejected(fake, h, field, payload, contains=words)
+
+
+def test_operating_limits_at_the_floor_are_accepted():
+    fake, h = make("servoing")
+    assert send(h, "limits", json.dumps({"velocity": [1e-4] * 6, "jerk": [1e-4] * 6}))["applied"]
+    np.testing.assert_array_equal(fake.limits[0], [1e-4] * 6)
+
+
+@pytest.mark.parametrize("payload,words", [
+    ("01", "no leading zeros"), ("-01", "no leading zeros"), ("00.5", "no leading zeros"),
+    ("+1", "no '+' sign"), (".5", "digit is needed before"), ("1.", "digit is needed after"),
+    ("1.e3", "digit is needed after"),
+])
+def test_numbers_that_are_not_json_numbers_rejected_with_the_reason(payload, words):
+    fake, h = make("servoing")
+    r = assert_rejected(fake, h, "gain", payload, contains="is not a JSON number")
+    assert words in r["reason"] and r["reason"].startswith("gain:")
+    assert_rejected(fake, h, "limits", '{"velocity": [0.1, 0.1, 0.1, 0.5, 0.5, %s]}' % payload,
+                    contains="broken JSON")  # inside JSON, json itself refuses them
+
+
+@pytest.mark.parametrize("payload", [b" " * 8180 + b"0.5", b"0.5" + b" " * 8180, b"\n" * 17 + b"0.5",
+                                     b"\t" * 4000 + b"true" + b"\t" * 4000],
+                         ids=["8k-leading-spaces", "8k-trailing-spaces", "17-newlines", "4k-tabs-around"])
+def test_padding_beyond_a_little_whitespace_rejected(payload):
+    fake, h = make("servoing")
+    r = assert_rejected(fake, h, "gain" if b"0.5" in payload else "stop", payload,
+                        contains="whitespace characters (at most 16)")
+    assert ("leading" in r["reason"]) or ("trailing" in r["reason"])
+
+
+def test_whitespace_only_payloads():
+    fake, h = make("servoing")
+    assert send(h, "stop", b" \r\n")["applied"]
+    fake, h = make("servoing")
+    assert_rejected(fake, h, "stop", b" " * 8000, contains="whitespace characters")
+
+
+def test_a_little_padding_is_fine():
+    fake, h = make("servoing")
+    assert send(h, "gain", b" " * 16 + b"0.5" + b"\r\n")["applied"] and fake.gain == 0.5

@@ -66,5 +66,6 @@ def test_numbers_for_scalar_fields_applied_only_when_in_range(x):
         fake = FakeControls(mode="servoing")
         reply = check(fake, SetpointHandler(fake), field, dump(x))
         f = float(x) if not isinstance(x, int) or abs(x) < 1e300 else math.inf
-        ok = math.isfinite(f) and (f > lo if lo_open else f >= lo) and f <= hi
+        normal = f == 0.0 or abs(f) >= 2.2250738585072014e-308  # subnormals are refused
+        ok = math.isfinite(f) and normal and (f > lo if lo_open else f >= lo) and f <= hi
         assert reply["applied"] is ok, (field, x, reply)

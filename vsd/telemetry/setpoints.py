@@ -7,7 +7,8 @@ finiteness, size, the daemon's current mode) and only then applies it through th
 A rejected setpoint changes nothing.
 
 Payloads are JSON or a plain value (``0.5``, ``ibvs``, ``true``, ``{"velocity": [...]}``), so a
-generic zenoh client can send them.  The fields, their payloads and examples are in
+generic zenoh client can send them.  Numbers are JSON numbers (``01``, ``+1``, ``.5`` are
+refused with the reason) and never subnormal; at most 16 whitespace characters may pad the value.  The fields, their payloads and examples are in
 :data:`FIELDS` (also printed by ``vsd set --help`` and listed in the README).
 
 Mode rules: ``stop`` and ``disable`` are accepted in every mode (they only ever bring the robot
@@ -25,12 +26,14 @@ import json
 import logging
 import math
 import re
+import sys
 import threading
 from dataclasses import dataclass
 from typing import Any, Protocol, Sequence
 
 import numpy as np
 
+from vsd.control.limit_bounds import limit_problem
 from vsd.modes import SERVO_MODES as MODES
 
 log = logging.getLogger("vsd.setpoints")
@@ -40,6 +43,7 @@ ENGAGED_MODES = frozenset({"servoing", "target_lost", "converged"})  # the servo
 MAX_PAYLOAD_BYTES = 8192  # a 100-point desired_features payload is about 2.5 kB
 MAX_BRACKETS = 512  # bounds JSON nesting (and parser recursion) before parsing
 MAX_TEXT_IN_REASON = 40
+MAX_PADDING_CHARS = 16  # whitespace allowed before and after the value (a newline, some spaces)
 
 # Same bounds as the config schema (vsd/config.py), so a setpoint can set what a config can.
 GAIN_RANGE = (0.0, 100.0)  # fixed gain lambda, 1/s: (lo, hi], lo open
@@ -49,7 +53,7 @@ TARGET_LOST_TIMEOUT_RANGE = (0.001, 60.0)  # s, closed
 MIN_POINT_SEPARATION_PX = 1.0  # desired points closer than this make the interaction matrix singular
 MIN_POINT_SPREAD_PX = 1.0  # smallest singular value of the centred points (collinearity test)
 
-_NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+_NUMBER_LIKE_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")  # what people type
 _PLAIN_RE = re.compile(r"[A-Za-z0-9_.+\-]{1,64}")
 _FIELD_RE = re.compile(r"[A-Za-z0-9_]{1,64}")
 _CONTROL_CHARS = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
@@ -137,8 +141,9 @@ FIELDS: tuple[FieldSpec, ...] = (
               "explicit goal in pixels"),
     FieldSpec("teach", "empty or true", "true", "all but fault",
               "take the current measurement as the goal (rejected if the target is not seen)"),
-    FieldSpec("limits", "{velocity?, acceleration?, jerk?}: lists of n numbers, each > 0 and "
-              "<= the hard limit; null resets one to the hard limit; 'reset' resets all; "
+    FieldSpec("limits", "{velocity?, acceleration?, jerk?}: lists of n numbers, each >= 1e-4 "
+              "(SI; see vsd/control/limit_bounds.py) and <= the hard limit; null resets one to the "
+              "hard limit; 'reset' resets all; "
               "omitted keys keep their current value",
               '{"velocity": [0.1, 0.1, 0.1, 0.5, 0.5, 0.5]}', "any",
               "tighten the operating limits (never beyond the config's hard limits)"),
@@ -208,9 +213,18 @@ def decode_payload(payload: Any) -> Any:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise Rejected("payload is not UTF-8 text") from None
-    text = text.strip()
-    if not text:
+    stripped = text.strip()
+    if not stripped:
+        if len(text) > MAX_PADDING_CHARS:
+            raise Rejected(f"payload is {len(text)} whitespace characters (an empty payload is at most "
+                           f"{MAX_PADDING_CHARS})")
         return EMPTY
+    lead = len(text) - len(text.lstrip())
+    trail = len(text) - len(text.rstrip())
+    for where, n in (("leading", lead), ("trailing", trail)):
+        if n > MAX_PADDING_CHARS:
+            raise Rejected(f"payload has {n} {where} whitespace characters (at most {MAX_PADDING_CHARS})")
+    text = stripped
     if _CONTROL_CHARS.search(text):
         raise Rejected("payload contains control characters")
     if text.count("[") + text.count("{") > MAX_BRACKETS:
@@ -228,10 +242,12 @@ def decode_payload(payload: Any) -> Any:
 
 
 def as_number(value: Any, what: str, lo: float, hi: float, lo_open: bool = False) -> float:
-    """A finite float in [lo, hi] (or (lo, hi] with lo_open) from a JSON number or a plain
-    numeric token; booleans and strings are not numbers."""
-    if isinstance(value, _Plain) and _NUMBER_RE.fullmatch(value):
-        value = float(value)
+    """A finite, normal (not subnormal) float in [lo, hi] (or (lo, hi] with lo_open) from a JSON
+    number; booleans and strings are not numbers.  A plain token that looks like a number but
+    is not a JSON number (``01``, ``+1``, ``.5``, ``1.``) is rejected with what is wrong: JSON
+    is the payload format, and a number it would refuse is a client bug to report, not guess."""
+    if isinstance(value, _Plain) and _NUMBER_LIKE_RE.fullmatch(value):
+        raise Rejected(f"{what}: {_short(value)} is not a JSON number ({_json_number_problem(value)})")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         if isinstance(value, _Plain) and value.lower().lstrip("+-") in ("nan", "inf", "infinity"):
             raise Rejected(f"{what} must be a finite number, got {value}")
@@ -242,6 +258,8 @@ def as_number(value: Any, what: str, lo: float, hi: float, lo_open: bool = False
         raise Rejected(f"{what} is too large") from None
     if not math.isfinite(x):
         raise Rejected(f"{what} must be a finite number, got {x}")
+    if x != 0.0 and abs(x) < sys.float_info.min:
+        raise Rejected(f"{what} = {x!r} is subnormal (too small to compute with)")
     if (lo_open and x <= lo) or x < lo:
         raise Rejected(f"{what} must be {'>' if lo_open else '>='} {lo:g}, got {x:.10g}")
     if x > hi:
@@ -259,6 +277,38 @@ def as_vector(value: Any, what: str, n: int) -> np.ndarray:
     for i, v in enumerate(value):
         out[i] = as_number(v, f"{what}[{i}]", -math.inf, math.inf)
     return out
+
+
+def _json_number_problem(token: str) -> str:
+    """Why a number-like plain token (see :data:`_NUMBER_LIKE_RE`) is not a JSON number."""
+    body = token.lstrip("+-")
+    if token.startswith("+"):
+        return "no '+' sign"
+    if body.startswith("."):
+        return "a digit is needed before '.'"
+    mantissa = re.split(r"[eE]", body)[0]
+    if mantissa.endswith("."):
+        return "a digit is needed after '.'"
+    if len(mantissa.split(".")[0]) > 1 and mantissa.startswith("0"):
+        return "no leading zeros"
+    return "malformed"
+
+
+def parse_limit_vector(value: Any, quantity: str, hard: np.ndarray) -> np.ndarray:
+    """(n,) operating limits for ``quantity`` ("velocity", "acceleration", "jerk") from a JSON
+    list of n numbers: each inside :data:`vsd.control.limit_bounds.LIMIT_RANGES` (a floor that
+    keeps the limiter's arithmetic sound) and <= the hard limit ``hard`` (n,)."""
+    what = f"limits.{quantity}"
+    vec = as_vector(value, what, hard.size)
+    for i, (x, h) in enumerate(zip(vec, hard)):
+        if x <= 0.0:
+            raise Rejected(f"{what}[{i}] must be > 0, got {x:g}")
+        if x > h:
+            raise Rejected(f"{what}[{i}] = {x:.10g} exceeds the hard limit {h:.10g} (limits may only tighten)")
+    problem = limit_problem(quantity, vec)
+    if problem is not None:
+        raise Rejected(f"{what}{problem}")
+    return vec
 
 
 def as_trigger(value: Any, field: str) -> None:
@@ -455,14 +505,7 @@ class SetpointHandler:
                 if v is None:
                     new[key] = hard[key].copy()
                     continue
-                vec = as_vector(v, f"limits.{key}", hard[key].size)
-                for i, (x, h) in enumerate(zip(vec, hard[key])):
-                    if x <= 0.0:
-                        raise Rejected(f"limits.{key}[{i}] must be > 0, got {x:g}")
-                    if x > h:
-                        raise Rejected(f"limits.{key}[{i}] = {x:.10g} exceeds the hard limit {h:.10g} "
-                                       "(limits may only tighten)")
-                new[key] = vec
+                new[key] = parse_limit_vector(v, key, hard[key])
         else:
             raise Rejected(f"limits must be an object {{velocity, acceleration, jerk}} or 'reset', "
                            f"got {describe(value)}")
