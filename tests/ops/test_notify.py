@@ -187,7 +187,7 @@ def test_full_queue_drops_instead_of_blocking():
             time.sleep(0.01)
             return super().write(s)
 
-    handle = setup_logging("info", stream=Slow(), env={}, queue_size=5)
+    handle = setup_logging("info", stream=Slow(), env={}, queue_size=5, repeat_window_s=None)  # the queue itself
     try:
         t0 = time.perf_counter()
         for i in range(200):

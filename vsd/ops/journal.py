@@ -8,6 +8,11 @@ terminal or a file the format is ``2026-01-01 12:00:00.123 WARNING vsd.loop: mes
 
 Records go through a bounded queue to one writer thread, so a logging call (even from the
 control thread) never waits for I/O; when the queue is full the record is dropped and counted.
+
+Repeated lines are summarised (:class:`RepeatFilter`): the first record of a kind (same
+logger, level and message template) in a window passes, the others are counted, and one
+"same message repeated N times in T s" line follows when the window ends.  A flood of
+setpoints or a device timing out every cycle writes a few lines, not thousands.
 """
 
 from __future__ import annotations
@@ -17,7 +22,9 @@ import logging.handlers
 import os
 import queue
 import sys
-from typing import IO, Mapping
+import threading
+import time
+from typing import IO, Callable, Mapping
 
 # syslog priorities (sd-daemon.h SD_ERR etc.)
 _PRIORITY = {logging.CRITICAL: 2, logging.ERROR: 3, logging.WARNING: 4, logging.INFO: 6, logging.DEBUG: 7}
@@ -72,6 +79,89 @@ class DroppingQueueHandler(logging.handlers.QueueHandler):
             self.dropped += 1
 
 
+class RepeatFilter(logging.Filter):
+    """Lets the first record of each kind through per ``window_s`` and summarises the rest.
+
+    A kind is (logger name, level, message template): ``"no RTDE data for %.2f s"`` repeats as
+    one kind whatever the number.  When a window with suppressed records ends (noticed at the
+    next record of any kind, or at :meth:`flush`), one record "same message repeated N times
+    in T s: <last message>" is emitted through ``emit`` (the handler the filter guards).
+    Thread-safe; holds its lock only for a dict lookup.
+    """
+
+    def __init__(self, window_s: float = 10.0, clock: Callable[[], float] = time.monotonic,
+                 max_kinds: int = 1024):
+        super().__init__()
+        self.window_s = window_s
+        self.clock = clock
+        self.max_kinds = max_kinds
+        self.emit: Callable[[logging.LogRecord], None] | None = None
+        self._lock = threading.Lock()
+        self._kinds: dict[tuple, list] = {}  # kind -> [window start, suppressed count, last record]
+        self.suppressed = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if getattr(record, "_vsd_summary", False):
+            return True
+        now = self.clock()
+        key = (record.name, record.levelno, record.msg if isinstance(record.msg, str) else repr(record.msg))
+        with self._lock:
+            due = self._take_due(now)
+            entry = self._kinds.get(key)
+            if entry is not None and now - entry[0] < self.window_s:
+                entry[1] += 1
+                entry[2] = record
+                self.suppressed += 1
+                passed = False
+            else:
+                if entry is not None and entry[1]:
+                    due.append((entry[1], now - entry[0], entry[2]))
+                if len(self._kinds) >= self.max_kinds:
+                    self._kinds.clear()  # bounded memory: forget old kinds
+                self._kinds[key] = [now, 0, None]
+                passed = True
+        for n, span, last in due:
+            self._emit_summary(n, span, last)
+        return passed
+
+    def _take_due(self, now: float) -> list:
+        due = []
+        for entry in self._kinds.values():
+            if entry[1] and now - entry[0] >= self.window_s:
+                due.append((entry[1], now - entry[0], entry[2]))
+                entry[0], entry[1], entry[2] = now, 0, None
+        return due
+
+    def flush(self) -> None:
+        """Emit the summaries of every window that suppressed something."""
+        with self._lock:
+            due = [(e[1], self.clock() - e[0], e[2]) for e in self._kinds.values() if e[1]]
+            self._kinds.clear()
+        for n, span, last in due:
+            self._emit_summary(n, span, last)
+
+    def _emit_summary(self, n: int, span_s: float, last: logging.LogRecord) -> None:
+        if self.emit is None or last is None:
+            return
+        rec = logging.makeLogRecord({
+            "name": last.name, "levelno": last.levelno, "levelname": last.levelname,
+            "msg": "same message repeated %d times in %.1f s: %s",
+            "args": (n, span_s, last.getMessage()), "_vsd_summary": True})
+        self.emit(rec)
+
+
+def format_event(ev: Mapping) -> str:
+    """One readable line for an event dict: ``fault (robot): reason [key=value ...]``."""
+    kind = ev.get("event", "event")
+    source = ev.get("source")
+    head = f"{kind} ({source})" if source else str(kind)
+    reason = ev.get("reason")
+    rest = [f"{k}={v}" for k, v in ev.items() if k not in ("event", "source", "reason", "t_s")
+            and not str(k).startswith("_")]
+    text = head + (f": {reason}" if reason else "")
+    return text + (f" [{' '.join(rest)}]" if rest else "")
+
+
 class _Listener(logging.handlers.QueueListener):
     def enqueue_sentinel(self) -> None:
         # The queue may be full (records are being dropped): wait for room instead of failing.
@@ -85,10 +175,11 @@ class LoggingHandle:
     """What :func:`setup_logging` installed; ``close()`` flushes and removes it."""
 
     def __init__(self, handler: logging.Handler, listener: logging.handlers.QueueListener | None,
-                 journal: bool):
+                 journal: bool, repeats: RepeatFilter | None = None):
         self.handler = handler
         self.listener = listener
         self.journal = journal
+        self.repeats = repeats
 
     @property
     def dropped(self) -> int:
@@ -96,6 +187,8 @@ class LoggingHandle:
 
     def close(self) -> None:
         root = logging.getLogger()
+        if self.repeats is not None:
+            self.repeats.flush()
         root.removeHandler(self.handler)
         if self.listener is not None:
             self.listener.stop()  # drains what is queued
@@ -105,11 +198,13 @@ class LoggingHandle:
 
 
 def setup_logging(level: str | int = "info", stream: IO | None = None, env: Mapping[str, str] | None = None,
-                  journal: bool | None = None, queue_size: int = 10000, queued: bool = True) -> LoggingHandle:
+                  journal: bool | None = None, queue_size: int = 10000, queued: bool = True,
+                  repeat_window_s: float | None = 10.0) -> LoggingHandle:
     """Install the root handler (replacing one installed earlier by this function).
 
     ``stream``: default sys.stderr.  ``journal``: force the journald format on/off (default:
     detected from JOURNAL_STREAM).  ``queued``: write from a helper thread (default) or inline.
+    ``repeat_window_s``: summarise repeated lines over this window (None: log every line).
     """
     stream = sys.stderr if stream is None else stream
     lvl = LEVELS[level] if isinstance(level, str) else int(level)
@@ -128,7 +223,12 @@ def setup_logging(level: str | int = "info", stream: IO | None = None, env: Mapp
         listener.start()
     else:
         handler = writer
+    repeats = None
+    if repeat_window_s:
+        repeats = RepeatFilter(repeat_window_s)
+        repeats.emit = handler.handle
+        handler.addFilter(repeats)
     handler._vsd_installed = True  # type: ignore[attr-defined]
     root.addHandler(handler)
     root.setLevel(lvl)
-    return LoggingHandle(handler, listener, use_journal)
+    return LoggingHandle(handler, listener, use_journal, repeats)

@@ -1,0 +1,58 @@
+"""Issue 10 item 6: repeated log lines are summarised, events are one readable line."""
+
+from __future__ import annotations
+
+import io
+import logging
+
+from vsd.ops.journal import RepeatFilter, format_event, setup_logging
+
+
+class FakeTime:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_a_flood_of_the_same_line_becomes_one_line_and_a_summary():
+    buf = io.StringIO()
+    handle = setup_logging("info", stream=buf, env={}, queued=False)
+    clock = FakeTime()
+    handle.repeats.clock = clock
+    log = logging.getLogger("vsd.test.repeats")
+    try:
+        for i in range(730):
+            log.warning("no RTDE data for %.2f s", 0.1 + i * 1e-4)
+            clock.t += 48.0 / 730
+        log.info("something else")
+    finally:
+        handle.close()
+    lines = buf.getvalue().splitlines()
+    rtde = [ln for ln in lines if "no RTDE data" in ln]
+    summaries = [ln for ln in rtde if "same message repeated" in ln]
+    # 48 s with a 10 s window: one line per window plus one summary per window.
+    assert 4 <= len(rtde) <= 12, lines
+    assert summaries and all("WARNING" in ln for ln in summaries)
+    counted = sum(int(ln.split("repeated ")[1].split(" times")[0]) for ln in summaries)
+    assert counted + (len(rtde) - len(summaries)) == 730
+    assert any("something else" in ln for ln in lines)
+
+
+def test_different_templates_are_not_merged():
+    f = RepeatFilter(10.0, clock=FakeTime())
+    out = []
+    f.emit = out.append
+    mk = lambda msg, *a: logging.makeLogRecord({"name": "vsd", "levelno": 30, "msg": msg, "args": a})  # noqa: E731
+    assert f.filter(mk("a %d", 1)) and f.filter(mk("b %d", 1))
+    assert not f.filter(mk("a %d", 2))
+    f.flush()
+    assert len(out) == 1 and "repeated 1 times" in out[0].getMessage() and "a 2" in out[0].getMessage()
+
+
+def test_event_line_is_readable():
+    line = format_event({"event": "fault", "source": "robot", "reason": "robot mode protective_stop",
+                         "faults": ["protective_stop"], "t_s": 1.5})
+    assert line == "fault (robot): robot mode protective_stop [faults=['protective_stop']]"
+    assert "{" not in format_event({"event": "mode", "mode": "servoing", "previous": None})
