@@ -134,6 +134,8 @@ class ZenohConfig:
 class TelemetryConfig:
     enabled: bool
     state_rate_hz: float
+    bus_restart: bool = True  # restart a bus process that died (else the run ends, exit 1)
+    bus_max_restarts: int = 3  # per run; one more death ends the run
 
 
 @dataclass(frozen=True)
@@ -300,6 +302,8 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
     telemetry = TelemetryConfig(
         enabled=tl.bool("enabled", True),
         state_rate_hz=tl.float("state_rate_hz", 50.0, lo=0.1, hi=1000.0),
+        bus_restart=tl.bool("bus_restart", True),
+        bus_max_restarts=tl.int("bus_max_restarts", 3, lo=0, hi=100),
     )
     tl.finish()
     if telemetry.state_rate_hz > robot.rate_hz:
