@@ -70,3 +70,111 @@ def test_tightened_limits_apply(axis):
     t[axis] = 10.0
     vs = run(lim, [t] * 800)
     assert abs(vs[-1, axis]) == pytest.approx(VMAX[axis] / 2)
+
+
+# -- real time: late cycles, the short interval after them, stalls (issue 10 item 10) ----------
+
+def real_time_rates(ts, vs):
+    """Acceleration over each real interval between commands, and the jerk between
+    consecutive intervals (difference of their mean accelerations over the distance of their
+    midpoints).  ``ts`` (m,), ``vs`` (m, n); the first command is taken from rest."""
+    dt = np.diff(ts)
+    acc = np.diff(vs, axis=0) / dt[:, None]
+    jerk = np.diff(acc, axis=0) / (0.5 * (dt[1:] + dt[:-1]))[:, None]
+    return dt, acc, jerk
+
+
+def late_schedule(rng, cycles, late_every=(5, 30)):
+    """Command times on a 2 ms grid kept absolute, like the scheduler: a small wake-up jitter
+    everywhere, and every few cycles a cycle 650-960 us late (so the next interval is short)."""
+    late = np.zeros(cycles)
+    k = int(rng.integers(*late_every))
+    while k < cycles:
+        late[k] = rng.uniform(650e-6, 960e-6)
+        k += int(rng.integers(*late_every))
+    return DT * np.arange(1, cycles + 1) + rng.uniform(0, 40e-6, cycles) + late
+
+
+def random_targets(rng, cycles):
+    targets, held = [], 0
+    while len(targets) < cycles:
+        held = int(rng.integers(1, 120))
+        targets += [rng.uniform(-2, 2, 6)] * held
+    return targets[:cycles]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_late_cycles_respect_limits_over_real_time(seed):
+    rng = np.random.default_rng(seed)
+    ts = late_schedule(rng, 3000)
+    targets = random_targets(rng, ts.size)
+    lim = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    vs = np.array([lim.update(t, t_s).copy() for t, t_s in zip(targets, ts)])
+    assert lim.stalls == 0
+    dt, acc, jerk = real_time_rates(ts, vs)
+    assert dt.min() < 0.7 * DT and dt.max() > 1.3 * DT  # the schedule has both kinds of interval
+    assert np.all(np.abs(vs) <= VMAX * (1 + 1e-9))
+    acc_ratio = float(np.max(np.abs(acc) / AMAX))  # before the fix: 1.93-1.97
+    jerk_ratio = float(np.max(np.abs(jerk) / JMAX))
+    assert acc_ratio <= 1 + 1e-9
+    assert jerk_ratio <= 1 + 1e-6
+    assert acc_ratio > 0.99  # the limit was actually reached
+
+
+def test_without_times_each_update_is_one_period():
+    lim = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    vs = run(lim, [np.full(6, 1.0)] * 50)
+    check_limits(vs)
+    assert lim.last_dt_s == DT
+
+
+def test_stall_is_stepped_as_one_period_from_the_held_command():
+    lim = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    target = np.array([1.0, -1.0, 1.0, 3.0, -3.0, 3.0])
+    t = 0.0
+    for _ in range(40):  # accelerating at the limit on the translation axes
+        t += DT
+        lim.update(target, t)
+    v_before = lim.velocity.copy()
+    assert np.max(np.abs(lim.acceleration[:3])) == pytest.approx(1.0)
+    t += 0.1  # a 100 ms stall: a step worth 100 ms would be 0.1 m/s at once
+    v_after = lim.update(target, t).copy()
+    assert lim.stalls == 1 and lim.last_dt_s == DT
+    # One period from the held command at zero acceleration: jerk-limited from a = 0.
+    assert np.all(np.abs(v_after - v_before) <= JMAX * DT * DT / 2 * (1 + 1e-9))
+    ts, vs = [t], [v_after]
+    for _ in range(200):
+        t += DT
+        ts.append(t)
+        vs.append(lim.update(target, t).copy())
+    _dt, acc, jerk = real_time_rates(np.array(ts), np.array(vs))
+    assert np.all(np.abs(acc) <= AMAX * (1 + 1e-9))
+    assert np.all(np.abs(jerk) <= JMAX * (1 + 1e-6))
+
+
+def test_interval_of_two_periods_is_a_missed_tick_and_zero_interval_repeats():
+    """A robot that applies commands on its own tick: effect times are whole ticks apart.
+    Two ticks apart means the robot held the previous command on the tick between."""
+    lim = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    t = 5.0
+    for _ in range(30):
+        t += DT
+        lim.update(np.full(6, 1.0), t)
+    v0 = lim.velocity.copy()
+    v1 = lim.update(np.full(6, 1.0), t + 2 * DT).copy()
+    assert lim.stalls == 1
+    assert np.all(np.abs(v1 - v0) <= JMAX * DT * DT / 2 * (1 + 1e-9))
+    v2 = lim.update(np.full(6, 1.0), t + 2 * DT).copy()  # replaces it before the same tick
+    np.testing.assert_array_equal(v2, v1)
+    lim.update(np.full(6, 1.0), t + 3 * DT)
+    assert lim.last_dt_s == pytest.approx(DT)
+
+
+def test_bad_times_never_move_the_command_by_more_than_a_period():
+    lim = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    lim.update(np.full(6, 1.0), 1.0)
+    for t_s in (float("nan"), float("inf"), 0.5, 1.0):
+        v_prev = lim.velocity.copy()
+        v = lim.update(np.full(6, 1.0), t_s)
+        assert np.all(np.abs(v - v_prev) <= AMAX * DT * (1 + 1e-9))
+    assert np.all(np.isfinite(lim.velocity))

@@ -1,12 +1,43 @@
-"""Velocity-command limiting with ruckig (velocity control interface).
+"""Velocity-command limiting with ruckig (velocity control interface), in real time.
 
 Per axis of the robot's command space: |v| <= max_velocity, |a| <= max_acceleration,
 |j| <= max_jerk.  ruckig's velocity interface does not enforce max_velocity, so the target is
 clamped here first, scaling the whole vector so its direction is preserved (a straight-line
 camera path stays straight).  One :meth:`update` per control cycle, like ruckig itself.
+
+Time.  A command is a step along one continuous, limited ruckig trajectory; what must obey
+the limits is the change between two commands over the real time between the moments they
+take effect on the robot, not over a nominal period.  ``update(target, t_s)`` takes that
+moment ``t_s`` (s, on the control thread's clock) and advances ruckig by the elapsed time
+since the previous command (ruckig's ``delta_time`` is set per update).  For a robot that
+applies a command when it arrives (a Dynamixel's Goal Velocity, on the bus write) ``t_s`` is
+the command's write time; for a robot that applies commands on its own tick (the simulated
+arm and pan-tilt unit) it is the tick at which the command will be applied (the driver's
+``command_effect_ns``; see the daemon).  Without ``t_s`` every update is one period ``dt_s``
+(the behaviour before, for callers without a clock).  With ``elapsed = t_s - t_prev``:
+
+* ``elapsed <= 0`` (two commands for the same instant, e.g. a command that replaces the
+  previous one before the robot's tick applied it): the command is repeated unchanged; the
+  trajectory does not move.
+* ``0 < elapsed < 2 dt_s``: one ruckig step of ``elapsed``.  The scheduler re-grids as soon as
+  a cycle is a whole period late, so this is every interval without a missed tick: a late
+  cycle (a longer step) and the short interval after it (a shorter one).  The commands are
+  then samples of one trajectory whose |a| <= max_acceleration and |j| <= max_jerk, so
+  |dv| / elapsed <= max_acceleration and the jerk between consecutive intervals (difference of
+  their mean accelerations over the distance of their midpoints) <= max_jerk, exactly.
+* ``elapsed >= 2 dt_s`` (a stall, or missed ticks): the robot has held the last command for
+  at least one slot, so its acceleration was zero meanwhile.  The step is one period ``dt_s``
+  (never ``elapsed``: after a 100 ms stall a step worth 100 ms would reach the robot at once)
+  starting from what the robot actually had: the last commanded velocity at zero
+  acceleration.  The resumed motion is then jerk-limited from rest in acceleration; the
+  acceleration limit holds over the stall interval too.  What no command can undo is the
+  drop of the acceleration to zero when the stall began (the robot held the command): the
+  jerk bound is not guaranteed across the stall itself.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization
@@ -15,6 +46,9 @@ try:  # the Python binding raises RuckigError for calculation failures
     from ruckig import RuckigError
 except ImportError:  # pragma: no cover - older bindings
     RuckigError = RuntimeError
+
+# Clock resolution (s): a quantized interval of exactly two periods still counts as a stall.
+_TIME_EPS_S = 1e-9
 
 
 def clamp_preserving_direction(v: np.ndarray, v_max: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -28,18 +62,21 @@ def clamp_preserving_direction(v: np.ndarray, v_max: np.ndarray) -> tuple[np.nda
 
 
 class VelocityLimiter:
-    """ruckig-limited velocity tracking for ``n`` axes at ``dt_s`` per update.
+    """ruckig-limited velocity tracking for ``n`` axes, nominally ``dt_s`` per update.
 
-    ``update(target)`` returns the velocity (n,) to send this cycle; after it,
-    ``acceleration`` holds the corresponding acceleration (n,).  ``limits_hit`` says whether
-    the target was clamped in velocity this cycle.  A ruckig error never propagates: the
-    limiter then brakes with the maximum allowed deceleration (status "error").
+    ``update(target, t_s)`` returns the velocity (n,) to send for the moment ``t_s`` (see the
+    module docstring for the time rules); after it, ``acceleration`` holds the corresponding
+    acceleration (n,) and ``last_dt_s`` the step actually taken (s).  ``limits_hit`` says
+    whether the target was clamped in velocity this cycle; ``stalls`` counts updates that
+    followed a stall.  A ruckig error never propagates: the limiter then brakes with the
+    maximum allowed deceleration (status "error").
     """
 
     def __init__(self, n: int, dt_s: float, max_velocity: np.ndarray, max_acceleration: np.ndarray,
                  max_jerk: np.ndarray):
         self.n = n
         self.dt_s = dt_s
+        self.stall_s = 2.0 * dt_s - _TIME_EPS_S  # an interval this long: a slot without command
         self._otg = Ruckig(n, dt_s)
         self._inp = InputParameter(n)
         self._out = OutputParameter(n)
@@ -53,6 +90,10 @@ class VelocityLimiter:
         self.acceleration = np.zeros(n)
         self.limits_hit = False
         self.errors = 0
+        self.stalls = 0
+        self.last_dt_s = dt_s
+        self._t_prev_s: float | None = None
+        self._zeros = [0.0] * n
         self.set_limits(max_velocity, max_acceleration, max_jerk)
 
     def set_limits(self, max_velocity, max_acceleration, max_jerk) -> None:
@@ -72,11 +113,38 @@ class VelocityLimiter:
         self.velocity[:] = v
         self.acceleration[:] = a
 
-    def update(self, target_velocity: np.ndarray) -> np.ndarray:
+    def _step_s(self, t_s: float | None) -> float:
+        """The ruckig step (s) for a command taking effect at ``t_s``; 0 means repeat."""
+        if t_s is None:
+            self._t_prev_s = None
+            return self.dt_s
+        prev = self._t_prev_s
+        if prev is None or not math.isfinite(t_s):
+            self._t_prev_s = t_s if math.isfinite(t_s) else None
+            return self.dt_s
+        elapsed = t_s - prev
+        if not elapsed > 0.0:
+            return 0.0
+        self._t_prev_s = t_s
+        if elapsed >= self.stall_s:
+            # The robot held the last command: continue from it at zero acceleration.
+            self.stalls += 1
+            self._inp.current_acceleration = self._zeros
+            self.acceleration[:] = 0.0
+            return self.dt_s
+        return elapsed
+
+    def update(self, target_velocity: np.ndarray, t_s: float | None = None) -> np.ndarray:
+        """The velocity (n,) to command for the moment ``t_s`` (s, control clock)."""
         target, self.limits_hit = clamp_preserving_direction(np.asarray(target_velocity, float),
                                                             self.max_velocity)
+        dt = self._step_s(t_s)
+        if dt == 0.0:
+            return self.velocity
+        self.last_dt_s = dt
         self._inp.target_velocity = target.tolist()
         try:
+            self._otg.delta_time = dt
             result = self._otg.update(self._inp, self._out)
         except RuckigError:
             result = Result.Error
@@ -86,14 +154,14 @@ class VelocityLimiter:
             self.acceleration[:] = self._out.new_acceleration
         else:
             self.errors += 1
-            self._brake()
+            self._brake(dt)
         return self.velocity
 
-    def _brake(self) -> None:
+    def _brake(self, dt: float) -> None:
         # Fallback that respects the acceleration limit (jerk not guaranteed; ruckig failed).
-        dv = np.clip(-self.velocity, -self.max_acceleration * self.dt_s, self.max_acceleration * self.dt_s)
+        dv = np.clip(-self.velocity, -self.max_acceleration * dt, self.max_acceleration * dt)
         self.velocity += dv
-        self.acceleration[:] = dv / self.dt_s
+        self.acceleration[:] = dv / dt
         self.reset(self.velocity, np.zeros(self.n))
 
     def release(self) -> None:
