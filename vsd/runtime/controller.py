@@ -127,6 +127,9 @@ class ServoController:
                             np.minimum(lim.acceleration, info.max_acceleration),
                             np.minimum(lim.jerk, info.max_jerk))
         self.limiter = VelocityLimiter(n, 1.0 / cfg.robot.rate_hz, *self.hard_limits)
+        # () -> s on the step's clock: when a command computed now takes effect on the robot
+        # (set by the daemon; None: at ``now_s``).  The limiter's steps are real intervals of it.
+        self.command_time_s = None
         # Setpoint changes waiting for the next cycle.  Bounded by submit() refusing (never by
         # dropping what was accepted); stop/disable/enable are sequence-numbered requests.
         self.pending: deque = deque()
@@ -281,7 +284,7 @@ class ServoController:
                 st.mode = "servoing"
         if st.mode != "servoing":
             self._servoing = False
-        out = self.limiter.update(target)
+        out = self.limiter.update(target, now_s if self.command_time_s is None else self.command_time_s())
         st.limits_hit = self.limiter.limits_hit
         self._track_convergence(now_s, fresh)
         if st.mode == "servoing" and self.converged_since_s is not None:
