@@ -90,6 +90,11 @@ class Goal:
         return hit
 
     @cached_property
+    def derived(self) -> dict:
+        """Scratch cache for other implementations' goal-only terms (the compiled kernels')."""
+        return {}
+
+    @cached_property
     def area(self) -> float:
         """sigma*, the desired image area of the target polygon (normalized units^2)."""
         return polygon_area(self.xy)

@@ -26,6 +26,9 @@ RCOND = 1e-6
 #: another Python thread may then take the interpreter for up to a switch interval; eigvalsh
 #: and solve on 6x6 hold it in practice (measured: tests/test_laws_gil.py).  Below this ratio
 #: -- near a singularity, where the threshold above decides the rank -- the SVD is used.
+#: The normal equations alone lose ~cond^2 eps; one refinement step with the residual of A
+#: itself (corrected semi-normal equations) brings the result to ~cond eps, which is also
+#: what lets the compiled kernels (vsd.control.kernels) agree with this reference to 1e-12.
 WELL_CONDITIONED = 1e-4
 
 
@@ -55,7 +58,13 @@ def pinv_rank(A: np.ndarray, rcond: float = RCOND) -> tuple[np.ndarray, int, flo
     fast = _well_conditioned(A, rcond)
     if fast is not None:  # full column rank, far from the threshold: A^+ = (A^T A)^-1 A^T
         AtA, s_max, s_min = fast
-        return np.linalg.solve(AtA, A.T), A.shape[1], s_max / s_min
+        P = np.linalg.solve(AtA, A.T)
+        # one refinement step with the residual of every column (corrected semi-normal
+        # equations): the error falls from ~cond^2 eps to ~cond eps
+        R = -np.matmul(A, P)
+        R[np.diag_indices_from(R)] += 1.0
+        P += np.linalg.solve(AtA, np.matmul(A.T, R))
+        return P, A.shape[1], s_max / s_min
     U, s, Vt = np.linalg.svd(A, full_matrices=False)
     if s.size == 0 or not s[0] > 0.0:  # also catches NaN
         return np.zeros((A.shape[1], A.shape[0])), 0, float("inf")
@@ -73,7 +82,11 @@ def solve_pinv(A: np.ndarray, b: np.ndarray, rcond: float = RCOND) -> tuple[np.n
     fast = _well_conditioned(A, rcond)
     if fast is not None:  # full column rank, far from the threshold: solve the normal equations
         AtA, s_max, s_min = fast
-        return np.linalg.solve(AtA, np.matmul(b, A)), A.shape[1], s_max / s_min
+        x = np.linalg.solve(AtA, np.matmul(b, A))
+        # one refinement step with the true residual (corrected semi-normal equations, Bjorck):
+        # forward error ~cond eps instead of the normal equations' ~cond^2 eps
+        x += np.linalg.solve(AtA, np.matmul(b - np.matmul(A, x), A))
+        return x, A.shape[1], s_max / s_min
     U, s, Vt = np.linalg.svd(A, full_matrices=False)
     s_max = float(s[0]) if s.size else 0.0
     if not s_max > 0.0:  # also catches NaN
