@@ -7,9 +7,19 @@ exposure time, so a consumer sees the true capture-to-use latency.  Noise is see
 (``seed + seq``), so a run is reproducible.  Occlusion windows ``hide_target``
 (``[[start, end], ...]``, seconds since the control loop started -- so they are the same
 whatever the start-up took; never before it) hide the target, to test loss and recovery.
+
+Run-time faults (fault-injection soaks): with ``control_port`` (option, 0 = off) the camera
+listens for JSON datagrams on 127.0.0.1:PORT, read without blocking at each ``read()``:
+``{"cmd": "hide", "seconds": S}`` (target not rendered for S s), ``{"cmd": "show"}``,
+``{"cmd": "stall", "seconds": S}`` (no frame delivered for S s, as a stuck camera).  Each is
+answered ``{"ok": true, "cmd": ..., "t_ns": <CLOCK_MONOTONIC when taken>}`` (or ``ok: false``
+and ``error``).  A datagram is taken at the camera's next ``read()`` (at most one frame period).
 """
 
 from __future__ import annotations
+
+import json
+import socket
 
 import numpy as np
 
@@ -33,7 +43,8 @@ def target_render_texture(target, seed: int = 0) -> PlanarTexture:
     from vsd.sim_drivers.textures import target_texture
 
     try:
-        tex = target_texture(target.kind, target.points, target.size_m, target.dot_radius_m, seed=seed)
+        tex = target_texture(target.kind, target.points, target.size_m, target.dot_radius_m, seed=seed,
+                             dictionary=target.dictionary, marker_id=target.marker_id)
     except ValueError as exc:
         raise ConfigError("target.points", str(exc)) from None
     return PlanarTexture(tex.image, tex.px_per_m[0])
@@ -62,6 +73,10 @@ class SimCamera:
         self._next_seq = 0
         self._open = False
         self._last: Frame | None = None
+        self.control_port = 0  # set by from_config; opened in open()
+        self._ctl_sock: socket.socket | None = None
+        self._hide_until_ns = 0
+        self._stall_until_ns = 0
 
     @classmethod
     def from_config(cls, options: dict, context) -> "SimCamera":
@@ -79,6 +94,7 @@ class SimCamera:
         hide = np.zeros((0, 2)) if hide == [] else check_array(hide, s.key("hide_target"), (None, 2), lo=0.0)
         wave = s.float("lighting_wave", 0.0, lo=0.0, hi=0.9)
         wave_period = s.float("lighting_period_s", 5.0, lo=0.01, hi=1e6)
+        control_port = s.int("control_port", 0, lo=0, hi=65535)
         s.finish()
         if context.pose_source is None:
             raise ConfigError("camera.driver", "the simulated camera needs a simulated or emulated robot pose")
@@ -89,17 +105,62 @@ class SimCamera:
         info = CameraInfo(width=c.width, height=c.height, fps=c.fps, K=c.K, dist=c.dist)
         clock = context.extras["clock"]
         t0_ns = context.extras.get("t0_ns", clock.now_ns())
-        return cls(info, texture, SimWorld.from_config(cfg), cfg.robot.e_T_c, clock,
-                   context.pose_source, opts, delay, hide, t0_ns, cfg.sim.seed, wave, wave_period,
-                   context.extras.get("control_start_s"))
+        cam = cls(info, texture, SimWorld.from_config(cfg), cfg.robot.e_T_c, clock,
+                  context.pose_source, opts, delay, hide, t0_ns, cfg.sim.seed, wave, wave_period,
+                  context.extras.get("control_start_s"))
+        cam.control_port = control_port
+        return cam
 
     def open(self) -> None:
+        if self.control_port and self._ctl_sock is None:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                sock.bind(("127.0.0.1", self.control_port))
+            except OSError as exc:
+                sock.close()
+                raise HardwareError(f"sim camera: control_port {self.control_port}: "
+                                    f"{exc.strerror or exc}") from None
+            sock.setblocking(False)
+            self._ctl_sock = sock
         self._open = True
         now = self._clock.now_ns()
         self._next_seq = max(0, (now - self._t0_ns) // self._period_ns + 1)
 
     def close(self) -> None:
         self._open = False
+        if self._ctl_sock is not None:
+            self._ctl_sock.close()
+            self._ctl_sock = None
+
+    def _poll_control(self) -> None:
+        """Take the pending control datagrams (never blocks)."""
+        while self._ctl_sock is not None:
+            try:
+                data, peer = self._ctl_sock.recvfrom(2048)
+            except OSError:  # BlockingIOError: nothing pending
+                return
+            now = self._clock.now_ns()
+            try:
+                req = json.loads(data)
+                cmd = req["cmd"]
+                seconds = float(req.get("seconds", 0.0))
+                if not 0.0 <= seconds <= 3600.0:
+                    raise ValueError(f"seconds must be in [0, 3600], got {seconds}")
+                if cmd == "hide":
+                    self._hide_until_ns = now + int(seconds * 1e9)
+                elif cmd == "show":
+                    self._hide_until_ns = 0
+                elif cmd == "stall":
+                    self._stall_until_ns = now + int(seconds * 1e9)
+                else:
+                    raise ValueError(f"unknown cmd {cmd!r} (hide, show, stall)")
+                reply = {"ok": True, "cmd": cmd, "t_ns": now}
+            except (ValueError, KeyError, TypeError) as exc:
+                reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+            try:
+                self._ctl_sock.sendto(json.dumps(reply).encode(), peer)
+            except OSError:
+                pass
 
     def _exposure_ns(self, seq: int) -> int:
         return self._t0_ns + seq * self._period_ns
@@ -107,6 +168,15 @@ class SimCamera:
     def read(self, timeout_s: float) -> Frame:
         if not self._open:
             raise HardwareError("sim camera: read before open()")
+        self._poll_control()
+        if self._stall_until_ns:
+            now = self._clock.now_ns()
+            if now < self._stall_until_ns:
+                if self._stall_until_ns - now > timeout_s * 1e9:
+                    self._clock.sleep_until(now + int(timeout_s * 1e9))
+                    raise Timeout(f"sim camera: no frame within {timeout_s:g} s (stalled)")
+                self._clock.sleep_until(self._stall_until_ns)
+            self._stall_until_ns = 0
         seq = self._next_seq
         t_exp = self._exposure_ns(seq)
         if t_exp + self._delay_ns - self._clock.now_ns() > timeout_s * 1e9:
@@ -140,6 +210,7 @@ class SimCamera:
         t_s = (t_exp_ns - self._t0_ns) * 1e-9
         start = self._control_start_s()
         visible = start is None or not any(a <= t_s - start < b for a, b in self._hide)
+        visible = visible and t_exp_ns >= self._hide_until_ns
         c_T_o = inv(w_T_c) @ self._world.w_T_o(t_s)
         opts = self._opts
         if self._wave > 0:

@@ -10,11 +10,17 @@ line in, one per line out.  Operations (``op``): ``ping``, ``status``, ``read`` 
 length), ``poke`` (id, name, value: set a register bypassing the checks, for test set-up),
 ``hardware_error`` (id, bits, sticky), ``condition`` (id, temperature_c / input_voltage_v),
 ``faults`` (id or null for all; no_reply_rate, no_reply_count, corrupt_rate, corrupt_count,
-slow_reply_ms), ``clear_faults``, ``quit``.  See :mod:`.control` for a client.
+slow_reply_ms, stale_count), ``clear_faults``, ``quit``; and for fault-injection soaks: ``motion`` (since_s:
+the servos' motion sampled every ``STEP_S`` on the emulator's CLOCK_MONOTONIC, rows
+``[t_s, [[id, goal_velocity, velocity, torque, hardware_error, bus_watchdog], ...]]`` in velocity
+units), ``trip_watchdog`` (id or null for all: as if the host had been silent longer than the
+Bus Watchdog), ``close_bus`` (the pty hangs up, like an unplugged adapter: the host gets EIO)
+and ``reopen_bus`` (a new pty behind the same link).  See :mod:`.control` for a client.
 """
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import select
@@ -69,6 +75,8 @@ class PtyEmulator:
         self.clients: dict[socket.socket, bytearray] = {}
         self.pending: list[tuple[float, bytes]] = []
         self.running = True
+        self.motion_log: collections.deque = collections.deque(maxlen=10000)  # 20 s at STEP_S
+        self._motion_next_s = 0.0
 
     def _make_link(self) -> None:
         if os.path.islink(self.link):
@@ -78,6 +86,8 @@ class PtyEmulator:
         os.symlink(self.slave_name, self.link)
 
     def host_baud(self) -> int:
+        if self.master is None:  # bus closed (close_bus)
+            return 0
         attrs = termios.tcgetattr(self.master)
         return _SPEEDS.get(attrs[5], 0)
 
@@ -95,8 +105,21 @@ class PtyEmulator:
                 os.unlink(self.link)
         except OSError:
             pass
-        os.close(self.master)
-        os.close(self.slave)
+        self._close_pty()
+
+    def _close_pty(self) -> None:
+        if self.master is not None:
+            os.close(self.master)
+            os.close(self.slave)
+        self.master = self.slave = None
+        self.pending.clear()
+
+    def _record_motion(self, now: float) -> None:
+        if now < self._motion_next_s:
+            return
+        self._motion_next_s = now + STEP_S
+        self.motion_log.append((now, [(s.dxl_id, s.value("Goal Velocity"), s.vel, int(s.torque),
+                                       s.hardware_error, s.mem[98]) for s in self.chain.servos]))
 
     # ------------------------------------------------------------------ loop
     def serve(self, until_s: float | None = None) -> None:
@@ -105,7 +128,8 @@ class PtyEmulator:
             timeout = STEP_S
             if self.pending:
                 timeout = max(0.0, min(timeout, self.pending[0][0] - now))
-            rlist = [self.master] + ([self.ctl] if self.ctl else []) + list(self.clients)
+            rlist = ([self.master] if self.master is not None else []) + ([self.ctl] if self.ctl else []) \
+                + list(self.clients)
             ready, _, _ = select.select(rlist, [], [], timeout)
             now = time.monotonic()
             for r in ready:
@@ -119,6 +143,7 @@ class PtyEmulator:
             now = time.monotonic()
             self._flush(now)
             self.chain.step(now)
+            self._record_motion(now)
 
     def _on_bus(self, now: float) -> None:
         try:
@@ -221,11 +246,32 @@ class PtyEmulator:
                 no_reply_count=int(req.get("no_reply_count", 0)),
                 corrupt_rate=float(req.get("corrupt_rate", 0.0)),
                 corrupt_count=int(req.get("corrupt_count", 0)),
-                slow_reply_s=float(req.get("slow_reply_ms", 0.0)) / 1000.0)
+                slow_reply_s=float(req.get("slow_reply_ms", 0.0)) / 1000.0,
+                stale_count=int(req.get("stale_count", 0)))
             return {"ok": True}
         if op == "clear_faults":
             ch.faults.clear()
             return {"ok": True}
+        if op == "motion":
+            since = float(req.get("since_s", 0.0))
+            return {"ok": True, "rows": [[t, [list(x) for x in rows]] for t, rows in self.motion_log if t > since]}
+        if op == "trip_watchdog":
+            for s in ([servo()] if req.get("id") is not None else ch.servos):
+                s.mem[98] = 0xFF  # tripped: the servo stops, goals read-only until 98 is written 0
+            return {"ok": True}
+        if op == "close_bus":
+            if self.master is not None:
+                self._close_pty()
+                self.log("control: bus closed (the host sees a hang-up)")
+            return {"ok": True}
+        if op == "reopen_bus":
+            if self.master is None:
+                self.master, self.slave = os.openpty()
+                tty.setraw(self.slave)
+                self.slave_name = os.ttyname(self.slave)
+                self._make_link()
+                self.log(f"control: bus reopened: {self.link} -> {self.slave_name}")
+            return {"ok": True, "pty": self.slave_name}
         if op == "quit":
             self.running = False
             return {"ok": True}

@@ -109,6 +109,9 @@ class Controller:
         self._last_speed_target = None
         self.exec_time_s = 0.0
         self.stats = {"ticks": 0, "late_ticks": 0, "input_packages": 0, "watchdog_trips": 0}
+        # the arm's motion on the controller's own clock, one row per tick (fault port
+        # ``motion_log``): (monotonic_ns, timestamp_s, motion, qd, tcp_speed); 20 s at 500 Hz
+        self.motion_log: collections.deque = collections.deque(maxlen=10000)
         self._update_vectors()
 
     # -- events -------------------------------------------------------------------------
@@ -341,6 +344,8 @@ class Controller:
                 self.robot_mode = ROBOT_MODE["POWER_OFF"]
                 self.event("arm stopped after emergency stop: POWER_OFF")
             self._update_vectors()
+            self.motion_log.append((time.monotonic_ns(), self.timestamp, self.arm.motion,
+                                    self.v_qd, self.v_tcp_speed))
         self.exec_time_s = time.perf_counter() - t_start
 
     def _update_vectors(self) -> None:

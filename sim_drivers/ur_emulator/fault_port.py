@@ -11,7 +11,10 @@ One JSON object per line in, one per line out (``{"ok": true, ...}`` or ``{"ok":
 - ``set_latency`` (``seconds``), ``set_drop_rate`` (``rate`` 0..1), ``set_input_latency``
   (``seconds``: received commands applied that much later);
 - ``apply_log`` (``clear``): ``[[recv_ns, apply_ns, cmd, input_double_0], ...]`` on the
-  shared CLOCK_MONOTONIC: when each input package arrived and when the script first acted on it.
+  shared CLOCK_MONOTONIC: when each input package arrived and when the script first acted on it;
+- ``motion_log`` (``since_ns``: only rows after this CLOCK_MONOTONIC time): the arm's motion per
+  control cycle, ``[[monotonic_ns, timestamp_s, motion, qd (6, rad/s), tcp_speed (6, m/s and
+  rad/s, base frame)], ...]``; ``timestamp_s`` is the controller's own clock (ticks x period).
 
 Fault specs on the command line use the same names: ``--fault protective_stop@2.5``.
 """
@@ -71,6 +74,12 @@ def apply_fault(emu, cmd: str, args: dict) -> dict:
             if args.get("clear"):
                 c.apply_log.clear()
         return {"log": log}
+    elif cmd == "motion_log":
+        since_ns = int(args.get("since_ns", 0))
+        with c.lock:
+            rows = [r for r in c.motion_log if r[0] > since_ns]
+        return {"rows": [[t_ns, ts, m, list(qd), list(v)] for t_ns, ts, m, qd, v in rows],
+                "period_s": c.dt}
     else:
         raise ValueError(f"unknown command {cmd!r}")
     return {}

@@ -17,6 +17,7 @@ COMMAND_MODULES = [
     ("vsd.cli.emulate", "add_parser"),
     ("vsd.cli.calibrate", "add_parser"),
     ("vsd.cli.client", "add_parsers"),
+    ("vsd.cli.soak", "add_parser"),
 ]
 
 
