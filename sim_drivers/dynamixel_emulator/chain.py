@@ -32,10 +32,13 @@ class Faults:
     corrupt_rate: float = 0.0
     corrupt_count: int = 0
     slow_reply_s: float = 0.0
+    #: replies preceded by a copy of this servo's previous status packet (a late reply still in
+    #: the adapter's buffer, or an echo): the host must check each reply's ID, length, instruction
+    stale_count: int = 0
 
     def active(self) -> bool:
         return bool(self.no_reply_rate or self.no_reply_count or self.corrupt_rate or self.corrupt_count
-                    or self.slow_reply_s)
+                    or self.slow_reply_s or self.stale_count)
 
 
 @dataclass
@@ -47,6 +50,7 @@ class Counters:
     replies: int = 0
     dropped_replies: int = 0
     corrupted_replies: int = 0
+    stale_replies: int = 0
     by_instruction: dict = field(default_factory=dict)
 
 
@@ -65,6 +69,7 @@ class Chain:
         self.rng = random.Random(seed)
         self.parsers: dict[int, StreamParser] = {}
         self.last_rx_end_s = now_s
+        self.last_reply: dict[int, bytes] = {}  # per servo ID, for the stale-reply fault
 
     # ------------------------------------------------------------------ lookup
     def servo(self, dxl_id: int) -> Servo | None:
@@ -258,5 +263,12 @@ class Chain:
             pkt[i] ^= 1 << self.rng.randrange(8)
             c.corrupted_replies += 1
         c.replies += 1
-        return [(s.return_delay_s + f.slow_reply_s, bytes(pkt))]
+        out = [(s.return_delay_s + f.slow_reply_s, bytes(pkt))]
+        previous = self.last_reply.get(s.dxl_id)
+        self.last_reply[s.dxl_id] = bytes(pkt)
+        if f.stale_count > 0 and previous is not None:
+            f.stale_count -= 1
+            c.stale_replies += 1
+            out.insert(0, (s.return_delay_s + f.slow_reply_s, previous))
+        return out
 

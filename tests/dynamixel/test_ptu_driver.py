@@ -263,8 +263,8 @@ def test_stuffing_guard_sends_what_the_sdk_cannot(emulator):
     ptu = make_ptu(emulator.link)
     ptu.open()
     try:
-        ptu._write(1, ct.ADDR_TORQUE_ENABLE, 1, 0, "Torque Enable")
-        ptu._write(1, 20, 4, -131073, "Homing Offset")
+        ptu.bus.write(1, ct.ADDR_TORQUE_ENABLE, 1, 0, "Torque Enable")
+        ptu.bus.write(1, 20, 4, -131073, "Homing Offset")
         assert ptu.counters["stuffed_tx"] == 1
         got = emulator.control().call(op="read", id=1, address=20, length=4)["data"]
         assert int.from_bytes(bytes(got), "little", signed=True) == -131073
