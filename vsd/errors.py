@@ -15,7 +15,12 @@ class ConfigError(VsdError):
 
 
 class HardwareError(VsdError):
-    """A device could not be reached or misbehaved (exit code 1 when it happens at start-up)."""
+    """A device could not be reached or misbehaved (exit code 1 when it happens at start-up).
+
+    ``terminal``: True when the driver cannot recover from it in this run (e.g. a lost serial bus
+    with reconnect disabled); a driver raising one sets it on the instance."""
+
+    terminal: bool = False
 
 
 class DriverNotFound(VsdError):

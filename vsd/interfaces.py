@@ -98,6 +98,8 @@ class RobotDriver(Protocol):
     #                                   (may block for seconds; never called on the control thread)
     #   def pop_events(self) -> list[dict]   driver events since the last call, each a JSON-
     #                                   friendly dict with at least "event" and "reason"
+    #   fault_is_terminal: bool         (property) True while the current fault cannot end in this
+    #                                   run; the HardwareError raised for it has ``terminal`` True
     # Joint-velocity robots (command_space "joint_velocity", e.g. a pan-tilt unit) also provide
     #   def jacobian(self, q: np.ndarray) -> np.ndarray
     # the (6,n) Jacobian e_J_q mapping joint velocities to the end-effector twist in the
