@@ -74,6 +74,8 @@ def format_summary(s: dict) -> str:
         "lateness p50/p99/max:   {p50} / {p99} / {max} us".format(**s["lateness_us"]),
         f"frames dropped:         {s['frames_dropped']} of {s['frames']}",
     ]
+    if s.get("ended_by_fault"):
+        lines.append(f"ended by a fault:       {s['ended_by_fault']}")
     return "\n".join(lines)
 
 
@@ -152,10 +154,15 @@ def _run(args, load_config, Daemon, notifier, WatchdogPinger) -> int:
     if args.summary_json:
         with open(args.summary_json, "w") as f:
             json.dump(summary, f, indent=2)
+    # A fault that ended the run is a failure: exit 1, so systemd's Restart=on-failure acts.
+    ended_by = daemon.terminal
     # Free the daemon (and its ruckig objects) before interpreter exit: nanobind reports
     # objects still alive at finalisation as leaks on stderr.  The signal handlers hold it too.
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     del daemon, on_signal, on_tick
     gc.collect()
+    if ended_by:
+        print(f"vsd: the run ended on a fault: {ended_by}", file=sys.stderr)
+        return 1
     return 0

@@ -1,8 +1,9 @@
 """The daemon's controls as the setpoint handler sees them (vsd.telemetry.setpoints.DaemonControls).
 
-Called from zenoh threads: every change is validated by the handler first and then queued to
-the control thread (ServoController.submit), which applies it at the start of its next cycle;
-nothing here touches the robot directly.
+In-process controls (tests, tools); remote setpoints arrive from the bus process through shared
+memory (vsd/runtime/bus_process.py).  Every change is queued to the control thread
+(ServoController.submit), which applies it at the start of its next cycle; nothing here
+touches the robot directly.  A full queue raises Busy (the change is not made).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import numpy as np
 
 from vsd.config import AdaptiveGain
 from vsd.control.laws import LAWS
+from vsd.telemetry.setpoints import Busy
 
 
 class Controls:
@@ -22,6 +24,10 @@ class Controls:
     @property
     def _ctl(self):
         return self._d.controller
+
+    def _submit(self, name: str, *args) -> None:
+        if self._ctl.submit(name, *args) is False:
+            raise Busy()
 
     def mode(self) -> str:
         if self._d.fault is not None and self._ctl.status.mode not in ("stopped", "disabled"):
@@ -33,9 +39,7 @@ class Controls:
         the explicit re-enable: the driver's ``reenable()`` (dashboard unlock, servo reboot; it
         may take seconds) runs in a helper thread, and servoing resumes once it succeeded."""
         d = self._d
-        robot = d.robot
-        needs = d.fault is not None or (d.last_state is not None and not d.last_state.can_move)
-        if needs and hasattr(robot, "reenable"):
+        if d.needs_reenable():
             threading.Thread(target=self._reenable, name="vsd-reenable", daemon=True).start()
         else:
             self._ctl.submit("enable")
@@ -45,10 +49,10 @@ class Controls:
         try:
             d.robot.reenable()
         except Exception as exc:
-            d._event({"event": "reenable_failed", "reason": f"{type(exc).__name__}: {exc}"})
+            d.event({"event": "reenable_failed", "reason": f"{type(exc).__name__}: {exc}"})
             return
         d.fault = None
-        d._event({"event": "reenabled"})
+        d.event({"event": "reenabled"})
         self._ctl.submit("enable")
 
     def disable(self) -> None:
@@ -65,13 +69,13 @@ class Controls:
         return names
 
     def set_law(self, name: str) -> None:
-        self._ctl.submit("law", name)
+        self._submit("law", name)
 
     def set_gain(self, gain: float | None, adaptive: tuple[float, float, float] | None) -> None:
         if adaptive is not None:
-            self._ctl.submit("gain", self._ctl.gain, AdaptiveGain(*map(float, adaptive)))
+            self._submit("gain", self._ctl.gain, AdaptiveGain(*map(float, adaptive)))
         else:
-            self._ctl.submit("gain", float(gain), None)
+            self._submit("gain", float(gain), None)
 
     def n_points(self) -> int:
         return int(self._d.cfg.target.points.shape[0])
@@ -81,13 +85,13 @@ class Controls:
         return c.width, c.height
 
     def set_desired_features(self, points_px: np.ndarray) -> None:
-        self._ctl.submit("goal_pixels", np.asarray(points_px, float).copy())
+        self._submit("goal_pixels", np.asarray(points_px, float).copy())
 
     def teach(self) -> bool:
         m = self._d.last_meas
         if m is None or not m.valid:
             return False
-        self._ctl.submit("teach")
+        self._submit("teach")
         return True
 
     def hard_limits(self):
@@ -95,11 +99,11 @@ class Controls:
         return v.copy(), a.copy(), j.copy()
 
     def set_limits(self, velocity, acceleration, jerk) -> None:
-        self._ctl.submit("limits", np.asarray(velocity, float), np.asarray(acceleration, float),
+        self._submit("limits", np.asarray(velocity, float), np.asarray(acceleration, float),
                          np.asarray(jerk, float))
 
     def set_target_lost_timeout(self, timeout_s: float) -> None:
-        self._ctl.submit("timeout", float(timeout_s))
+        self._submit("timeout", float(timeout_s))
 
     def status(self) -> dict:
         return self._d.status()

@@ -1,13 +1,26 @@
-"""The daemon: wiring, lifecycle and the control thread.
+"""The daemon: wiring and lifecycle of the control process.
+
+Processes (DESIGN.md "Where the processes are going"): this control process keeps the robot
+driver, the controller and the control thread (vsd/runtime/control_loop.py); vision runs in
+its own process (vision_worker.py), zenoh in the bus process (bus_process.py).  They exchange
+only shared-memory structures the control thread never waits on (slots.py, channels.py).
 
 Start order (matters for realtime, DESIGN.md): open the robot (a bad device fails here, exit
-1), create the shared-memory slots, spawn the vision process (import cv2 first), open zenoh
-and start the telemetry thread, then start the control thread, which raises only itself to
-SCHED_FIFO.  ``gc.freeze()`` after start-up keeps full collections from scanning the start-up
-heap (86 ms pauses measured otherwise).
+1), create the shared-memory slots and channels, spawn the vision process (import cv2 first)
+and the bus process, start the relay thread (events and status records out; it never touches
+the robot), then start the control thread, which raises only itself to SCHED_FIFO.
+``gc.freeze()`` after start-up keeps full collections from scanning the start-up heap (86 ms
+pauses measured otherwise).
+
+Supervision (``wait``, main thread): a vision process error becomes a fault; a dead bus process
+disables the robot, is reported (event, log line, status) and is restarted up to
+``telemetry.bus_max_restarts`` times (``telemetry.bus_restart``), else the run ends.  A run
+ended by a fault (terminal driver fault, crashed control loop, unrecoverable bus process) sets
+``terminal``: ``vsd run`` then exits 1.
 
 Stop: the control thread keeps cycling with a zero target until ruckig and the robot are at
-rest (bounded), then halts the driver; then vision, telemetry and zenoh stop.
+rest (bounded), then halts the driver; then vision stops, the relay forwards the last events,
+and the bus process publishes them before it closes the session.
 """
 
 from __future__ import annotations
@@ -18,48 +31,42 @@ import multiprocessing as mp
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from vsd.errors import ConfigError, HardwareError, SafetyStop, VsdError
-from vsd.interfaces import RobotCommand
+from vsd.config import check_against_robot
+from vsd.errors import ConfigError, HardwareError, VsdError
+from vsd.ops.journal import format_event
 from vsd.registry import DriverContext, robot_driver_class
+from vsd.runtime.bus_process import BusChannels, DaemonFacts, bus_process_main
+from vsd.runtime.channels import RequestCounters, ShmBytesSlot, ShmRing
 from vsd.runtime.clock import MonotonicClock
+from vsd.runtime.control_loop import control_loop
 from vsd.runtime.controller import ServoController
-from vsd.runtime.loop import FixedPeriodScheduler, TimingStats
-from vsd.runtime.realtime import RealtimeReport, make_current_thread_realtime
+from vsd.runtime.loop import TimingStats
+from vsd.runtime.realtime import RealtimeReport
+from vsd.runtime.records import StateLayout, command_record_bytes
 from vsd.runtime.slots import Ring, SharedArraySlot
 from vsd.runtime.vision_worker import POSE_RECORD, VisionPipeline, vision_process_main
-from vsd.vision.measurement import decode, record_size
+from vsd.telemetry.codec import dumps
+from vsd.vision.measurement import record_size
 
 log = logging.getLogger("vsd")
+_WRITE_GUARD_NS = 50_000  # limiter update -> command write, with margin (see _command_time_source)
 
-@dataclass
-class Snapshot:
-    """One telemetry sample taken by the control thread (plain values, cheap to make)."""
-
-    t_s: float
-    cycle: int
-    mode: str
-    law: str
-    feature_error_px: float
-    measurement_age_s: float
-    command: list
-    limits_hit: bool
-    gain: float
-    gain_bound: float
-    gain_clamped: bool
-    rank: int
-    lateness_us: float
-    compute_us: float
-    missed: int
-    b_T_e: list = field(default_factory=list)
+EVENTS_CAPACITY, EVENT_RECORD_BYTES = 512, 2048
+COMMANDS_CAPACITY = 64  # validated setpoints waiting for the control thread ("busy" beyond)
+STATUS_RECORD_BYTES = 1 << 16
+RELAY_PERIOD_S = 0.02
+STATUS_MIN_INTERVAL_S = 0.05  # status records at most 20 per second, whatever the query rate
+_EVENT_LEVELS = {"fault": logging.ERROR, "warning": logging.WARNING, "reenable_failed": logging.WARNING,
+                 "reenabled": logging.INFO, "bus_restarted": logging.WARNING, "run_ended": logging.ERROR}
 
 
 class Daemon:
-    """``Daemon(cfg).start()``, then ``wait(...)``, then ``shutdown()``.  Thread-safe controls
-    (enable/disable/stop/law/gain/goal/limits/timeout) go through the controller's queue."""
+    """``Daemon(cfg).start()``, then ``wait(...)``, then ``shutdown()``.  In-process controls
+    (``controls``: enable/disable/stop/law/gain/goal/limits/timeout) go through the
+    controller's queue; remote ones arrive from the bus process through shared memory."""
 
     def __init__(self, cfg, clock=None, record_commands: int = 0):
         """``record_commands``: keep the last N commands sent, as rows [t_s, command...] in
@@ -72,13 +79,12 @@ class Daemon:
         self.stop_event = threading.Event()
         self._control_done = threading.Event()
         self.stats = TimingStats(capacity=1 << 18)
-        self.snapshots: Ring[Snapshot] = Ring(256)
         self.events: Ring[dict] = Ring(256)
         self.robot = None
         self.controller: ServoController | None = None
-        self.bus = None
         self.realtime = RealtimeReport()
         self.fault: str | None = None
+        self.terminal: str | None = None  # why a fault ended the run (vsd run exits 1)
         self.last_state = None
         self.last_meas = None
         self.last_cycle_end_ns = 0
@@ -86,12 +92,25 @@ class Daemon:
         self._control_started = False
         self._control_running = False
         self.stall_s = 0.0  # debug hook: make the control thread stall once (tests of the watchdog)
+        self.reenable_wanted = False  # set by the control thread, served by wait()
         self._threads: list[threading.Thread] = []
         self._vision_proc = None
         self._meas_slot = self._pose_slot = None
         self._errors: "mp.Queue | queue.Queue" = queue.Queue()
         self.frames_dropped = 0
         self.frames = 0
+        # bus process
+        self._channels_open: list = []
+        self.ch_state = self.ch_events = self.ch_commands = self.ch_requests = None
+        self.ch_status = self.ch_status_wanted = None
+        self.state_layout: StateLayout | None = None
+        self._bus_proc = None
+        self._bus_stop = None
+        self._bus_errors = None
+        self.bus_restarts = 0
+        self.bus_last_failure: str | None = None
+        self._relay_stop = threading.Event()
+        self._last_status_t = 0.0
 
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> None:
@@ -104,6 +123,7 @@ class Daemon:
                             extras={"clock": self.clock, "t0_ns": self.t0_ns})
         robot_cls = robot_driver_class(cfg.robot.driver)
         self.robot = robot_cls.from_config(cfg.robot.options, ctx)  # ConfigError before any I/O
+        check_against_robot(cfg, self.robot.info)  # law and axes vs the driver, before open
         self._validate_camera_config()
         try:
             self.robot.open()
@@ -117,16 +137,19 @@ class Daemon:
         # After open: drivers narrow their info to what the hardware reports (e.g. the servos'
         # own Velocity Limit), and the limiter must know the narrowed limits.
         self.controller = ServoController(cfg, self.robot.info, getattr(self.robot, "jacobian", None))
+        self.controller.command_time_s = self._command_time_source()
         self._publish_pose(state)
+        self._open_channels()
         self._start_vision()
-        self._start_bus()
-        t = threading.Thread(target=self._telemetry_loop, name="vsd-telemetry", daemon=True)
+        if cfg.telemetry.enabled:
+            self._spawn_bus()
+        t = threading.Thread(target=self._relay_loop, name="vsd-relay", daemon=True)
         t.start()
         self._threads.append(t)
         gc.collect()
         if cfg.runtime.gc_mode == "freeze":
             gc.freeze()
-        t = threading.Thread(target=self._control_loop, name="vsd-control", daemon=True)
+        t = threading.Thread(target=control_loop, args=(self,), name="vsd-control", daemon=True)
         self._control_started = True
         t.start()
         self._threads.append(t)
@@ -186,26 +209,180 @@ class Daemon:
             t.start()
             self._threads.append(t)
 
-    def _start_bus(self) -> None:
-        if not self.cfg.telemetry.enabled:
+    # -- bus process ----------------------------------------------------------------------------
+    def _open_channels(self) -> None:
+        cfg = self.cfg
+        n_axes = self.controller.n_axes
+        self.state_layout = StateLayout(n_axes)
+        self.ch_state = SharedArraySlot(self.state_layout.size)
+        self.ch_events = ShmRing(EVENTS_CAPACITY, EVENT_RECORD_BYTES)
+        self.ch_commands = ShmRing(COMMANDS_CAPACITY, command_record_bytes(cfg.target.points.shape[0], n_axes))
+        self.ch_requests = RequestCounters()
+        self.ch_status = ShmBytesSlot(STATUS_RECORD_BYTES)
+        self.ch_status_wanted = RequestCounters()
+        self._channels_open = [self.ch_state, self.ch_events, self.ch_commands, self.ch_requests,
+                               self.ch_status, self.ch_status_wanted]
+        ctl = self.controller
+        self._bus_channels = BusChannels(
+            state=self.ch_state.name, state_n=n_axes, events=self.ch_events.name,
+            events_capacity=EVENTS_CAPACITY, events_record=EVENT_RECORD_BYTES,
+            commands=self.ch_commands.name, commands_capacity=COMMANDS_CAPACITY,
+            commands_record=self.ch_commands.record_bytes, requests=self.ch_requests.name,
+            status=self.ch_status.name, status_bytes=STATUS_RECORD_BYTES,
+            status_wanted=self.ch_status_wanted.name)
+        self._bus_facts = DaemonFacts(
+            command_space=self.robot.info.command_space,
+            hard_limits=tuple(h.tolist() for h in ctl.hard_limits),
+            n_points=int(cfg.target.points.shape[0]), image_size=(cfg.camera.width, cfg.camera.height))
+
+    def _spawn_bus(self) -> None:
+        """Start the bus process and wait until its zenoh session is open (raises
+        ConfigError/HardwareError as the session would).  Call from a non-FIFO thread."""
+        import cv2  # noqa: F401  (import before spawning: it briefly rewrites sys.path)
+
+        cfg = self.cfg
+        ctx = mp.get_context("spawn")
+        stop, ready, errors = ctx.Event(), ctx.Event(), ctx.Queue()
+        proc = ctx.Process(target=bus_process_main, name="vsd-bus", daemon=True,
+                           args=(cfg.raw, cfg.source, self._bus_channels, self._bus_facts, stop, ready, errors))
+        proc.start()
+        t_end = time.monotonic() + 30.0
+        while not ready.wait(timeout=0.05):
+            if not proc.is_alive():
+                raise HardwareError(f"bus process exited during start-up (code {proc.exitcode})")
+            if time.monotonic() > t_end:
+                proc.kill()
+                raise HardwareError("bus process did not start within 30 s")
+        try:  # a start-up failure was put on the queue before ready was set
+            detail, msg = errors.get(timeout=0.05)
+        except queue.Empty:
+            detail = msg = None
+        if detail is not None or msg:
+            proc.join(timeout=2.0)
+            if detail is not None:
+                raise ConfigError(*detail)
+            raise HardwareError(msg.removeprefix("bus process: "))
+        self._bus_proc, self._bus_stop, self._bus_errors = proc, stop, errors
+
+    def _check_bus(self) -> None:
+        """A dead bus process: disable the robot, report, restart (bounded) or end the run."""
+        proc = self._bus_proc
+        if proc is None or proc.is_alive() or self.stop_event.is_set():
             return
-        from vsd.telemetry.bus import TelemetryBus
-
-        handler = None
+        self._bus_proc = None
+        reason = f"bus process died (exit code {proc.exitcode})"
         try:
-            from vsd.telemetry.setpoints import SetpointHandler
-        except ImportError:
-            SetpointHandler = None
-        if SetpointHandler is not None:
-            handler = SetpointHandler(self.controls)
-        self.bus = TelemetryBus(self.cfg.zenoh, self.cfg.name, self.status, handler)
-        self.bus.open()
+            _detail, msg = self._bus_errors.get_nowait()
+            reason += f": {msg}"
+        except (queue.Empty, OSError, ValueError):
+            pass
+        self.controller.submit("disable")  # to rest: nobody can see or command the robot now
+        self.bus_last_failure = reason
+        self.event({"event": "fault", "source": "bus", "reason": f"{reason}; robot disabled"})
+        tl = self.cfg.telemetry
+        if not tl.bus_restart or self.bus_restarts >= tl.bus_max_restarts:
+            why = "telemetry.bus_restart is false" if not tl.bus_restart else \
+                f"telemetry.bus_max_restarts ({tl.bus_max_restarts}) reached"
+            self.end_run(f"{reason}; not restarted ({why})")
+            return
+        self.bus_restarts += 1
+        try:
+            self._spawn_bus()
+        except VsdError as exc:
+            self.end_run(f"{reason}; restart failed: {exc}")
+            return
+        self.event({"event": "bus_restarted", "source": "bus", "restarts": self.bus_restarts,
+                    "reason": "robot disabled: enable to servo again"})
 
+    def _stop_bus(self) -> None:
+        proc, self._bus_proc = self._bus_proc, None
+        if proc is None:
+            return
+        self._bus_stop.set()  # it publishes the events still queued, then closes the session
+        proc.join(timeout=5.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout=2.0)
+
+    # -- relay thread: events and status records out (never touches the robot) --------------------
+    def _relay_loop(self) -> None:
+        while True:
+            stopping = self._relay_stop.is_set()
+            for ev in self.events.pop_all() + self._driver_events():
+                self._log_event(ev)
+                self._forward_event(ev)
+            if self.ch_status_wanted.new_requests():
+                now = time.monotonic()
+                if now - self._last_status_t >= STATUS_MIN_INTERVAL_S or stopping:
+                    self._last_status_t = now
+                    try:
+                        self.ch_status.write(dumps(self.status_record()).encode())
+                    except Exception:
+                        log.exception("status record failed")
+            if stopping:
+                break
+            self._relay_stop.wait(RELAY_PERIOD_S)
+
+    @staticmethod
+    def _log_event(ev: dict) -> None:
+        level = _EVENT_LEVELS.get(ev.get("event"))
+        if level is None or ev.pop("_logged", False):
+            return
+        kind, source = ev.get("event"), ev.get("source")
+        head = f"{kind} ({source})" if source else str(kind)
+        line = format_event(ev)
+        # The template names the kind: repeats of one kind are summarised, not of all events.
+        log.log(level, head.replace("%", "%%") + "%s", line[len(head):])
+
+    def _forward_event(self, ev: dict) -> None:
+        data = dumps(ev).encode()
+        if len(data) > EVENT_RECORD_BYTES:
+            short = dict(ev, reason=str(ev.get("reason", ""))[:EVENT_RECORD_BYTES // 2] + "...")
+            short.pop("faults", None)
+            data = dumps(short).encode()[:EVENT_RECORD_BYTES]
+        if not self.ch_events.push(data):
+            self.ch_events.count_drop()  # the bus process fell behind: count, never wait
+
+    def _driver_events(self) -> list[dict]:
+        """Events the robot driver reported (``pop_events()``, optional in the interface)."""
+        pop = getattr(self.robot, "pop_events", None)
+        if pop is None:
+            return []
+        try:
+            return [dict(ev, source=ev.get("source", "driver")) for ev in pop()]
+        except Exception:
+            log.exception("reading driver events failed")
+            return []
+
+    # -- controls, events, supervision ------------------------------------------------------------
     @property
     def controls(self):
         from vsd.runtime.controls import Controls
 
         return Controls(self)
+
+    def event(self, ev: dict) -> None:
+        """Queue an event (any thread, never blocks): logged once and published by the relay."""
+        ev.setdefault("t_s", (self.clock.now_ns() - self.t0_ns) * 1e-9)
+        self.events.push(ev)
+
+    _event = event
+
+    def end_run(self, reason: str, exc_info: BaseException | None = None) -> None:
+        """A fault ended the run: report it, stop, and make ``vsd run`` exit 1."""
+        if self.terminal is None:
+            self.terminal = reason
+        self.fault = self.fault or reason
+        if exc_info is not None:
+            log.error("%s", reason, exc_info=exc_info)  # with the traceback: a bug to fix
+        self.event({"event": "fault", "source": "daemon", "reason": f"run ended: {reason}",
+                    "_logged": exc_info is not None})
+        self.stop_event.set()
+
+    def needs_reenable(self) -> bool:
+        """An enable now must go through the driver's reenable() (after a robot fault)."""
+        st = self.last_state
+        return hasattr(self.robot, "reenable") and (self.fault is not None or (st is not None and not st.can_move))
 
     def request_stop(self) -> None:
         self.stop_event.set()
@@ -223,6 +400,10 @@ class Daemon:
             if self._control_done.is_set():
                 break
             self._check_vision()
+            self._check_bus()
+            if self.reenable_wanted:
+                self.reenable_wanted = False
+                self.controls.enable()
             time.sleep(0.02)
             if on_tick is not None and time.monotonic() >= next_tick:
                 next_tick += tick_s
@@ -234,8 +415,7 @@ class Daemon:
         except (queue.Empty, OSError, ValueError):
             return
         self.fault = msg
-        self._event({"event": "fault", "source": "vision", "reason": msg})
-        log.error(msg)
+        self.event({"event": "fault", "source": "vision", "reason": msg})
 
     def shutdown(self, rest_timeout_s: float = 5.0) -> None:
         """Bring the robot to rest, then stop everything.  Idempotent."""
@@ -253,12 +433,14 @@ class Daemon:
                 self._vision_proc.kill()
                 self._vision_proc.join(timeout=2.0)
             self._vision_proc = None
+        self._relay_stop.set()  # last events forwarded before the bus process stops
         for t in self._threads:
             t.join(timeout=3.0)
         self._threads = []
-        if self.bus is not None:
-            self.bus.close()
-            self.bus = None
+        self._stop_bus()
+        for ch in self._channels_open:
+            ch.close()
+        self._channels_open = []
         for slot in (self._meas_slot, self._pose_slot):
             if slot is not None:
                 slot.close()
@@ -276,154 +458,26 @@ class Daemon:
             except Exception:
                 log.exception("closing the robot driver failed")
 
-    # -- control thread -------------------------------------------------------------------------
+    # -- control thread helpers -----------------------------------------------------------------
+    def _command_time_source(self):
+        """() -> s since t0: when a command written now takes effect on the robot, for the
+        limiter's real-time steps.  A driver that applies commands on its own tick says which
+        tick (optional ``command_effect_ns(write_ns)``); otherwise a command takes effect when
+        written.  The write follows the limiter's update by a few us: a tick closer than
+        ``_WRITE_GUARD_NS`` is taken as missed (the later tick is the safe guess: the limiter
+        then sees a held command, never two ticks' change in one)."""
+        clock, t0_ns = self.clock, self.t0_ns
+        effect_ns = getattr(self.robot, "command_effect_ns", None)
+        if effect_ns is None:
+            return lambda: (clock.now_ns() - t0_ns) * 1e-9
+        return lambda: (effect_ns(clock.now_ns() + _WRITE_GUARD_NS) - t0_ns) * 1e-9
+
     def _publish_pose(self, state) -> None:
         rec = self._pose_rec
         rec[0] = (state.stamp_ns - self.t0_ns) * 1e-9
         rec[1:17] = state.b_T_e.reshape(-1)
         rec[17] = self.control_start_s if self._control_running else -1.0
         self._pose_slot.write(rec)
-
-    def _event(self, ev: dict) -> None:
-        ev.setdefault("t_s", (self.clock.now_ns() - self.t0_ns) * 1e-9)
-        self.events.push(ev)
-
-    def _control_loop(self) -> None:
-        cfg = self.cfg
-        self.realtime = make_current_thread_realtime(cfg.runtime.fifo_priority, cfg.runtime.lock_memory,
-                                                     cfg.runtime.cpu_dma_latency)
-        for w in self.realtime.warnings:
-            log.warning(w)
-            self._event({"event": "warning", "reason": w})
-        period_ns = int(round(1e9 / cfg.robot.rate_hz))
-        sched = FixedPeriodScheduler(self.clock, period_ns, int(cfg.runtime.spin_us * 1000), self.stats)
-        ctl = self.controller
-        robot = self.robot
-        kind = robot.info.command_space
-        decim = max(1, int(round(cfg.robot.rate_hz / cfg.telemetry.state_rate_hz)))
-        meas = None
-        last_mode = None
-        rest_deadline = None
-        read_timeout_s = max(0.002, 2.0 / cfg.robot.rate_hz)
-        fault_backoff_until = 0
-        sched.start()
-        self.control_start_s = (self.clock.now_ns() - self.t0_ns) * 1e-9
-        self._control_running = True
-        try:
-            while True:
-                sched.wait()
-                if self.stall_s > 0:  # debug hook (tests): simulate a stuck cycle
-                    s, self.stall_s = self.stall_s, 0.0
-                    time.sleep(s)
-                now_ns = self.clock.now_ns()
-                now_s = (now_ns - self.t0_ns) * 1e-9
-                if self.stop_event.is_set() and rest_deadline is None:
-                    ctl.resting = True
-                    rest_deadline = now_ns + 3_000_000_000
-                try:
-                    if now_ns < fault_backoff_until:
-                        raise _Backoff()
-                    state = robot.read_state(read_timeout_s)
-                    self.last_state = state
-                    self._publish_pose(state)
-                    new, rec = self._meas_slot.read()
-                    if new:
-                        meas = decode(rec)
-                        self.last_meas = meas
-                        self.frames, self.frames_dropped = meas.frames, meas.frames_dropped
-                    cmd = ctl.step(now_s, state, meas)
-                    if not state.can_move:
-                        if self.fault is None:
-                            self.fault = f"robot mode {state.mode}"
-                            self._event({"event": "fault", "source": "robot", "reason": self.fault,
-                                         "faults": list(state.faults)})
-                            ctl.enabled = False  # motion again only after an explicit enable
-                            robot.halt()
-                    else:
-                        robot.write_command(RobotCommand(kind, cmd.copy()))
-                        if self.command_log is not None:
-                            row = self.command_log[self.commands_logged % self.command_log.shape[0]]
-                            row[0] = now_s
-                            row[1:] = cmd
-                            self.commands_logged += 1
-                except _Backoff:
-                    pass
-                except (HardwareError, SafetyStop) as exc:
-                    if self.fault != str(exc):
-                        self.fault = str(exc)
-                        self._event({"event": "fault", "source": "robot", "reason": str(exc)})
-                        log.error("robot fault: %s", exc)
-                    ctl.enabled = False  # motion again only after an explicit enable
-                    robot.halt()
-                    ctl.limiter.reset()
-                    fault_backoff_until = now_ns + 50_000_000
-                mode = ctl.status.mode
-                if mode != last_mode:
-                    self._event({"event": "mode", "mode": mode, "previous": last_mode})
-                    last_mode = mode
-                compute_ns = sched.done()
-                self.last_cycle_end_ns = self.clock.now_ns()
-                if self.stats.cycles % decim == 0:
-                    st = ctl.status
-                    self.snapshots.push(Snapshot(
-                        t_s=now_s, cycle=self.stats.cycles, mode=mode, law=ctl.law_name,
-                        feature_error_px=st.feature_error_px, measurement_age_s=st.measurement_age_s,
-                        command=ctl.limiter.velocity.tolist(), limits_hit=st.limits_hit, gain=st.gain,
-                        gain_bound=st.gain_bound, gain_clamped=st.gain_clamped, rank=st.rank, lateness_us=sched.last_lateness_ns / 1000.0,
-                        compute_us=compute_ns / 1000.0, missed=self.stats.missed,
-                        b_T_e=self.last_state.b_T_e.reshape(-1).tolist() if self.last_state is not None else []))
-                if rest_deadline is not None:
-                    at_rest = ctl.limiter.at_rest and (self.last_state is None or
-                                                       float(np.max(np.abs(self.last_state.v_b))) < 1e-4)
-                    if at_rest or now_ns > rest_deadline:
-                        break
-        except Exception as exc:  # never leave the robot moving
-            self.fault = f"control loop crashed: {type(exc).__name__}: {exc}"
-            log.exception("control loop crashed")
-            self._event({"event": "fault", "source": "control", "reason": self.fault})
-        finally:
-            try:
-                robot.halt()
-            finally:
-                self._control_done.set()
-
-    # -- telemetry thread -----------------------------------------------------------------------
-    def _telemetry_loop(self) -> None:
-        period = 1.0 / self.cfg.telemetry.state_rate_hz
-        nxt = time.monotonic()
-        while not self._control_done.is_set() or self.snapshots._dq:
-            nxt += period
-            snaps = self.snapshots.pop_all()
-            events = self.events.pop_all() + self._driver_events()
-            if self.bus is not None:
-                try:
-                    for ev in events:
-                        self.bus.publish_event(ev)
-                    if snaps:
-                        self.bus.publish_state(state_message(snaps[-1], self))
-                except Exception:
-                    log.exception("telemetry publish failed")
-            for ev in events:
-                if ev.get("event") in ("fault", "warning", "setpoint_rejected"):
-                    log.warning("event: %s", ev)
-            delay = nxt - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                nxt = time.monotonic()
-            if self._control_done.is_set() and not self.snapshots._dq:
-                break
-
-    def _driver_events(self) -> list[dict]:
-        """Events the robot driver reported (``pop_events()``, optional in the interface)."""
-        pop = getattr(self.robot, "pop_events", None)
-        if pop is None:
-            return []
-        try:
-            return [dict(ev, source=ev.get("source", "driver")) for ev in pop()]
-        except Exception:
-            log.exception("reading driver events failed")
-            return []
 
     # -- status ---------------------------------------------------------------------------------------
     def summary(self) -> dict:
@@ -446,15 +500,21 @@ class Daemon:
             "law": ctl.law_name if ctl else None,
             "realtime": {"fifo": self.realtime.fifo, "memory_locked": self.realtime.memory_locked,
                          "cpu_dma_latency": self.realtime.dma_latency_held},
+            "ended_by_fault": self.terminal,
+            "bus_restarts": self.bus_restarts,
         }
 
-    def status(self) -> dict:
+    def status_record(self) -> dict:
+        """The status the control process knows (the bus process adds config and versions)."""
         ctl = self.controller
         st = ctl.status
         timing = self.stats.summary(skip=min(50, self.stats.cycles))
+        mode = st.mode
+        if self.fault is not None and mode not in ("stopped", "disabled"):
+            mode = "fault"
         return {
             "name": self.cfg.name,
-            "mode": st.mode,
+            "mode": mode,
             "law": ctl.law_name,
             "gain": ctl.gain,
             "adaptive_gain": None if ctl.adaptive is None else vars(ctl.adaptive),
@@ -468,16 +528,22 @@ class Daemon:
                             "jerk": ctl.hard_limits[2].tolist()},
             "target_lost_timeout_s": ctl.timeout_s,
             "fault": self.fault,
+            "ended_by_fault": self.terminal,
             "robot": {"driver": self.cfg.robot.driver, "mode": getattr(self.last_state, "mode", None),
                       "rate_hz": self.cfg.robot.rate_hz},
             "camera": {"driver": self.cfg.camera.driver, "frames": self.frames,
                        "frames_dropped": self.frames_dropped},
+            "bus": {"restarts": self.bus_restarts, "last_failure": self.bus_last_failure},
             "timing": timing,
             "summary": self.summary(),
-            "config": self.cfg.source,
-            "versions": _versions(),
             "uptime_s": (self.clock.now_ns() - self.t0_ns) * 1e-9,
         }
+
+    def status(self) -> dict:
+        """The full status (in-process callers; remote ones get it from the bus process)."""
+        from vsd.runtime.bus_process import _versions
+
+        return dict(self.status_record(), config=self.cfg.source, versions=_versions())
 
     def sched_lateness_us(self) -> float:
         """p99 lateness (us) over the last ~1000 cycles (cheap: read from the timing ring)."""
@@ -494,33 +560,3 @@ class Daemon:
         if self._control_done.is_set() or self.last_cycle_end_ns == 0:
             return False
         return (self.clock.now_ns() - self.last_cycle_end_ns) * 1e-9 < max_gap_s
-
-
-class _Backoff(Exception):
-    pass
-
-
-
-def state_message(s: Snapshot, daemon: Daemon) -> dict:
-    return {
-        "t_s": s.t_s, "cycle": s.cycle, "mode": s.mode, "law": s.law,
-        "feature_error_px": s.feature_error_px, "measurement_age_s": s.measurement_age_s,
-        "command": s.command, "command_space": daemon.robot.info.command_space,
-        "limits_hit": s.limits_hit, "gain": s.gain, "rank": s.rank,
-        "gain_bound": s.gain_bound, "gain_clamped": s.gain_clamped,
-        "timing": {"lateness_us": s.lateness_us, "compute_us": s.compute_us, "missed": s.missed},
-        "b_T_e": s.b_T_e, "frames": daemon.frames, "frames_dropped": daemon.frames_dropped,
-    }
-
-
-def _versions() -> dict:
-    import vsd
-
-    out = {"vsd": vsd.__version__}
-    for mod in ("numpy", "cv2", "zenoh", "ruckig"):
-        try:
-            m = __import__(mod)
-            out[mod] = getattr(m, "__version__", "?")
-        except Exception:
-            pass
-    return out

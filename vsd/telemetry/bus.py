@@ -4,7 +4,13 @@ queryables, the liveliness token.
 The session is configured explicitly (no implicit discovery): ``[zenoh]`` mode, listen and
 connect endpoints, multicast scouting (off by default), and an optional JSON5 file merged
 first (TLS, authentication, access control).  Callbacks run on zenoh's threads holding the
-GIL, so they only copy, validate and hand over; they never touch the robot.
+GIL, so they only copy, validate and hand over; they never touch the robot.  The bus runs in
+its own process (vsd/runtime/bus_process.py), never in the control process.
+
+Replies go out on the daemon's concrete keys (``vsd/<name>/status``, ``vsd/<name>/setpoint/gain``),
+so ``get vsd/<name>/**`` or ``get vsd/*/status`` is answered on keys a client can consolidate.
+A query whose key is a wildcard (``vsd/<name>/setpoint/**``, ``vsd/<name>/**``) is never taken
+as a setpoint: under ``setpoint/`` it gets an error reply, elsewhere no setpoint reply at all.
 """
 
 from __future__ import annotations
@@ -17,9 +23,15 @@ import zenoh
 
 from vsd.errors import ConfigError, HardwareError
 from vsd.telemetry import keys
+from vsd.ops.journal import format_event
 from vsd.telemetry.codec import dumps
 
 log = logging.getLogger("vsd.bus")
+
+
+def is_wildcard(key: str) -> bool:
+    """True for a key expression that names more than one key (``*``, ``**``, ``$*``)."""
+    return "*" in key
 
 
 def zenoh_config(zcfg) -> "zenoh.Config":
@@ -80,9 +92,10 @@ class TelemetryBus:
         self._state_pub.put(dumps(state))
         self.published += 1
 
-    def publish_event(self, event: dict) -> None:
+    def publish_event(self, event: "dict | str | bytes") -> None:
+        """``event``: a dict, or an already encoded JSON text."""
         try:
-            self._events_pub.put(dumps(event))
+            self._events_pub.put(event if isinstance(event, (str, bytes)) else dumps(event))
         except Exception:
             log.exception("could not publish event")
 
@@ -90,7 +103,7 @@ class TelemetryBus:
     def _on_status(self, query) -> None:
         try:
             payload = dumps(self.status_fn())
-            query.reply(query.key_expr, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+            query.reply(keys.status(self.name), payload, encoding=zenoh.Encoding.APPLICATION_JSON)
         except Exception as exc:
             try:
                 query.reply_err(dumps({"error": f"{type(exc).__name__}: {exc}"}))
@@ -112,21 +125,28 @@ class TelemetryBus:
                 reply = {"applied": False, "field": field, "reason": f"internal error: {type(exc).__name__}: {exc}"}
         if not reply.get("applied"):
             self.rejected_setpoints += 1
-            self.publish_event({"event": "setpoint_rejected", "field": field, "via": via,
-                                "reason": reply.get("reason", "")})
+            ev = {"event": "setpoint_rejected", "field": field, "via": via, "reason": reply.get("reason", "")}
+            log.warning("%s", format_event(ev))  # once, here (summarised in a flood)
+            self.publish_event(ev)
         return reply
 
     def _on_setpoint_query(self, query) -> None:
         try:
+            key = str(query.key_expr)
+            if is_wildcard(key):
+                if key.startswith(keys.setpoint(self.name, "")):
+                    query.reply_err(dumps({"applied": False, "reason": "a setpoint needs a concrete key "
+                                           f"({keys.setpoint(self.name, '<field>')}), got {key}"}))
+                return  # e.g. get vsd/<name>/**: the status queryable answers, not this one
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            reply = self._handle(self._field(query.key_expr), payload, "query")
-            query.reply(query.key_expr, dumps(reply), encoding=zenoh.Encoding.APPLICATION_JSON)
+            reply = self._handle(self._field(key), payload, "query")
+            query.reply(key, dumps(reply), encoding=zenoh.Encoding.APPLICATION_JSON)
         except Exception:
             log.exception("setpoint query failed")
 
     def _on_setpoint_put(self, sample) -> None:
         try:
-            if sample.kind != zenoh.SampleKind.PUT:
+            if sample.kind != zenoh.SampleKind.PUT or is_wildcard(str(sample.key_expr)):
                 return
             self._handle(self._field(sample.key_expr), sample.payload.to_bytes(), "put")
         except Exception:

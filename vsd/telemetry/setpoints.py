@@ -157,6 +157,11 @@ class Rejected(Exception):
     """A setpoint is refused; the message (one line) is the reason sent back."""
 
 
+class Busy(Exception):
+    """The daemon cannot take the change now (its bounded setpoint queue is full): the setpoint
+    is rejected with reason "busy" and changes nothing; the sender may retry."""
+
+
 class _Empty:
     def __repr__(self) -> str:
         return "<empty>"
@@ -406,9 +411,11 @@ class SetpointHandler:
             return {"applied": True, "reason": reason, "field": name, "value": value}
         except Rejected as exc:
             reason = str(exc)
+        except Busy:
+            reason = "busy"
         except Exception as exc:  # the daemon's setter refused, or a bug: never crash the bus
             reason = f"daemon refused: {_one_line(exc)}"
-            log.warning("setpoint %s via %s failed: %s", name, via, reason)
+        # Rejections are logged once, by the bus, as the setpoint_rejected event.
         log.debug("setpoint %s rejected via %s: %s", name, via, reason)
         return {"applied": False, "reason": reason, "field": name, "value": None}
 

@@ -1,0 +1,275 @@
+"""The bus process: the zenoh session and everything that talks to it, out of the control
+process (issue 11; DESIGN.md "Where the processes are going").
+
+It exchanges with the control process only through shared memory (vsd/runtime/channels.py):
+
+* in: the state record (seqlock slot, written by the control thread), event records (a ring the
+  control process fills and this process may fall behind on), the status record (JSON the
+  control process writes on request, at most a few times per second);
+* out: validated setpoints -- stop/disable/enable as request counters, the others as command
+  records in a bounded ring; a full ring rejects the setpoint with reason "busy".
+
+Setpoint validation (vsd/telemetry/setpoints.py) runs here, against the mode in the latest state
+record.  The process dies with the daemon: PR_SET_PDEATHSIG and a parent-pid watch.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from vsd.control.laws import LAWS
+from vsd.runtime.channels import RequestCounters, ShmBytesSlot, ShmRing
+from vsd.runtime.records import (CMD_ADAPTIVE, CMD_GAIN, CMD_GOAL, CMD_LAW, CMD_LIMITS, CMD_TEACH,
+                                 CMD_TIMEOUT, LAW_NAMES, StateLayout, encode_command, state_message)
+from vsd.runtime.slots import SharedArraySlot
+from vsd.telemetry.setpoints import Busy
+
+log = logging.getLogger("vsd.bus")
+
+STATUS_WAIT_S = 0.25  # how long a status query waits for a fresh status record
+STATUS_FRESH_S = 0.1  # a record younger than this answers without asking for a new one
+
+
+@dataclass(frozen=True)
+class BusChannels:
+    """Names and sizes of the shared-memory channels (picklable: spawn arguments)."""
+
+    state: str
+    state_n: int
+    events: str
+    events_capacity: int
+    events_record: int
+    commands: str
+    commands_capacity: int
+    commands_record: int
+    requests: str
+    status: str
+    status_bytes: int
+    status_wanted: str
+
+
+@dataclass(frozen=True)
+class DaemonFacts:
+    """What the control process knows at start-up and the bus process needs for validation."""
+
+    command_space: str
+    hard_limits: tuple  # (velocity, acceleration, jerk) lists, after the driver narrowed them
+    n_points: int
+    image_size: tuple
+
+
+class BusSide:
+    """This process's ends of the channels."""
+
+    def __init__(self, ch: BusChannels):
+        self.layout = StateLayout(ch.state_n)
+        self.state = SharedArraySlot(self.layout.size, name=ch.state)
+        self.events = ShmRing(ch.events_capacity, ch.events_record, name=ch.events)
+        self.commands = ShmRing(ch.commands_capacity, ch.commands_record, name=ch.commands)
+        self.requests = RequestCounters(name=ch.requests)
+        self.status = ShmBytesSlot(ch.status_bytes, name=ch.status)
+        self.status_wanted = RequestCounters(name=ch.status_wanted)
+
+    def latest_state(self) -> dict:
+        _, rec = self.state.read()
+        return self.layout.decode(rec)
+
+    def close(self) -> None:
+        for c in (self.state, self.events, self.commands, self.requests, self.status, self.status_wanted):
+            c.close()
+
+
+class BusControls:
+    """:class:`vsd.telemetry.setpoints.DaemonControls` across the process boundary.
+
+    Reads come from the latest state record; every change is either a request counter (stop,
+    disable, enable: never lost, never delayed) or a command record (``Busy`` when the ring is
+    full).  Calls are serialised by the setpoint handler's lock (one producer)."""
+
+    def __init__(self, side: BusSide, facts: DaemonFacts):
+        self._side = side
+        self._facts = facts
+
+    def mode(self) -> str:
+        s = self._side.latest_state()
+        if s["fault"] and s["mode"] not in ("stopped", "disabled"):
+            return "fault"
+        return s["mode"]
+
+    def enable(self) -> None:
+        self._side.requests.request("enable")
+
+    def disable(self) -> None:
+        self._side.requests.request("disable")
+
+    def stop(self) -> None:
+        self._side.requests.request("stop")
+
+    def known_laws(self) -> list[str]:
+        names = sorted(LAWS)
+        if self._facts.command_space == "twist":
+            names = [n for n in names if n != "ptu"]
+        return names
+
+    def _push(self, data: bytes) -> None:
+        if not self._side.commands.push(data):
+            raise Busy()
+
+    def set_law(self, name: str) -> None:
+        self._push(encode_command(CMD_LAW, LAW_NAMES.index(name)))
+
+    def set_gain(self, gain, adaptive) -> None:
+        if adaptive is not None:
+            self._push(encode_command(CMD_ADAPTIVE, *map(float, adaptive)))
+        else:
+            self._push(encode_command(CMD_GAIN, float(gain)))
+
+    def n_points(self) -> int:
+        return self._facts.n_points
+
+    def image_size(self) -> tuple[int, int]:
+        return tuple(self._facts.image_size)
+
+    def set_desired_features(self, points_px: np.ndarray) -> None:
+        self._push(encode_command(CMD_GOAL, np.asarray(points_px, float)))
+
+    def teach(self) -> bool:
+        if not self._side.latest_state()["meas_valid"]:
+            return False
+        self._push(encode_command(CMD_TEACH))
+        return True
+
+    def hard_limits(self):
+        return tuple(np.asarray(v, float) for v in self._facts.hard_limits)
+
+    def set_limits(self, velocity, acceleration, jerk) -> None:
+        self._push(encode_command(CMD_LIMITS, np.asarray(velocity, float), np.asarray(acceleration, float),
+                                  np.asarray(jerk, float)))
+
+    def set_target_lost_timeout(self, timeout_s: float) -> None:
+        self._push(encode_command(CMD_TIMEOUT, float(timeout_s)))
+
+
+class StatusSource:
+    """Builds status replies: the control process's status record (asked for when older than
+    STATUS_FRESH_S), refreshed with the latest state record, plus what this process knows."""
+
+    def __init__(self, side: BusSide, static: dict):
+        self._side = side
+        self._static = static
+        self._last_seq = 0
+        self._last_t = -1e9
+        self._last: dict = {}
+
+    def __call__(self) -> dict:
+        side = self._side
+        now = time.monotonic()
+        if now - self._last_t > STATUS_FRESH_S:
+            side.status_wanted.request("stop")  # any counter word: "a status record, please"
+            t_end = now + STATUS_WAIT_S
+            while side.status.seq == self._last_seq and time.monotonic() < t_end:
+                time.sleep(0.005)
+        seq, data = side.status.read()
+        if data is not None and seq != self._last_seq:
+            self._last, self._last_seq, self._last_t = json.loads(data), seq, time.monotonic()
+        st = dict(self._last)
+        s = side.latest_state()
+        mode = s["mode"]
+        if s["fault"] and mode not in ("stopped", "disabled"):
+            mode = "fault"
+        st.update(mode=mode, feature_error_px=s["feature_error_px"], measurement_age_s=s["measurement_age_s"])
+        st.update(self._static)
+        st["bus"] = dict(st.get("bus", {}), pid=os.getpid(), events_dropped=side.events.dropped)
+        return st
+
+
+def _versions() -> dict:
+    import vsd
+
+    out = {"vsd": vsd.__version__}
+    for mod in ("numpy", "cv2", "zenoh", "ruckig"):
+        try:
+            m = __import__(mod)
+            out[mod] = getattr(m, "__version__", "?")
+        except Exception:
+            pass
+    return out
+
+
+def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts: DaemonFacts,
+                     stop_event, ready_event, error_queue) -> None:
+    """Entry point of the spawned bus process."""
+    from vsd.runtime.vision_worker import _die_with_parent
+
+    _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the daemon, which stops us
+    from vsd.ops.journal import setup_logging
+
+    logs = setup_logging("info")
+    side = bus = None
+    try:
+        from vsd.config import parse_config
+        from vsd.telemetry.bus import TelemetryBus
+        from vsd.telemetry.setpoints import SetpointHandler
+
+        cfg = parse_config(raw_config, source)
+        side = BusSide(channels)
+        static = {"name": cfg.name, "config": source, "versions": _versions()}
+        status_fn = StatusSource(side, static)
+
+        bus = TelemetryBus(cfg.zenoh, cfg.name, status_fn, SetpointHandler(BusControls(side, facts)))
+        bus.open()
+        ready_event.set()
+        _publish_loop(bus, side, facts, cfg.telemetry.state_rate_hz, stop_event)
+    except BaseException as exc:  # report to the parent, which decides
+        from vsd.errors import ConfigError, VsdError
+
+        text = str(exc) if isinstance(exc, VsdError) else f"{type(exc).__name__}: {exc}"
+        detail = (exc.key, exc.problem) if isinstance(exc, ConfigError) else None
+        try:
+            error_queue.put((detail, f"bus process: {text}"))
+            error_queue.close()
+            error_queue.join_thread()
+        except Exception:
+            pass
+        ready_event.set()
+    finally:
+        if bus is not None:
+            bus.close()
+        if side is not None:
+            side.close()
+        logs.close()
+
+
+def _publish_loop(bus, side: BusSide, facts: DaemonFacts, rate_hz: float, stop_event) -> None:
+    """State at ``rate_hz`` when the control thread wrote a new record; every event record;
+    until ``stop_event`` (then one last pass: events queued before the stop are published) or
+    the parent died."""
+    period = 1.0 / rate_hz
+    parent = os.getppid()
+    nxt = time.monotonic()
+    while True:
+        stopping = stop_event.is_set()
+        while (ev := side.events.pop()) is not None:
+            bus.publish_event(ev)
+        new, rec = side.state.read()
+        if new:
+            try:
+                bus.publish_state(state_message(side.layout.decode(rec), facts.command_space))
+            except Exception:
+                log.exception("state publish failed")
+        if stopping or os.getppid() != parent:
+            break
+        nxt += period
+        delay = nxt - time.monotonic()
+        if delay > 0:
+            stop_event.wait(delay)
+        else:
+            nxt = time.monotonic()

@@ -1,0 +1,189 @@
+"""The control thread: one cycle per robot period, nothing else.
+
+Per cycle: the stop/disable/enable request counters (compared, never waited on), the robot
+state, the newest measurement, at most a few validated setpoint records, the control step, the
+command; every ``decim`` cycles (and on a mode change) the numeric state record for the bus
+process.  No JSON, no logging on the happy path: events go to an in-process ring that a helper
+thread forwards.
+
+A fault the driver calls terminal (it cannot come back without a restart, e.g. a lost serial
+bus: ``exc.terminal`` true) and a crash of this loop end the run: the robot is halted, the
+fault is reported and ``vsd run`` exits 1.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from vsd.errors import HardwareError, SafetyStop
+from vsd.interfaces import RobotCommand
+from vsd.modes import SERVO_MODES
+from vsd.runtime.loop import FixedPeriodScheduler
+from vsd.runtime.realtime import make_current_thread_realtime
+from vsd.runtime.records import LAW_NAMES, S, apply_command
+from vsd.vision.measurement import decode
+
+MAX_COMMANDS_PER_CYCLE = 8  # a 2,000/s flood is 4 per cycle at 500 Hz
+FAULT_BACKOFF_NS = 50_000_000
+REST_TIMEOUT_NS = 3_000_000_000
+
+
+def is_terminal(exc: BaseException) -> bool:
+    """A fault that ends the run (the driver says so: ``terminal`` attribute true)."""
+    return bool(getattr(exc, "terminal", False))
+
+
+class _Backoff(Exception):
+    pass
+
+
+class StateWriter:
+    """Fills the preallocated state record and writes it to the shared slot (control thread)."""
+
+    def __init__(self, slot, layout, law_names=LAW_NAMES):
+        self.slot = slot
+        self.lay = layout
+        self.rec = np.zeros(layout.size)
+        self.law_index = {n: i for i, n in enumerate(law_names)}
+        self.mode_index = {m: i for i, m in enumerate(SERVO_MODES)}
+
+    def write(self, d, now_s: float, mode: str, lateness_ns: int, compute_ns: int) -> None:
+        r, ctl = self.rec, d.controller
+        st = ctl.status
+        r[S["t_s"]] = now_s
+        r[S["cycle"]] = d.stats.cycles
+        r[S["mode"]] = self.mode_index.get(mode, 0)
+        r[S["law"]] = self.law_index.get(ctl.law_name, -1)
+        r[S["feature_error_px"]] = st.feature_error_px
+        r[S["measurement_age_s"]] = st.measurement_age_s
+        r[S["limits_hit"]] = st.limits_hit
+        r[S["gain"]] = st.gain
+        r[S["gain_bound"]] = st.gain_bound
+        r[S["gain_clamped"]] = st.gain_clamped
+        r[S["rank"]] = st.rank
+        r[S["lateness_us"]] = lateness_ns / 1000.0
+        r[S["compute_us"]] = compute_ns / 1000.0
+        r[S["missed"]] = d.stats.missed
+        r[S["frames"]] = d.frames
+        r[S["frames_dropped"]] = d.frames_dropped
+        m = d.last_meas
+        r[S["meas_valid"]] = m is not None and m.valid
+        r[S["fault"]] = d.fault is not None
+        lay = self.lay
+        r[lay.cmd:lay.pose] = ctl.limiter.velocity
+        s = d.last_state
+        if s is not None:
+            r[S["has_pose"]] = 1.0
+            r[lay.pose:lay.size] = s.b_T_e.reshape(-1)
+        self.slot.write(r)
+
+
+def control_loop(d) -> None:
+    """The body of the ``vsd-control`` thread for daemon ``d`` (vsd.runtime.daemon.Daemon)."""
+    cfg = d.cfg
+    d.realtime = make_current_thread_realtime(cfg.runtime.fifo_priority, cfg.runtime.lock_memory,
+                                              cfg.runtime.cpu_dma_latency)
+    for w in d.realtime.warnings:
+        d.event({"event": "warning", "source": "realtime", "reason": w})
+    period_ns = int(round(1e9 / cfg.robot.rate_hz))
+    sched = FixedPeriodScheduler(d.clock, period_ns, int(cfg.runtime.spin_us * 1000), d.stats)
+    ctl, robot = d.controller, d.robot
+    kind = robot.info.command_space
+    n_points, n_axes = cfg.target.points.shape[0], ctl.n_axes
+    requests, commands = d.ch_requests, d.ch_commands
+    writer = StateWriter(d.ch_state, d.state_layout)
+    decim = max(1, int(round(cfg.robot.rate_hz / cfg.telemetry.state_rate_hz)))
+    meas = None
+    last_mode = None
+    rest_deadline = None
+    read_timeout_s = max(0.002, 2.0 / cfg.robot.rate_hz)
+    fault_backoff_until = 0
+    sched.start()
+    d.control_start_s = (d.clock.now_ns() - d.t0_ns) * 1e-9
+    d._control_running = True
+    try:
+        while True:
+            sched.wait()
+            if d.stall_s > 0:  # debug hook (tests): simulate a stuck cycle
+                s, d.stall_s = d.stall_s, 0.0
+                time.sleep(s)
+            now_ns = d.clock.now_ns()
+            now_s = (now_ns - d.t0_ns) * 1e-9
+            if d.stop_event.is_set() and rest_deadline is None:
+                ctl.resting = True
+                rest_deadline = now_ns + REST_TIMEOUT_NS
+            for req in requests.new_requests():  # stop/disable/enable: never behind a flood
+                if req == "enable" and d.needs_reenable():
+                    d.reenable_wanted = True  # the driver's reenable() runs off this thread
+                else:
+                    ctl.submit(req)
+            try:
+                if now_ns < fault_backoff_until:
+                    raise _Backoff()
+                state = robot.read_state(read_timeout_s)
+                d.last_state = state
+                d._publish_pose(state)
+                new, rec = d._meas_slot.read()
+                if new:
+                    meas = decode(rec)
+                    d.last_meas = meas
+                    d.frames, d.frames_dropped = meas.frames, meas.frames_dropped
+                for _ in range(MAX_COMMANDS_PER_CYCLE):  # only when step() applies them now
+                    data = commands.pop()
+                    if data is None:
+                        break
+                    apply_command(ctl, data, n_points, n_axes)
+                cmd = ctl.step(now_s, state, meas)
+                if not state.can_move:
+                    if d.fault is None:
+                        d.fault = f"robot mode {state.mode}"
+                        d.event({"event": "fault", "source": "robot", "reason": d.fault,
+                                 "faults": list(state.faults)})
+                        ctl.enabled = False  # motion again only after an explicit enable
+                        robot.halt()
+                else:
+                    robot.write_command(RobotCommand(kind, cmd.copy()))
+                    if d.command_log is not None:
+                        row = d.command_log[d.commands_logged % d.command_log.shape[0]]
+                        row[0] = now_s
+                        row[1:] = cmd
+                        d.commands_logged += 1
+            except _Backoff:
+                pass
+            except (HardwareError, SafetyStop) as exc:
+                ctl.enabled = False  # motion again only after an explicit enable
+                if d.fault != str(exc):
+                    d.fault = str(exc)
+                    d.event({"event": "fault", "source": "robot", "reason": str(exc),
+                             "terminal": is_terminal(exc)})
+                if is_terminal(exc):
+                    d.end_run(f"robot {cfg.robot.driver}: {exc}")
+                    break
+                robot.halt()
+                ctl.limiter.reset()
+                fault_backoff_until = now_ns + FAULT_BACKOFF_NS
+            mode = ctl.status.mode
+            changed = mode != last_mode
+            if changed:
+                d.event({"event": "mode", "mode": mode, "previous": last_mode})
+                last_mode = mode
+            compute_ns = sched.done()
+            d.last_cycle_end_ns = d.clock.now_ns()
+            if changed or d.stats.cycles % decim == 0:
+                writer.write(d, now_s, mode, sched.last_lateness_ns, compute_ns)
+            if rest_deadline is not None:
+                at_rest = ctl.limiter.at_rest and (d.last_state is None or
+                                                   float(np.max(np.abs(d.last_state.v_b))) < 1e-4)
+                if at_rest or now_ns > rest_deadline:
+                    break
+    except Exception as exc:  # never leave the robot moving
+        d.end_run(f"control loop crashed: {type(exc).__name__}: {exc}", exc_info=exc)
+    finally:
+        try:
+            robot.halt()
+        except Exception as exc:
+            d.event({"event": "warning", "source": "robot", "reason": f"halt failed: {type(exc).__name__}: {exc}"})
+        finally:
+            d._control_done.set()
