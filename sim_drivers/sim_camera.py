@@ -176,6 +176,8 @@ class SimCamera:
                     self._clock.sleep_until(now + int(timeout_s * 1e9))
                     raise Timeout(f"sim camera: no frame within {timeout_s:g} s (stalled)")
                 self._clock.sleep_until(self._stall_until_ns)
+                # the next frame is the first one exposed after the stall
+                self._next_seq = max(self._next_seq, -(-(self._stall_until_ns - self._t0_ns) // self._period_ns))
             self._stall_until_ns = 0
         seq = self._next_seq
         t_exp = self._exposure_ns(seq)
