@@ -32,8 +32,8 @@ def test_a_flood_of_the_same_line_becomes_one_line_and_a_summary():
     lines = buf.getvalue().splitlines()
     rtde = [ln for ln in lines if "no RTDE data" in ln]
     summaries = [ln for ln in rtde if "same message repeated" in ln]
-    # 48 s with a 10 s window: one line per window plus one summary per window.
-    assert 4 <= len(rtde) <= 12, lines
+    # 48 s with a 10 s window: a burst of 5 lines per window plus one summary per window.
+    assert 10 <= len(rtde) <= 40, lines
     assert summaries and all("WARNING" in ln for ln in summaries)
     counted = sum(int(ln.split("repeated ")[1].split(" times")[0]) for ln in summaries)
     assert counted + (len(rtde) - len(summaries)) == 730
@@ -41,7 +41,7 @@ def test_a_flood_of_the_same_line_becomes_one_line_and_a_summary():
 
 
 def test_different_templates_are_not_merged():
-    f = RepeatFilter(10.0, clock=FakeTime())
+    f = RepeatFilter(10.0, clock=FakeTime(), burst=1)
     out = []
     f.emit = out.append
     mk = lambda msg, *a: logging.makeLogRecord({"name": "vsd", "levelno": 30, "msg": msg, "args": a})  # noqa: E731
@@ -49,6 +49,12 @@ def test_different_templates_are_not_merged():
     assert not f.filter(mk("a %d", 2))
     f.flush()
     assert len(out) == 1 and "repeated 1 times" in out[0].getMessage() and "a 2" in out[0].getMessage()
+
+
+def test_a_few_alternating_state_lines_all_pass():
+    f = RepeatFilter(10.0, clock=FakeTime())
+    mk = lambda msg: logging.makeLogRecord({"name": "vsd", "levelno": 30, "msg": msg, "args": ()})  # noqa: E731
+    assert all(f.filter(mk(m)) for m in ["stalled", "healthy again"] * 5)
 
 
 def test_event_line_is_readable():

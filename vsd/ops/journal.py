@@ -9,10 +9,11 @@ terminal or a file the format is ``2026-01-01 12:00:00.123 WARNING vsd.loop: mes
 Records go through a bounded queue to one writer thread, so a logging call (even from the
 control thread) never waits for I/O; when the queue is full the record is dropped and counted.
 
-Repeated lines are summarised (:class:`RepeatFilter`): the first record of a kind (same
-logger, level and message template) in a window passes, the others are counted, and one
+Repeated lines are summarised (:class:`RepeatFilter`): the first few records of a kind (same
+logger, level and message template) in a window pass, the others are counted, and one
 "same message repeated N times in T s" line follows when the window ends.  A flood of
-setpoints or a device timing out every cycle writes a few lines, not thousands.
+setpoints or a device timing out every cycle writes a few lines, not thousands; a state that
+changes back and forth a few times (stalled / healthy again) is still logged every time.
 """
 
 from __future__ import annotations
@@ -80,7 +81,8 @@ class DroppingQueueHandler(logging.handlers.QueueHandler):
 
 
 class RepeatFilter(logging.Filter):
-    """Lets the first record of each kind through per ``window_s`` and summarises the rest.
+    """Lets the first ``burst`` records of each kind through per ``window_s`` and summarises
+    the rest.
 
     A kind is (logger name, level, message template): ``"no RTDE data for %.2f s"`` repeats as
     one kind whatever the number.  When a window with suppressed records ends (noticed at the
@@ -90,14 +92,15 @@ class RepeatFilter(logging.Filter):
     """
 
     def __init__(self, window_s: float = 10.0, clock: Callable[[], float] = time.monotonic,
-                 max_kinds: int = 1024):
+                 max_kinds: int = 1024, burst: int = 5):
         super().__init__()
         self.window_s = window_s
+        self.burst = burst
         self.clock = clock
         self.max_kinds = max_kinds
         self.emit: Callable[[logging.LogRecord], None] | None = None
         self._lock = threading.Lock()
-        self._kinds: dict[tuple, list] = {}  # kind -> [window start, suppressed count, last record]
+        self._kinds: dict[tuple, list] = {}  # kind -> [window start, suppressed, last record, passed]
         self.suppressed = 0
 
     def filter(self, record: logging.LogRecord) -> bool:
@@ -109,16 +112,20 @@ class RepeatFilter(logging.Filter):
             due = self._take_due(now)
             entry = self._kinds.get(key)
             if entry is not None and now - entry[0] < self.window_s:
-                entry[1] += 1
-                entry[2] = record
-                self.suppressed += 1
-                passed = False
+                if entry[3] < self.burst:
+                    entry[3] += 1
+                    passed = True
+                else:
+                    entry[1] += 1
+                    entry[2] = record
+                    self.suppressed += 1
+                    passed = False
             else:
                 if entry is not None and entry[1]:
                     due.append((entry[1], now - entry[0], entry[2]))
                 if len(self._kinds) >= self.max_kinds:
                     self._kinds.clear()  # bounded memory: forget old kinds
-                self._kinds[key] = [now, 0, None]
+                self._kinds[key] = [now, 0, None, 1]
                 passed = True
         for n, span, last in due:
             self._emit_summary(n, span, last)
@@ -129,7 +136,7 @@ class RepeatFilter(logging.Filter):
         for entry in self._kinds.values():
             if entry[1] and now - entry[0] >= self.window_s:
                 due.append((entry[1], now - entry[0], entry[2]))
-                entry[0], entry[1], entry[2] = now, 0, None
+                entry[0], entry[1], entry[2], entry[3] = now, 0, None, 0
         return due
 
     def flush(self) -> None:
