@@ -114,3 +114,175 @@ def test_a_missing_camera_is_a_hardware_error_with_one_line(tmp_path):
     r = _vsd("run", "--config", str(p), "--duration", "2")
     assert r.returncode == 1
     assert r.stderr.strip().splitlines()[-1].startswith("vsd: vision process: camera: cannot open /nonexistent/frames")
+
+
+# -- issue 10 items 7 and 8: values and combinations that cannot work ------------------------------
+
+@pytest.mark.parametrize("over, key, words", [
+    ({"robot": {"limits": {"velocity": [1e-320, 0.25, 0.25, 1, 1, 1]}}}, "robot.limits.velocity", "[0] = 1e-320 is subnormal"),
+    ({"robot": {"limits": {"acceleration": [1e-5, 1, 1, 3, 3, 3]}}}, "robot.limits.acceleration", "below the floor 0.0001"),
+    ({"robot": {"limits": {"jerk": 1e7}}}, "robot.limits.jerk", "above the ceiling 1e+06"),
+    ({"robot": {"rate_hz": 5e-324}}, "robot.rate_hz", "subnormal"),
+    ({"control": {"gain": 1e-310}}, "control.gain", "subnormal"),
+    ({"camera": {"dist": [1e-310, 0, 0, 0, 0]}}, "camera.dist", "[0] = 1e-310 is subnormal"),
+    ({"control": {"law": "ptu"}, "vision": {"tracker": "esm"}}, "vision.tracker", "never finds a target.kind = 'dots'"),
+    ({"vision": {"tracker": "lk"}}, "vision.tracker", "trackers for 'dots': dots"),
+    ({"vision": {"tracker": "klt"}}, "vision.tracker", "never finds"),
+    ({"vision": {"tracker": "aruco"}}, "vision.tracker", "never finds a target.kind = 'dots'"),
+    ({"target": {"kind": "texture"}}, "vision.tracker", "'dots' never finds a target.kind = 'texture'"),
+    ({"target": {"kind": "aruco"}, "vision": {"tracker": "apriltag"}}, "vision.options.dictionary",
+     "looks for DICT_APRILTAG_36H11 markers (its default) but target.dictionary is DICT_4X4_50"),
+    ({"target": {"kind": "aruco", "dictionary": "DICT_APRILTAG_36h11"}, "vision": {"tracker": "aruco"}},
+     "vision.options.dictionary", "target.dictionary is DICT_APRILTAG_36H11"),
+    ({"target": {"kind": "aruco"}, "vision": {"tracker": "aruco", "options": {"marker_id": 7}}},
+     "vision.options.marker_id", "target.marker_id is 0"),
+    ({"target": {"kind": "aruco", "dictionary": "DICT_NOPE"}, "vision": {"tracker": "aruco"}},
+     "target.dictionary", "unknown"),
+    ({"target": {"dictionary": "DICT_4X4_50"}}, "target.dictionary", 'only for target.kind = "aruco"'),
+    ({"zenoh": {"listen": ["tcp/127.0.0.1"]}}, "zenoh.listen[0]", "host:port"),
+    ({"zenoh": {"listen": ["tcp/127.0.0.1:7447", "garbage"]}}, "zenoh.listen[1]", "<protocol>/<address>"),
+    ({"zenoh": {"listen": ["tcp/127.0.0.1:70000"]}}, "zenoh.listen[0]", "outside 0-65535"),
+    ({"zenoh": {"listen": ["tpc/127.0.0.1:7447"]}}, "zenoh.listen[0]", "unknown protocol 'tpc'"),
+    ({"zenoh": {"connect": ["tcp/127.0.0.1:0"]}}, "zenoh.connect[0]", "outside 1-65535"),
+    ({"zenoh": {"connect": ["tcp/1.2.3.400:7447"]}}, "zenoh.connect[0]", "not an IPv4 address"),
+    ({"zenoh": {"connect": ["tcp/::1:7447"]}}, "zenoh.connect[0]", "in brackets"),
+    ({"zenoh": {"connect": ["tcp/host name:7447"]}}, "zenoh.connect[0]", "spaces"),
+    ({"zenoh": {"connect": ["tcp/127.0.0.1:7447#iface"]}}, "zenoh.connect[0]", "key=value"),
+    ({"zenoh": {"mode": "client"}}, "zenoh.connect", 'mode = "client" needs a router'),
+    ({"zenoh": {"config_file": "/nonexistent/zenoh.json5"}}, "zenoh.config_file", "No such file or directory"),
+])
+def test_values_and_combinations_that_cannot_work_name_the_keys(over, key, words):
+    msg = bad(over)
+    assert msg.startswith(f"config error: {key}:"), msg
+    assert words in msg, msg
+    assert "/root/.cargo" not in msg and " at /" not in msg
+
+
+@pytest.mark.parametrize("over", [
+    {"robot": {"limits": {"velocity": 1e-4, "acceleration": 1e4, "jerk": 1e6}}},
+    {"robot": {"rate_hz": 500.0}, "control": {"gain": 1e-300}},  # tiny but normal
+    {"target": {"kind": "texture"}, "vision": {"tracker": "esm"}},
+    {"target": {"kind": "aruco"}, "vision": {"tracker": "lk"}},
+    {"target": {"kind": "aruco"}, "vision": {"tracker": "aruco"}},
+    {"target": {"kind": "aruco", "dictionary": "DICT_APRILTAG_36h11"}, "vision": {"tracker": "apriltag"}},
+    {"target": {"kind": "aruco", "dictionary": "apriltag_36h11", "marker_id": 3},
+     "vision": {"tracker": "aruco", "options": {"dictionary": "DICT_APRILTAG_36H11", "marker_id": 3}}},
+    {"vision": {"tracker": "esm", "options": {"template": "first-frame", "roi_px": [[0, 0], [9, 0], [9, 9], [0, 9]]}}},
+    {"zenoh": {"listen": ["tcp/0.0.0.0:0", "udp/[::1]:7447", "ws/localhost:7448?prio=1#iface=lo",
+                          "unixsock-stream//tmp/vsd.sock"], "connect": ["tls/router.example.com:7447"]}},
+    {"zenoh": {"mode": "client", "connect": ["tcp/127.0.0.1:7447"], "listen": []}},
+    {"zenoh": {"mode": "client", "multicast_scouting": True}},
+])
+def test_combinations_that_work_are_accepted(over):
+    parse_config(merge(base(), over))
+
+
+def test_zenoh_config_file_is_parsed_without_leaking_rust_paths(tmp_path):
+    p = tmp_path / "z.json5"
+    p.write_text('{ mode: "peer", \n')
+    msg = bad({"zenoh": {"config_file": str(p)}})
+    assert msg.startswith(f"config error: zenoh.config_file: {p} is not a valid zenoh config:")
+    assert ".rs" not in msg and "/root" not in msg
+    from pathlib import Path
+    shipped = Path(__file__).resolve().parents[1] / "configs" / "zenoh" / "daemon-tls-acl.json5"
+    parse_config(merge(base(), {"zenoh": {"config_file": str(shipped)}}))
+
+
+def test_shipped_configs_still_load():
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1] / "configs"
+    paths = sorted(root.glob("*.toml"))  # the daemon configs (configs/cases/ are `vsd sim` cases)
+    assert len(paths) >= 5
+    for p in paths:
+        load_config(p)
+
+
+def test_non_utf8_config_file_is_a_config_error(tmp_path):
+    p = tmp_path / "latin1.toml"
+    p.write_bytes(default_config_text().replace('name = "sim"', 'name = "caf\xe9"').encode("latin-1"))
+    with pytest.raises(ConfigError) as ei:
+        load_config(p)
+    assert str(ei.value) == f"config error: {p}: not UTF-8 text (TOML must be UTF-8): byte 0xe9 at line 5, column 12"
+
+
+def _robot_info(cfg):
+    from vsd.registry import DriverContext, robot_driver_class
+
+    ctx = DriverContext(section="robot.options", clock_ns=lambda: 0, config=cfg, extras={"clock": None, "t0_ns": 0})
+    return robot_driver_class(cfg.robot.driver).from_config(cfg.robot.options, ctx).info
+
+
+def test_ptu_law_on_a_twist_robot_is_refused_and_camera_laws_on_a_ptu_are_not():
+    from vsd.config import check_against_robot
+
+    cfg = parse_config(merge(base(), {"control": {"law": "ptu"}}))
+    with pytest.raises(ConfigError) as ei:
+        check_against_robot(cfg, _robot_info(cfg))
+    msg = str(ei.value)
+    assert msg.startswith("config error: control.law:") and "robot.driver = 'sim-arm'" in msg and "twist" in msg
+    limits = {"velocity": [1.0, 1.0], "acceleration": [8.0, 8.0], "jerk": [200.0, 200.0]}
+    for law in ("ptu", "ibvs"):
+        data = merge(base(), {"robot": {"driver": "sim-ptu", "axes": 2, "limits": limits}, "control": {"law": law}})
+        data["robot"]["options"] = {}  # the arm's options are not the PTU's
+        cfg = parse_config(data)
+        check_against_robot(cfg, _robot_info(cfg))
+
+
+def _one_line_exit_2(r, *keys):
+    assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr[-2000:]
+    assert lines[0].startswith("vsd: config error: "), lines
+    for key in keys:
+        assert key in lines[0], lines
+    assert "Traceback" not in r.stderr and ".rs:" not in r.stderr
+    return lines[0]
+
+
+def _cli_config(tmp_path, replacements: dict, port: int) -> str:
+    text = default_config_text().replace('listen = ["tcp/127.0.0.1:7447"]', f'listen = ["tcp/127.0.0.1:{port}"]')
+    for old, new in replacements.items():
+        assert old in text, old
+        text = text.replace(old, new)
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    return str(p)
+
+
+@pytest.mark.parametrize("replacements, keys", [
+    ({'law = "ibvs"': 'law = "ptu"'}, ["control.law", "robot.driver"]),
+    ({'tracker = "dots"': 'tracker = "esm"'}, ["vision.tracker", "target.kind"]),
+    ({'tracker = "dots"': 'tracker = "apriltag"', 'kind = "dots"': 'kind = "aruco"'},
+     ["vision.options.dictionary", "target.dictionary"]),
+    ({'listen = ["tcp/127.0.0.1:17545"]': 'listen = ["tcp/127.0.0.1"]'}, ["zenoh.listen[0]"]),
+    ({'listen = ["tcp/127.0.0.1:17545"]': 'listen = ["garbage"]'}, ["zenoh.listen[0]"]),
+    ({'multicast_scouting = false': 'multicast_scouting = false\nconfig_file = "/nonexistent/z.json5"'},
+     ["zenoh.config_file", "No such file"]),
+    ({'velocity = [0.25, 0.25, 0.25, 1.0, 1.0, 1.0]': 'velocity = [1e-320, 0.25, 0.25, 1.0, 1.0, 1.0]'},
+     ["robot.limits.velocity", "subnormal"]),
+], ids=["ptu-law-on-arm", "esm-on-dots", "apriltag-on-aruco", "endpoint-no-port", "endpoint-garbage",
+        "missing-zenoh-file", "subnormal-limit"])
+def test_cli_refuses_configs_that_cannot_work_with_exit_2_and_one_line(tmp_path, replacements, keys):
+    r = _vsd("run", "--config", _cli_config(tmp_path, replacements, 17545), "--duration", "1",
+             "--set", "runtime.fifo_priority=0")
+    _one_line_exit_2(r, *keys)
+
+
+def test_cli_refuses_a_non_utf8_config_with_exit_2_and_one_line(tmp_path):
+    p = tmp_path / "latin1.toml"
+    p.write_bytes(b'name = "caf\xe9"\n')
+    line = _one_line_exit_2(_vsd("run", "--config", str(p), "--duration", "1"), str(p), "not UTF-8")
+    assert line.endswith("byte 0xe9 at line 1, column 12")
+
+
+def test_limit_vectors_must_match_the_drivers_command_axes():
+    from dataclasses import replace
+
+    from vsd.config import check_against_robot
+
+    cfg = load_config(None)
+    info = _robot_info(cfg)
+    check_against_robot(cfg, info)
+    ptu_like = replace(info, command_space="joint_velocity", joint_names=("pan", "tilt"))
+    with pytest.raises(ConfigError, match=r"^config error: robot.axes: robot.driver = 'sim-arm' has 2 command axes"):
+        check_against_robot(cfg, ptu_like)

@@ -9,6 +9,7 @@ validated by the driver or tracker that owns them, when it is built (still befor
 
 from __future__ import annotations
 
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -61,6 +62,8 @@ class TargetConfig:
     points: np.ndarray
     dot_radius_m: float
     size_m: float  # side of the printed square the points sit on (for rendering)
+    dictionary: str = "DICT_4X4_50"  # kind "aruco": the marker's OpenCV dictionary
+    marker_id: int = 0  # kind "aruco": the marker's id in that dictionary
 
 
 @dataclass(frozen=True)
@@ -166,13 +169,17 @@ class Config:
 
 
 def _limits(s: Section, n: int) -> Limits:
-    lim = Limits(
-        velocity=s.vec("velocity", n, lo=0.0, lo_open=True),
-        acceleration=s.vec("acceleration", n, lo=0.0, lo_open=True),
-        jerk=s.vec("jerk", n, lo=0.0, lo_open=True),
-    )
+    """Hard limits, each inside the limiter's range (vsd/control/limit_bounds.py)."""
+    from vsd.control.limit_bounds import limit_problem
+
+    vecs = {}
+    for q in ("velocity", "acceleration", "jerk"):
+        vecs[q] = s.vec(q, n, lo=0.0, lo_open=True)
+        problem = limit_problem(q, vecs[q])
+        if problem is not None:
+            raise ConfigError(s.key(q), problem)
     s.finish()
-    return lim
+    return Limits(**vecs)
 
 
 def _options(s: Section, name: str) -> dict:
@@ -225,11 +232,17 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
     points = t.array("points", (None, 3), default_points)
     if points.shape[0] < 4:
         raise ConfigError("target.points", f"needs at least 4 points, got {points.shape[0]}")
+    kind = t.str("kind", "dots", choices=("dots", "texture", "aruco"))
+    for key in ("dictionary", "marker_id"):
+        if kind != "aruco" and t.has(key):
+            raise ConfigError(t.key(key), f'is only for target.kind = "aruco" (kind is {kind!r})')
     target = TargetConfig(
-        kind=t.str("kind", "dots", choices=("dots", "texture", "aruco")),
+        kind=kind,
         points=points,
         dot_radius_m=t.float("dot_radius_m", 0.006, lo=0.0, lo_open=True, hi=1.0),
         size_m=size_m,
+        dictionary=_marker_dictionary(t) if kind == "aruco" else TargetConfig.dictionary,
+        marker_id=t.int("marker_id", 0, lo=0, hi=100000) if kind == "aruco" else TargetConfig.marker_id,
     )
     t.finish()
 
@@ -275,6 +288,7 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
         options=_options(v, "options"),
     )
     v.finish()
+    _check_tracker_target(vision, target)
 
     s = root.sub("sim")
     sim = SimConfig(
@@ -297,6 +311,7 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
         config_file=z.str("config_file", ""),
     )
     z.finish()
+    _check_zenoh(zenoh)
 
     tl = root.sub("telemetry")
     telemetry = TelemetryConfig(
@@ -326,6 +341,89 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
                   runtime=runtime, source=source, raw=data)
 
 
+def _check_zenoh(z: ZenohConfig) -> None:
+    """Endpoint syntax, a client that can find no router, and a readable, valid config file."""
+    from vsd.telemetry.endpoints import endpoint_problem
+
+    for key, endpoints in (("zenoh.listen", z.listen), ("zenoh.connect", z.connect)):
+        for i, endpoint in enumerate(endpoints):
+            problem = endpoint_problem(endpoint, listen=key == "zenoh.listen")
+            if problem is not None:
+                raise ConfigError(f"{key}[{i}]", problem)
+    if z.mode == "client" and not z.connect and not z.multicast_scouting:
+        raise ConfigError("zenoh.connect", "mode = \"client\" needs a router to connect to "
+                                           "(zenoh.connect), or zenoh.multicast_scouting = true")
+    if z.config_file:
+        _check_zenoh_file(z.config_file)
+
+
+def _check_zenoh_file(path: str) -> None:
+    try:
+        Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError("zenoh.config_file", f"cannot read {path}: {exc.strerror or exc}") from None
+    import zenoh  # only here: parsing the rest of a config never needs it
+
+    try:
+        zenoh.Config.from_file(path)
+    except Exception as exc:  # zenoh raises ZError with a multi-line parser report
+        text = re.sub(r"\s+at /\S+:\d+\.?$", "", " ".join(str(exc).split()))  # no Rust source path
+        raise ConfigError("zenoh.config_file", f"{path} is not a valid zenoh config: {text}") from None
+
+
+def check_against_robot(cfg: Config, info) -> None:
+    """What the config asks of the robot, checked against the driver's ``info``
+    (:class:`vsd.interfaces.RobotInfo`, valid before ``open()``): called by the daemon after
+    building the driver and before opening it.  ConfigError naming the keys otherwise.
+
+    * ``control.law = "ptu"`` is joint-space: it needs a joint-velocity robot (on a twist robot
+      it has no Jacobian and the daemon would sit in ``target_lost``).  The camera-twist laws
+      run on a joint-velocity robot too (the twist is mapped through the Jacobian's
+      pseudo-inverse), so they are not refused there.
+    * The limit vectors have one value per command axis (6 for a twist, one per joint).
+    """
+    driver = cfg.robot.driver
+    if cfg.control.law == "ptu" and info.command_space != "joint_velocity":
+        from vsd.control.laws import CAMERA_LAWS
+
+        raise ConfigError("control.law", f'"ptu" is a joint-space law, but robot.driver = {driver!r} takes '
+                                         f"{info.command_space} commands (use one of {', '.join(CAMERA_LAWS)})")
+    n = 6 if info.command_space == "twist" else len(info.joint_names)
+    if cfg.robot.limits.velocity.size != n:
+        raise ConfigError("robot.axes", f"robot.driver = {driver!r} has {n} command axes; robot.axes and "
+                                        f"robot.limits have {cfg.robot.limits.velocity.size}")
+
+
+def _marker_dictionary(t: Section) -> str:
+    """``target.dictionary``: an OpenCV ArUco/AprilTag dictionary name (checked only when given:
+    the default needs no OpenCV import)."""
+    if not t.has("dictionary"):
+        return TargetConfig.dictionary
+    name = t.str("dictionary")
+    from vsd.sim_drivers.textures import aruco_dictionary  # imports cv2
+
+    try:
+        aruco_dictionary(name)
+    except ValueError as exc:
+        raise ConfigError(t.key("dictionary"), str(exc)) from None
+    return name
+
+
+def _check_tracker_target(vision: VisionConfig, target: TargetConfig) -> None:
+    """The tracker can find the target (vsd/vision/trackers/compat.py holds the table)."""
+    from vsd.vision.trackers.compat import MARKER_TRACKERS, mismatch
+
+    default_dictionary = None
+    if vision.tracker in MARKER_TRACKERS and target.kind == "aruco":
+        from vsd.vision.trackers import tracker_class  # the tracker's own default dictionary
+
+        default_dictionary = tracker_class(vision.tracker).default_dictionary
+    problem = mismatch(vision.tracker, vision.options, target.kind, target.dictionary, target.marker_id,
+                       default_dictionary)
+    if problem is not None:
+        raise ConfigError(*problem)
+
+
 def _check_law(name: str) -> None:
     from vsd.control.laws import LAWS  # local: laws import numpy only
 
@@ -347,10 +445,11 @@ def load_config(path: str | Path | None, overrides: dict | None = None) -> Confi
     else:
         p = Path(path)
         try:
-            text = p.read_text()
+            raw = p.read_bytes()
         except OSError as exc:
             raise ConfigError("--config", f"cannot read {p}: {exc.strerror or exc}") from None
         source = str(p)
+        text = decode_toml_text(raw, source)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -358,6 +457,17 @@ def load_config(path: str | Path | None, overrides: dict | None = None) -> Confi
     if overrides:
         data = merge(data, overrides)
     return parse_config(data, source)
+
+
+def decode_toml_text(raw: bytes, source: str) -> str:
+    """A config file's bytes as text: TOML is UTF-8 (ConfigError naming the line and byte)."""
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        col = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
+        raise ConfigError(source, f"not UTF-8 text (TOML must be UTF-8): byte 0x{raw[exc.start]:02x} "
+                                  f"at line {line}, column {col}") from None
 
 
 def merge(base: dict, over: dict) -> dict:

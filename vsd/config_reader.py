@@ -2,12 +2,13 @@
 
 Usage: ``s = Section(table, "robot")``; ``s.float("rate_hz", 500.0, lo=1, hi=10000)``;
 ``s.finish()`` rejects any key nobody asked for.  Values are checked for type, finiteness
-and range.  Booleans are never accepted where numbers are expected.
+and range (and are never subnormal).  Booleans are never accepted where numbers are expected.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any, Iterable
 
 import numpy as np
@@ -20,6 +21,11 @@ _MISSING = object()
 
 def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_subnormal(v: float) -> bool:
+    # Subnormals (0 < |v| < 2.2e-308) overflow as soon as something is divided by them.
+    return v != 0.0 and abs(v) < sys.float_info.min
 
 
 class Section:
@@ -123,6 +129,8 @@ def check_float(v: Any, key: str, lo: float | None = None, hi: float | None = No
     v = float(v)
     if not math.isfinite(v):
         raise ConfigError(key, f"must be finite, got {v}")
+    if _is_subnormal(v):
+        raise ConfigError(key, f"{v!r} is subnormal (too small to compute with)")
     if lo is not None and (v < lo or (lo_open and v == lo)):
         raise ConfigError(key, f"must be {'>' if lo_open else '>='} {lo:g}, got {v:g}")
     if hi is not None and v > hi:
@@ -147,6 +155,11 @@ def check_array(v: Any, key: str, shape: tuple[int | None, ...], lo: float | Non
         raise ConfigError(key, f"must have shape {_shape_str(shape)}, got {_shape_str(a.shape)}")
     if not np.all(np.isfinite(a)):
         raise ConfigError(key, "must contain only finite numbers")
+    tiny = np.flatnonzero((a != 0.0) & (np.abs(a) < np.finfo(float).tiny))
+    if tiny.size:
+        i = np.unravel_index(int(tiny[0]), a.shape)
+        raise ConfigError(key, f"{''.join(f'[{k}]' for k in i)} = {float(a[i])!r} is subnormal "
+                               "(too small to compute with)")
     if lo is not None and (np.any(a < lo) or (lo_open and np.any(a == lo))):
         raise ConfigError(key, f"every value must be {'>' if lo_open else '>='} {lo:g}")
     if hi is not None and np.any(a > hi):

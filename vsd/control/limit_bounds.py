@@ -41,7 +41,7 @@ def limit_problem(quantity: str, values: np.ndarray) -> str | None:
             return f"[{i}] = {x} must be finite"
         if x < lo:
             return (f"[{i}] = {float(x)!r} is below the floor {lo:g} {UNITS[quantity]} "
-                    "(no motion at that speed, and the limiter's arithmetic breaks down near 0)")
+                    "(below it nothing moves, and the limiter's arithmetic breaks down near 0)")
         if x > hi:
             return f"[{i}] = {float(x)!r} is above the ceiling {hi:g} {UNITS[quantity]}"
     return None

@@ -74,7 +74,8 @@ def configured_texture(target, texture_file, px_per_m: float, seed: int):
     from vsd.sim_drivers.textures import target_texture
 
     try:
-        return target_texture(target.kind, target.points, target.size_m, target.dot_radius_m, px_per_m, seed)
+        return target_texture(target.kind, target.points, target.size_m, target.dot_radius_m, px_per_m, seed,
+                              target.dictionary, target.marker_id)
     except ValueError as exc:
         raise ConfigError("target.kind", str(exc)) from None
 
