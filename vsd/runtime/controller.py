@@ -31,6 +31,9 @@ import numpy as np
 
 from vsd.control.gains import StartupBlend, adaptive_gain, clamp_gain, error_measure
 from vsd.control.interaction import point_interaction_matrix
+from vsd.control.kernels.codes import COMMAND as STEP_COMMAND
+from vsd.control.kernels.codes import NOT_FINITE as STEP_NOT_FINITE
+from vsd.control.kernels.prepare import load_servo_command
 from vsd.control.laws import Features, Goal, get_law
 from vsd.control.limiter import VelocityLimiter
 from vsd.control.pinv import pinv_rank
@@ -73,6 +76,11 @@ class PoseHistory:
         self.T[i] = b_T_e
         self.n += 1
 
+    def covers(self, t_s: float) -> bool:
+        """True when :meth:`at` finds a pose for ``t_s`` (times are pushed in order)."""
+        n = min(self.n, self.capacity)
+        return n > 0 and t_s >= self.t[(self.n - n) % self.capacity]
+
     def at(self, t_s: float) -> np.ndarray | None:
         """The newest pose recorded at or before ``t_s`` (None if older than the history).
 
@@ -100,9 +108,11 @@ class PoseHistory:
 
 
 class ServoController:
-    def __init__(self, cfg, info: RobotInfo, jacobian=None):
+    def __init__(self, cfg, info: RobotInfo, jacobian=None, kernels: str = "auto"):
         """``cfg``: validated Config; ``info``: the robot's RobotInfo; ``jacobian``: for
-        joint-velocity robots, a callable q -> (6,n) e_J_q."""
+        joint-velocity robots, a callable q -> (6,n) e_J_q; ``kernels``: "compiled" (the
+        fused numba step), "numpy" (the reference) or "auto" (compiled when its cache is warm,
+        see :mod:`vsd.control.kernels.prepare`).  Loaded here, never on the control thread."""
         self.cfg = cfg
         self.info = info
         self.jacobian = jacobian
@@ -159,6 +169,12 @@ class ServoController:
         self.v_target_b = np.zeros(3)  # estimated target velocity, base frame (m/s)
         self._target_prev: tuple[float, np.ndarray] | None = None  # (capture_s, b_p_o)
         self._target_seen_s = -1.0
+        self._servo_kernel = load_servo_command(kernels)
+        self.kernels = "numpy" if self._servo_kernel is None else "compiled"
+        if self._servo_kernel is not None:
+            from vsd.control.kernels.laws import LAW_IDS, goal_arrays  # noqa: PLC0415 (numba)
+            self._law_ids, self._goal_arrays = LAW_IDS, goal_arrays
+        self._command = np.zeros(n)  # the compiled step's output buffer (reused)
 
     # -- goal -----------------------------------------------------------------------------
     def set_goal_pose(self, cd_T_o: np.ndarray) -> None:
@@ -324,6 +340,8 @@ class ServoController:
         self.v_target_b += alpha * ((b_p_o - prev[1]) / dt - self.v_target_b)
 
     def _servo_command(self, now_s: float, state: RobotState, meas: Measurement) -> np.ndarray | None:
+        if self._servo_kernel is not None:
+            return self._servo_command_compiled(now_s, state, meas)
         xy = pixels_to_normalized(self.K, meas.points_px)
         Z = meas.Z
         c_T_o = meas.c_T_o
@@ -387,3 +405,34 @@ class ServoController:
             J_pinv, _, _ = pinv_rank(c_J_q)
             qdot = np.matmul(J_pinv, v_c)
         return qdot if qdot_ff is None else qdot + qdot_ff
+
+    def _servo_command_compiled(self, now_s: float, state: RobotState, meas: Measurement) -> np.ndarray | None:
+        """:meth:`_servo_command` in one compiled call (same result to rounding; the returned
+        array is reused)."""
+        h = self.history
+        predict = self.predict and h.covers(meas.capture_s)  # the kernel looks the pose up
+        delay = self.period_s if predict else max(self.period_s, now_s - meas.capture_s)
+        self._delay_s += 0.02 * (delay - self._delay_s)
+        gain = self.current_gain(self._error_x)
+        self.status.gain = gain
+        gxy, gZ, cd_T_o, gL, gLp, meta = self._goal_arrays(self.goal, self.rcond)
+        c_T_o = meas.c_T_o
+        twist = self.info.command_space == "twist"
+        e_J_q = _NO_JACOBIAN if twist else self.jacobian(state.q)
+        try:
+            status, rank, error_x = self._servo_kernel(
+                self._law_ids[self.law_name], self.K, meas.points_px, meas.Z,
+                _NO_POSE if c_T_o is None else c_T_o, c_T_o is not None,
+                predict, h.t, h.T, h.n, meas.capture_s, state.b_T_e, self.c_T_e, self.e_T_c, self.e_V_c, self.c_V_e, self.estimate_target, self.v_target_b,
+                now_s - meas.capture_s, gxy, gZ, cd_T_o, gL, gLp, meta, gain, self.rcond, twist,
+                e_J_q, self._command)
+        except TypeError:  # an input of another dtype or shape than the kernel's: no command
+            return None
+        if status >= STEP_NOT_FINITE:  # the law ran: its error and rank count, as in numpy
+            self._error_x = error_x
+            self.status.rank = int(rank)
+        return self._command if status == STEP_COMMAND else None
+
+
+_NO_POSE = np.full((4, 4), np.nan)
+_NO_JACOBIAN = np.zeros((6, 0))

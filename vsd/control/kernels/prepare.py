@@ -1,0 +1,134 @@
+"""Loading the compiled step at start-up without ever compiling on the control thread.
+
+``load_servo_command(mode)``:
+  * ``"numpy"``: None (the controller runs the numpy reference);
+  * ``"compiled"``: import the kernels here and now (compiling them if the cache is cold:
+    ~10-30 s on a 2-vCPU VM; benchmarks and tests use this);
+  * ``"auto"`` (the daemon): when a stamp says a previous build of these very sources
+    completed with this numba and Python, import (a warm load: ~0.5-1 s, see ``vsd bench
+    step``); otherwise start one background build process (niced, SCHED_OTHER, one at a time:
+    a lock file) that fills numba's cache and writes the stamp, and return None, so this run
+    uses the numpy path and the next start the compiled one.  Without numba: None.
+
+``python -m vsd.control.kernels.prepare`` is that build (also usable after an install).
+The stamp lives beside numba's cache: ``NUMBA_CACHE_DIR`` when set, else the kernels'
+``__pycache__`` when writable, else ``~/.cache/vsd``.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+_HERE = Path(__file__).resolve().parent
+_SOURCES = ("_jit.py", "linalg.py", "geometry.py", "laws.py", "step.py")
+_STAMP = "vsd-kernels.stamp"
+
+
+def _stamp_dir() -> Path | None:
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    candidates = [Path(env)] if env else []
+    candidates += [_HERE / "__pycache__", Path.home() / ".cache" / "vsd"]
+    for d in candidates:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(d, os.W_OK):
+            return d
+    return None
+
+
+def _fingerprint() -> str:
+    import numba  # noqa: PLC0415 (only when numba is there)
+    h = hashlib.sha256()
+    for name in _SOURCES + ("../pinv.py",):
+        h.update((_HERE / name).read_bytes())
+    h.update(f"{numba.__version__} {sys.version} {platform.machine()}".encode())
+    return h.hexdigest()
+
+
+def stamp_is_fresh() -> bool:
+    """True when a completed build of these sources is recorded (the cache should be warm)."""
+    d = _stamp_dir()
+    try:
+        return d is not None and (d / _STAMP).read_text().strip() == _fingerprint()
+    except OSError:
+        return False
+
+
+def _write_stamp() -> None:
+    d = _stamp_dir()
+    if d is None:
+        return
+    tmp = d / f"{_STAMP}.{os.getpid()}"
+    try:
+        tmp.write_text(_fingerprint() + "\n")
+        tmp.replace(d / _STAMP)
+    except OSError:
+        pass
+
+
+def numba_available() -> bool:
+    try:
+        import numba  # noqa: F401, PLC0415
+    except ImportError:
+        return False
+    return True
+
+
+def import_servo_command():
+    """Import (compile or load) the fused kernel; records the stamp."""
+    from vsd.control.kernels.step import servo_command  # noqa: PLC0415
+
+    _write_stamp()
+    return servo_command
+
+
+def start_background_build() -> subprocess.Popen | None:
+    """One niced build process filling the cache (None if it could not start)."""
+    try:
+        return subprocess.Popen([sys.executable, "-m", "vsd.control.kernels.prepare"],
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True,
+                                preexec_fn=lambda: os.nice(19))
+    except OSError:
+        return None
+
+
+def load_servo_command(mode: str = "auto"):
+    """The compiled ``servo_command`` kernel, or None for the numpy path (see module doc)."""
+    if mode == "numpy":
+        return None
+    if mode not in ("auto", "compiled"):
+        raise ValueError(f"kernels must be auto, compiled or numpy, got {mode!r}")
+    if not numba_available():
+        if mode == "compiled":
+            raise ImportError("the compiled control kernels need numba (pip install numba)")
+        return None
+    if mode == "compiled" or stamp_is_fresh():
+        return import_servo_command()
+    start_background_build()
+    return None
+
+
+def _build() -> int:
+    d = _stamp_dir()
+    lock = open(d / f"{_STAMP}.lock", "w") if d is not None else None
+    if lock is not None:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return 0  # another build is running
+    import_servo_command()
+    from vsd.control.kernels import laws  # noqa: F401, PLC0415
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_build())

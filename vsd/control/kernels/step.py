@@ -1,0 +1,226 @@
+"""The fused servo command: latency-compensating prediction, the law and the twist mapping in
+one compiled call, the compiled twin of ``ServoController._servo_command``'s numpy path.
+
+Frames as in :mod:`vsd.runtime.controller`: b the robot base, e the end effector (flange/TCP
+or tilt link), c the camera, o the target.  Inputs (SI units, float64):
+``K`` (3,3) intrinsics; ``points_px`` (N,2) measured pixels, ``Z`` (N,) depths (m) and
+``c_T_o`` (4,4) (``has_pose``) at the frame's capture time ``capture_s``; ``b_T_e`` (4,4) the
+pose now; ``predict``: move the features to now with the pose at capture, looked up in the
+controller's pose-history ring;
+``c_T_e``, ``e_T_c`` (4,4) hand-eye; ``e_V_c`` (6,6) twist transform c -> e, ``c_V_e`` (6,6);
+``estimate``: add the target's velocity ``v_target_b`` (3,) (base frame, m/s) over ``dt_s``
+(now - capture) and feed it forward; the goal terms of :func:`vsd.control.kernels.laws.goal_terms`;
+``twist``: command an end-effector twist (b's orientation, e's origin) into ``out`` (6,),
+else joint velocities (n,) through ``e_J_q`` (6,n) (rad/s).
+Returns ``(status, rank, error_x)``: :data:`COMMAND` when ``out`` holds the command, else why
+not (then the controller reports target_lost); ``rank`` and ``error_x`` (= ||e||_inf) are
+valid from :data:`NOT_FINITE` on, as in the reference.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import types
+
+from vsd.control.kernels._jit import helper, kernel
+from vsd.control.kernels.geometry import point_interaction_matrix
+from vsd.control.kernels.laws import OK, PTU, law_dispatch
+from vsd.control.kernels.linalg import pinv_rank
+from vsd.control.pinv import RCOND
+
+from vsd.control.kernels.codes import BEHIND_CAMERA, COMMAND, LAW_REFUSED, NOT_FINITE
+
+_f8 = types.float64
+_i8 = types.int64
+_b1 = types.boolean
+_A2 = types.float64[:, :]
+_A1 = types.float64[:]
+_A3 = types.float64[:, :, :]
+
+
+@helper
+def matmul44(A, B):
+    C = np.empty((4, 4))
+    for i in range(4):
+        for j in range(4):
+            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j] + A[i, 3] * B[3, j]
+    return C
+
+
+@helper
+def inv_pose(T):
+    """inv(a_T_b) = b_T_a for a rigid (4,4), as :func:`vsd.geometry.se3.inv`."""
+    Ti = np.zeros((4, 4))
+    for i in range(3):
+        for j in range(3):
+            Ti[i, j] = T[j, i]
+    for i in range(3):
+        Ti[i, 3] = -(T[0, i] * T[0, 3] + T[1, i] * T[1, 3] + T[2, i] * T[2, 3])
+    Ti[3, 3] = 1.0
+    return Ti
+
+
+@helper
+def predict_features(xy, Z, c_T_o, has_pose, b_T_e, b_T_e_cap, c_T_e, e_T_c, estimate,
+                     v_target_b, dt_s, u_c):
+    """Move the capture-time features to now: returns (ok, xy (N,2), Z (N,), c_T_o (4,4));
+    ``u_c`` (3,) <- the target velocity in the current camera frame (zero unless estimate).
+    ok False when a predicted point is at depth <= 1 mm."""
+    n = xy.shape[0]
+    c_T_b = matmul44(c_T_e, inv_pose(b_T_e))
+    M = matmul44(matmul44(c_T_b, b_T_e_cap), e_T_c)  # c_now_T_c_cap
+    P = np.empty((n, 3))
+    for i in range(n):
+        q0 = xy[i, 0] * Z[i]
+        q1 = xy[i, 1] * Z[i]
+        q2 = Z[i]
+        for r in range(3):
+            P[i, r] = q0 * M[r, 0] + q1 * M[r, 1] + q2 * M[r, 2] + M[r, 3]
+    T = c_T_o.copy()
+    for r in range(3):
+        u_c[r] = 0.0
+    if estimate:
+        for r in range(3):
+            u_c[r] = c_T_b[r, 0] * v_target_b[0] + c_T_b[r, 1] * v_target_b[1] + c_T_b[r, 2] * v_target_b[2]
+        for i in range(n):
+            for r in range(3):
+                P[i, r] += u_c[r] * dt_s
+        if has_pose:
+            for r in range(3):  # the target moved during dt too: M^T u_c dt, in the capture frame
+                T[r, 3] += (M[0, r] * u_c[0] + M[1, r] * u_c[1] + M[2, r] * u_c[2]) * dt_s
+    xy_now = np.empty((n, 2))
+    Z_now = np.empty(n)
+    for i in range(n):
+        if P[i, 2] <= 1e-3:
+            return False, xy_now, Z_now, T
+    for i in range(n):
+        Z_now[i] = P[i, 2]
+        xy_now[i, 0] = P[i, 0] / P[i, 2]
+        xy_now[i, 1] = P[i, 1] / P[i, 2]
+    if has_pose:
+        T = matmul44(M, T)
+    return True, xy_now, Z_now, T
+
+
+@helper
+def pose_at(hist_t, hist_T, hist_n, t_s):
+    """Index in the pose history ring of the newest pose recorded at or before ``t_s``, or -1:
+    :meth:`vsd.runtime.controller.PoseHistory.at` (same guess from the period, same walk)."""
+    cap = hist_t.shape[0]
+    n = min(hist_n, cap)
+    if n == 0:
+        return -1
+    newest = (hist_n - 1) % cap
+    t_new = hist_t[newest]
+    if t_s >= t_new:
+        return newest
+    k = 0
+    if n > 1:
+        period = t_new - hist_t[(newest - 1) % cap]
+        k = int((t_new - t_s) / period) if period > 0 else 0
+    k = min(max(k, 0), n - 1)
+    while k > 0 and hist_t[(newest - k + 1) % cap] <= t_s:
+        k -= 1
+    while k < n and hist_t[(newest - k) % cap] > t_s:
+        k += 1
+    return -1 if k >= n else (newest - k) % cap
+
+
+@kernel(types.UniTuple(_f8, 3)(
+    _i8, _A2, _A2, _A1, _A2, _b1, _b1, _A1, _A3, _i8, _f8, _A2, _A2, _A2, _A2, _A2, _b1, _A1,
+    _f8, _A2, _A1, _A2, _A2, _A2, _A1, _f8, _f8, _b1, _A2, _A1))
+def servo_command(law, K, points_px, Z, c_T_o, has_pose, predict, hist_t, hist_T, hist_n,
+                  capture_s, b_T_e, c_T_e, e_T_c, e_V_c, c_V_e, estimate, v_target_b, dt_s,
+                  goal_xy, goal_Z, cd_T_o, gL, gLp, meta, gain, rcond, twist, e_J_q, out):
+    """One servo command into ``out``; returns (status, rank, error_x) as floats.  With
+    ``predict`` the pose at ``capture_s`` comes from the history ring (``hist_t`` (cap,) s,
+    ``hist_T`` (cap,4,4), ``hist_n`` poses pushed); none that old: no prediction."""
+    n_pts = points_px.shape[0]
+    xy = np.empty((n_pts, 2))
+    for i in range(n_pts):  # pixels -> normalized
+        xy[i, 0] = (points_px[i, 0] - K[0, 2]) / K[0, 0]
+        xy[i, 1] = (points_px[i, 1] - K[1, 2]) / K[1, 1]
+    u_c = np.zeros(3)
+    T = c_T_o
+    Zc = Z
+    i_cap = pose_at(hist_t, hist_T, hist_n, capture_s) if predict else -1
+    predict = i_cap >= 0
+    if predict:
+        ok, xy, Zc, T = predict_features(xy, Z, c_T_o, has_pose, b_T_e, hist_T[i_cap], c_T_e, e_T_c,
+                                         estimate, v_target_b, dt_s, u_c)
+        if not ok:
+            return float(BEHIND_CAMERA), 0.0, 0.0
+    n_q = e_J_q.shape[1] if not twist else 0
+    c_J_q = np.empty((6, n_q))
+    for i in range(6):
+        for j in range(n_q):
+            acc = 0.0
+            for k in range(6):
+                acc += c_V_e[i, k] * e_J_q[k, j]
+            c_J_q[i, j] = acc
+    v_c = np.zeros(6)
+    qdot = np.zeros(n_q)
+    e = np.zeros(max(2 * n_pts, 6))
+    status, rank, cond, e_len, extra = law_dispatch(law, xy, Zc, T, has_pose, c_J_q, goal_xy, goal_Z,
+                                                    cd_T_o, gL, gLp, meta, gain, rcond, v_c, qdot, e)
+    if status != OK:
+        return float(LAW_REFUSED), 0.0, 0.0
+    error_x = 0.0
+    for i in range(e_len):
+        a = abs(e[i])
+        if a > error_x or a != a:  # NaN propagates, as np.max
+            error_x = a
+            if a != a:
+                break
+    for j in range(6):
+        if not math.isfinite(v_c[j]):
+            return float(NOT_FINITE), float(rank), error_x
+    ff = estimate and predict
+    if twist:
+        if ff:
+            for j in range(3):
+                v_c[j] = v_c[j] + u_c[j]
+        v_e = np.empty(6)
+        for i in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += e_V_c[i, k] * v_c[k]
+            v_e[i] = acc
+        for i in range(3):  # to the base orientation, velocity kept at e's origin
+            out[i] = b_T_e[i, 0] * v_e[0] + b_T_e[i, 1] * v_e[1] + b_T_e[i, 2] * v_e[2]
+            out[3 + i] = b_T_e[i, 0] * v_e[3] + b_T_e[i, 1] * v_e[4] + b_T_e[i, 2] * v_e[5]
+        return float(COMMAND), float(rank), error_x
+    if law != PTU:  # any law but ptu: joint velocities through the pseudo-inverse of c_J_q
+        J_pinv, j_rank, _c = pinv_rank(c_J_q, RCOND)
+        if j_rank < 0:
+            return float(NOT_FINITE), float(rank), error_x
+        for j in range(n_q):
+            acc = 0.0
+            for k in range(6):
+                acc += J_pinv[j, k] * v_c[k]
+            qdot[j] = acc
+    if ff:
+        L = point_interaction_matrix(xy, Zc)
+        m = L.shape[0]
+        LJ = np.empty((m, n_q))
+        Lv = np.empty(m)
+        for i in range(m):
+            for j in range(n_q):
+                acc = 0.0
+                for k in range(6):
+                    acc += L[i, k] * c_J_q[k, j]
+                LJ[i, j] = acc
+            Lv[i] = L[i, 0] * u_c[0] + L[i, 1] * u_c[1] + L[i, 2] * u_c[2]
+        LJ_pinv, lj_rank, _c = pinv_rank(LJ, RCOND)
+        if lj_rank < 0:
+            return float(NOT_FINITE), float(rank), error_x
+        for j in range(n_q):
+            acc = 0.0
+            for i in range(m):
+                acc += LJ_pinv[j, i] * Lv[i]
+            qdot[j] = qdot[j] + acc
+    for j in range(n_q):
+        out[j] = qdot[j]
+    return float(COMMAND), float(rank), error_x
