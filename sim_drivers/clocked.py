@@ -52,6 +52,13 @@ class ClockedVelocityModel:
     def target_velocity(self) -> np.ndarray:
         return self._target.copy()
 
+    def command_effect_ns(self, write_ns: int) -> int:
+        """The substep (ns, on the model's clock) from which a command written at ``write_ns``
+        is applied: the first one after it (a write first integrates up to now with the old
+        target).  The daemon's limiter steps by these times."""
+        t_ns, dt_ns = self._t_ns, self._dt_ns  # t_ns: the last substep integrated, on the grid
+        return t_ns + dt_ns * ((write_ns - t_ns) // dt_ns + 1)
+
     def _set_target(self, v: np.ndarray) -> None:
         with self._lock:
             self._advance()

@@ -178,3 +178,77 @@ def test_bad_times_never_move_the_command_by_more_than_a_period():
         v = lim.update(np.full(6, 1.0), t_s)
         assert np.all(np.abs(v - v_prev) <= AMAX * DT * (1 + 1e-9))
     assert np.all(np.isfinite(lim.velocity))
+
+
+# -- a robot that applies commands on its own tick ------------------------------------------
+
+def tick_after(t_s, phase_s):
+    """The first robot tick strictly after ``t_s`` (ticks at phase + k DT)."""
+    return phase_s + DT * (np.floor((t_s - phase_s) / DT) + 1)
+
+
+def run_tick_robot(lim, targets, update_s, write_s, phase_s, report=True):
+    """Drive ``lim`` like the daemon does for a tick robot; return the velocity the robot
+    applies on each of its ticks (the last command written before the tick)."""
+    writes = []
+    for target, u, w in zip(targets, update_s, write_s):
+        v = lim.update(target, tick_after(u, phase_s)).copy()
+        writes.append((w, v))
+        if report:
+            lim.took_effect(tick_after(w, phase_s))
+    w_s = np.array([w for w, _ in writes])
+    ticks = phase_s + DT * np.arange(np.ceil((w_s[0] - phase_s) / DT), np.floor((w_s[-1] - phase_s) / DT) + 1)
+    idx = np.searchsorted(w_s, ticks, side="left") - 1  # last write strictly before the tick
+    return np.array([writes[i][1] for i in idx])
+
+
+def tick_schedule(rng, cycles, latency_s):
+    """Update times on the 2 ms grid with late cycles (650-960 us), and write times after them."""
+    update_s = late_schedule(rng, cycles)
+    return update_s, update_s + latency_s
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_tick_robot_never_sees_more_than_one_period_of_change(seed):
+    """Writes land 5-40 us after the update, and now and then 0.3-1.2 ms after it (the GIL or
+    a preemption between the limiter and the write): wherever the robot's tick falls, no tick
+    changes the velocity by more than max_acceleration * period."""
+    rng = np.random.default_rng(10 + seed)
+    n = 3000
+    latency = rng.uniform(5e-6, 40e-6, n)
+    slow = rng.random(n) < 0.05
+    latency[slow] = rng.uniform(0.3e-3, 1.2e-3, slow.sum())
+    update_s, write_s = tick_schedule(rng, n, latency)
+    lim = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    u = run_tick_robot(lim, random_targets(rng, n), update_s, write_s, phase_s=rng.uniform(0, DT))
+    ratio = np.max(np.abs(np.diff(u, axis=0)) / (AMAX * DT))
+    assert ratio <= 1 + 1e-9, ratio  # before: 2x (a late write that missed the tick)
+    assert ratio > 0.99
+    assert lim.repeats > 0  # some writes did miss the tick they were computed for
+
+
+def test_tick_robot_keeps_moving_when_every_write_lands_just_after_the_tick():
+    """The robot's tick always between the limiter's update and the write: the limiter cannot
+    see it coming, must not hold the velocity for good, and still stays within the limit."""
+    n = 1500
+    update_s = DT * np.arange(1, n + 1) + 0.3e-3
+    write_s = update_s + 0.2e-3
+    lim = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    u = run_tick_robot(lim, [np.full(6, 10.0)] * (n // 2) + [np.zeros(6)] * (n - n // 2),
+                       update_s, write_s, phase_s=0.4e-3)
+    assert np.max(np.abs(np.diff(u, axis=0)) / (AMAX * DT)) <= 1 + 1e-9
+    assert np.allclose(u[n // 2 - 50], 0.25)  # reached the clamped target (at half the acceleration)
+    assert np.allclose(u[-1], 0.0)  # and braked to rest
+
+
+def test_tick_robot_without_reports_is_what_failed():
+    """Without took_effect (predicted ticks only) a write landing after the predicted tick
+    puts two periods' change into one tick: the reason for the report after the write."""
+    rng = np.random.default_rng(20)
+    n = 3000
+    latency = np.where(rng.random(n) < 0.05, 0.8e-3, 20e-6)
+    update_s, write_s = tick_schedule(rng, n, latency)
+    lim = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    u = run_tick_robot(lim, [np.full(6, 10.0)] * 300 + [np.zeros(6)] * (n - 300), update_s, write_s,
+                       phase_s=1.0e-3, report=False)
+    assert np.max(np.abs(np.diff(u, axis=0)) / (AMAX * DT)) > 1.5

@@ -9,16 +9,13 @@ Time.  A command is a step along one continuous, limited ruckig trajectory; what
 the limits is the change between two commands over the real time between the moments they
 take effect on the robot, not over a nominal period.  ``update(target, t_s)`` takes that
 moment ``t_s`` (s, on the control thread's clock) and advances ruckig by the elapsed time
-since the previous command (ruckig's ``delta_time`` is set per update).  For a robot that
-applies a command when it arrives (a Dynamixel's Goal Velocity, on the bus write) ``t_s`` is
-the command's write time; for a robot that applies commands on its own tick (the simulated
-arm and pan-tilt unit) it is the tick at which the command will be applied (the driver's
-``command_effect_ns``; see the daemon).  Without ``t_s`` every update is one period ``dt_s``
-(the behaviour before, for callers without a clock).  With ``elapsed = t_s - t_prev``:
+since the previous command (ruckig's ``delta_time`` is set per update).  Without ``t_s``
+every update is one period ``dt_s`` (the behaviour before, for callers without a clock).
 
-* ``elapsed <= 0`` (two commands for the same instant, e.g. a command that replaces the
-  previous one before the robot's tick applied it): the command is repeated unchanged; the
-  trajectory does not move.
+A robot that applies a command when it arrives (a Dynamixel's Goal Velocity, on the bus
+write): ``t_s`` is the command's write time.  With ``elapsed = t_s - t_prev``:
+
+* ``elapsed <= 0`` (two commands for the same instant): the command is repeated unchanged.
 * ``0 < elapsed < 2 dt_s``: one ruckig step of ``elapsed``.  The scheduler re-grids as soon as
   a cycle is a whole period late, so this is every interval without a missed tick: a late
   cycle (a longer step) and the short interval after it (a shorter one).  The commands are
@@ -29,10 +26,22 @@ arm and pan-tilt unit) it is the tick at which the command will be applied (the 
   at least one slot, so its acceleration was zero meanwhile.  The step is one period ``dt_s``
   (never ``elapsed``: after a 100 ms stall a step worth 100 ms would reach the robot at once)
   starting from what the robot actually had: the last commanded velocity at zero
-  acceleration.  The resumed motion is then jerk-limited from rest in acceleration; the
+  acceleration.  The resumed motion is then jerk-limited from zero acceleration, and the
   acceleration limit holds over the stall interval too.  What no command can undo is the
-  drop of the acceleration to zero when the stall began (the robot held the command): the
-  jerk bound is not guaranteed across the stall itself.
+  drop of the acceleration to zero when the stall began: the jerk bound is not guaranteed
+  across the stall itself.
+
+A robot that applies commands on its own tick (every change then happens within one tick,
+so each change must be at most one period's worth): ``t_s`` is the earliest tick the command
+can take effect on (the first after the update), and after the write the caller reports the
+latest tick it can have taken effect on with :meth:`took_effect` (which switches the limiter
+to this mode).  A write may land before or after a tick close to it, so a command written
+while the previous one is still pending for that tick (``elapsed <= 0``) either replaces it
+or follows it one tick later; it must be within one period's change of both what the robot
+holds now and the pending command, so it repeats the pending command -- unless that one
+changed nothing, then it steps one period.  (Always repeating could hold the robot's velocity
+for good when writes keep landing just after the tick; this way it at worst halves the
+acceleration.)  Elapsed times of one tick step one period, two or more are a stall as above.
 """
 
 from __future__ import annotations
@@ -68,7 +77,7 @@ class VelocityLimiter:
     module docstring for the time rules); after it, ``acceleration`` holds the corresponding
     acceleration (n,) and ``last_dt_s`` the step actually taken (s).  ``limits_hit`` says
     whether the target was clamped in velocity this cycle; ``stalls`` counts updates that
-    followed a stall.  A ruckig error never propagates: the limiter then brakes with the
+    followed a stall, ``repeats`` those that repeated the previous command.  A ruckig error never propagates: the limiter then brakes with the
     maximum allowed deceleration (status "error").
     """
 
@@ -91,8 +100,12 @@ class VelocityLimiter:
         self.limits_hit = False
         self.errors = 0
         self.stalls = 0
+        self.repeats = 0
         self.last_dt_s = dt_s
-        self._t_prev_s: float | None = None
+        self._t_prev_s: float | None = None  # when the last command takes effect
+        self._ticks = False  # the robot applies commands on its own tick (took_effect used)
+        self._v_held = np.zeros(n)  # tick mode: what the robot holds until the last command applies
+        self._v_prev_cmd = np.zeros(n)  # the command before the last one
         self._zeros = [0.0] * n
         self.set_limits(max_velocity, max_acceleration, max_jerk)
 
@@ -113,6 +126,16 @@ class VelocityLimiter:
         self.velocity[:] = v
         self.acceleration[:] = a
 
+    def took_effect(self, t_s: float) -> None:
+        """Tick robots: the last command took effect on the robot's tick at ``t_s`` (s, control
+        clock) at the latest.  An estimate later than the truth is on the safe side (the next
+        command is then taken as possibly replacing it)."""
+        self._ticks = True
+        if self._t_prev_s is not None and math.isfinite(t_s) and t_s > self._t_prev_s:
+            # It missed the tick assumed: the robot holds the command before it until t_s.
+            self._t_prev_s = t_s
+            self._v_held[:] = self._v_prev_cmd
+
     def _step_s(self, t_s: float | None) -> float:
         """The ruckig step (s) for a command taking effect at ``t_s``; 0 means repeat."""
         if t_s is None:
@@ -121,25 +144,31 @@ class VelocityLimiter:
         prev = self._t_prev_s
         if prev is None or not math.isfinite(t_s):
             self._t_prev_s = t_s if math.isfinite(t_s) else None
+            self._v_held[:] = self.velocity
             return self.dt_s
         elapsed = t_s - prev
         if not elapsed > 0.0:
+            if self._ticks and np.array_equal(self.velocity, self._v_held):
+                return self.dt_s  # the pending command changed nothing: one step from both
             return 0.0
         self._t_prev_s = t_s
+        self._v_held[:] = self.velocity  # the last command is in effect before t_s
         if elapsed >= self.stall_s:
             # The robot held the last command: continue from it at zero acceleration.
             self.stalls += 1
             self._inp.current_acceleration = self._zeros
             self.acceleration[:] = 0.0
             return self.dt_s
-        return elapsed
+        return self.dt_s if self._ticks else elapsed
 
     def update(self, target_velocity: np.ndarray, t_s: float | None = None) -> np.ndarray:
         """The velocity (n,) to command for the moment ``t_s`` (s, control clock)."""
         target, self.limits_hit = clamp_preserving_direction(np.asarray(target_velocity, float),
                                                             self.max_velocity)
         dt = self._step_s(t_s)
+        self._v_prev_cmd[:] = self.velocity
         if dt == 0.0:
+            self.repeats += 1
             return self.velocity
         self.last_dt_s = dt
         self._inp.target_velocity = target.tolist()

@@ -6,9 +6,10 @@ command; every ``decim`` cycles (and on a mode change) the numeric state record 
 process.  No JSON, no logging on the happy path: events go to an in-process ring that a helper
 thread forwards.
 
-A fault the driver calls terminal (it cannot come back without a restart, e.g. a lost serial
-bus: ``exc.terminal`` true) and a crash of this loop end the run: the robot is halted, the
-fault is reported and ``vsd run`` exits 1.
+A fault the driver calls terminal (it cannot come back in this run, e.g. a lost serial bus with
+reconnect off: ``HardwareError.terminal`` or the driver's ``fault_is_terminal``, vsd/errors.py)
+and a crash of this loop end the run: the robot is halted, the fault is reported and ``vsd
+run`` exits 1.
 """
 
 from __future__ import annotations
@@ -30,9 +31,15 @@ FAULT_BACKOFF_NS = 50_000_000
 REST_TIMEOUT_NS = 3_000_000_000
 
 
-def is_terminal(exc: BaseException) -> bool:
-    """A fault that ends the run (the driver says so: ``terminal`` attribute true)."""
-    return bool(getattr(exc, "terminal", False))
+def is_terminal(exc: BaseException | None, robot) -> bool:
+    """A fault that ends the run: the error says so (``terminal``) or the driver does
+    (``fault_is_terminal``, optional)."""
+    if exc is not None and getattr(exc, "terminal", False):
+        return True
+    try:
+        return bool(getattr(robot, "fault_is_terminal", False))
+    except Exception:
+        return False
 
 
 class _Backoff(Exception):
@@ -100,6 +107,7 @@ def control_loop(d) -> None:
     rest_deadline = None
     read_timeout_s = max(0.002, 2.0 / cfg.robot.rate_hz)
     fault_backoff_until = 0
+    effect_ns = getattr(robot, "command_effect_ns", None)  # see Daemon._command_time_source
     sched.start()
     d.control_start_s = (d.clock.now_ns() - d.t0_ns) * 1e-9
     d._control_running = True
@@ -143,8 +151,13 @@ def control_loop(d) -> None:
                                  "faults": list(state.faults)})
                         ctl.enabled = False  # motion again only after an explicit enable
                         robot.halt()
+                        if is_terminal(None, robot):
+                            d.end_run(f"robot {cfg.robot.driver}: {d.fault}")
+                            break
                 else:
                     robot.write_command(RobotCommand(kind, cmd.copy()))
+                    if effect_ns is not None:  # a tick robot: the latest tick the write can be on
+                        ctl.limiter.took_effect((effect_ns(d.clock.now_ns()) - d.t0_ns) * 1e-9)
                     if d.command_log is not None:
                         row = d.command_log[d.commands_logged % d.command_log.shape[0]]
                         row[0] = now_s
@@ -154,11 +167,11 @@ def control_loop(d) -> None:
                 pass
             except (HardwareError, SafetyStop) as exc:
                 ctl.enabled = False  # motion again only after an explicit enable
+                terminal = is_terminal(exc, robot)
                 if d.fault != str(exc):
                     d.fault = str(exc)
-                    d.event({"event": "fault", "source": "robot", "reason": str(exc),
-                             "terminal": is_terminal(exc)})
-                if is_terminal(exc):
+                    d.event({"event": "fault", "source": "robot", "reason": str(exc), "terminal": terminal})
+                if terminal:
                     d.end_run(f"robot {cfg.robot.driver}: {exc}")
                     break
                 robot.halt()
