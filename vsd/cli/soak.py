@@ -20,7 +20,8 @@ def add_parser(sub) -> None:
     p.add_argument("--json", metavar="OUT", help="write the report as JSON")
     p.add_argument("--config", help="daemon config (default: the robot's example config)")
     p.add_argument("--light", action="store_true",
-                   help="no SCHED_FIFO and no spin for the daemon and emulators (shared CI machines)")
+                   help="no SCHED_FIFO and no spin for the daemon (shared CI machines; the emulators keep "
+                        "theirs: they stand in for hardware)")
     p.add_argument("--workdir", help="where the daemon's and emulators' logs go (default: a new temp dir)")
     p.set_defaults(func=run)
 

@@ -50,9 +50,10 @@ class URHarness:
     def start(self) -> None:
         from vsd.sim_drivers.ur_emulator.process import EmulatorProcess
 
-        args = ["--config", self.config_path, "--model", "ur5e", "--unlock-delay", str(self.unlock_delay_s)]
-        if not self.light:
-            args += ["--rt-priority", "70"]
+        # SCHED_FIFO 70 as in configs/ur-emulated.toml, also with --light: the emulator stands in
+        # for a controller, which a loaded PC cannot delay
+        args = ["--config", self.config_path, "--model", "ur5e", "--unlock-delay", str(self.unlock_delay_s),
+                "--rt-priority", "70"]
         self.proc = EmulatorProcess(self.address, args, stderr=self._stderr)
         self.starts += 1
 
@@ -131,8 +132,7 @@ class DynamixelHarness:
         self.extra = []
         for spec in emu.get("initial_deg", []):
             self.extra += ["--initial-deg", str(spec)]
-        if not light:
-            self.extra += ["--rt-priority", str(int(emu.get("rt_priority", 70)))]
+        self.extra += ["--rt-priority", str(int(emu.get("rt_priority", 70)))]  # hardware is never late
         self.proc = None
         self.starts = 0
         self.unit = VELOCITY_UNIT_RAD_S

@@ -27,7 +27,8 @@ def build_report(soak) -> dict:
                                **checks.rss_growth(series, warmup_s)}
         runs.append({"index": r.index, "pid": r.pid, "exit_code": r.exit_code, "ended_by": r.ended_by,
                      "crash": crash, "tracebacks": tbs, "rss": checks.rss_growth(r.watch.rss, warmup_s),
-                     "children": child, "stderr": str(r.err_path)})
+                     "children": child, "stderr": str(r.err_path),
+                     "rss_series_mb": [[round(t, 1), round(m, 2)] for t, m in r.watch.rss]})
     measured = [x for x in runs if x["rss"].get("growth_mb") is not None]
     longest = max(measured, key=lambda x: x["rss"]["span_s"]) if measured else None
     kinds = [f.name for f in catalogue(soak.robot, soak.cfg)]

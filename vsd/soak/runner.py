@@ -30,6 +30,7 @@ ENGAGED = ("servoing", "converged")
 V_TOL, A_TOL = 1.02, 1.10  # limit ratios accepted (velocity quantisation, finite differences)
 ACCEL_WINDOW_S = 0.010  # acceleration: velocity change over 10 ms of the robot's clock
 RECOVER_TIMEOUT_S = 15.0
+RECOVER_STABLE_S = 1.0  # servoing this long after a recovery, to count as recovered
 START_TIMEOUT_S = 60.0
 MAX_DAEMON_STARTS = 8
 
@@ -189,14 +190,22 @@ class Soak:
         while time.monotonic() < t_end and self.run.poll() is None:
             time.sleep(min(0.05, max(0.0, t_end - time.monotonic())))
 
-    def _wait_mode(self, modes, t_from: float, timeout_s: float) -> float | None:
-        """CLOCK_MONOTONIC receive time of the first state in ``modes`` after ``t_from``."""
-        deadline = time.monotonic() + timeout_s
+    def _wait_mode(self, modes, t_from: float, timeout_s: float, stable_s: float = 0.0) -> float | None:
+        """CLOCK_MONOTONIC receive time of the first state in ``modes`` after ``t_from`` from
+        which every state stays in ``modes`` for ``stable_s`` (None on timeout)."""
+        deadline = time.monotonic() + timeout_s + stable_s
         while time.monotonic() < deadline and self.run.poll() is None:
             _, states = self.observer.snapshot()
-            t = checks.first_after(states, t_from, lambda m: m.get("mode") in modes)
-            if t is not None:
-                return t
+            start = None
+            for t, m in states:
+                if t < t_from:
+                    continue
+                if m.get("mode") not in modes:
+                    start = None
+                elif start is None:
+                    start = t
+                if start is not None and t - start >= stable_s:
+                    return start
             time.sleep(0.05)
         return None
 
@@ -337,7 +346,9 @@ class Soak:
             if spec.recovery == "enable":
                 reply = self.observer.setpoint("enable", "true", timeout_s=3.0)
                 rec["enable_reply"] = None if reply is None else reply.get("applied")
-            t_ok = self._wait_mode(ENGAGED, t, RECOVER_TIMEOUT_S)
+            # servoing again, for long enough to be believed (a daemon that never left servoing
+            # while its bus was gone would otherwise pass at once)
+            t_ok = self._wait_mode(ENGAGED, t, RECOVER_TIMEOUT_S, stable_s=RECOVER_STABLE_S)
             rec["recovery"] = {"ok": t_ok is not None, "how": spec.recovery,
                                "ms": None if t_ok is None else round((t_ok - t) * 1e3)}
             if t_ok is None:
@@ -412,7 +423,7 @@ class Soak:
                                                   f"events: {seen}"], "ok": False}
         t = time.monotonic()
         reply = self.observer.setpoint("enable", "true", timeout_s=3.0)
-        t_ok = self._wait_mode(ENGAGED, t, RECOVER_TIMEOUT_S)
+        t_ok = self._wait_mode(ENGAGED, t, RECOVER_TIMEOUT_S, stable_s=RECOVER_STABLE_S)
         rec["recovery"] = {"ok": t_ok is not None, "how": "enable",
                            "ms": None if t_ok is None else round((t_ok - t) * 1e3)}
         rec["enable_reply"] = None if reply is None else reply.get("applied")
