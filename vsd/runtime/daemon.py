@@ -52,7 +52,6 @@ from vsd.telemetry.codec import dumps
 from vsd.vision.measurement import record_size
 
 log = logging.getLogger("vsd")
-_WRITE_GUARD_NS = 50_000  # limiter update -> command write, with margin (see _command_time_source)
 
 EVENTS_CAPACITY, EVENT_RECORD_BYTES = 512, 2048
 COMMANDS_CAPACITY = 64  # validated setpoints waiting for the control thread ("busy" beyond)
@@ -460,17 +459,17 @@ class Daemon:
 
     # -- control thread helpers -----------------------------------------------------------------
     def _command_time_source(self):
-        """() -> s since t0: when a command written now takes effect on the robot, for the
+        """() -> s since t0: when a command computed now takes effect on the robot, for the
         limiter's real-time steps.  A driver that applies commands on its own tick says which
-        tick (optional ``command_effect_ns(write_ns)``); otherwise a command takes effect when
-        written.  The write follows the limiter's update by a few us: a tick closer than
-        ``_WRITE_GUARD_NS`` is taken as missed (the later tick is the safe guess: the limiter
-        then sees a held command, never two ticks' change in one)."""
+        tick a write at a given time lands on (optional ``command_effect_ns(write_ns)``): the
+        limiter gets the earliest (the first tick after now) and, after the write, the latest
+        (control_loop reports it with ``limiter.took_effect``).  Otherwise a command takes
+        effect when written (a few us after the limiter's update)."""
         clock, t0_ns = self.clock, self.t0_ns
         effect_ns = getattr(self.robot, "command_effect_ns", None)
         if effect_ns is None:
             return lambda: (clock.now_ns() - t0_ns) * 1e-9
-        return lambda: (effect_ns(clock.now_ns() + _WRITE_GUARD_NS) - t0_ns) * 1e-9
+        return lambda: (effect_ns(clock.now_ns()) - t0_ns) * 1e-9
 
     def _publish_pose(self, state) -> None:
         rec = self._pose_rec
