@@ -260,13 +260,41 @@ def camera_command(port: int, cmd: str, seconds: float = 0.0, timeout_s: float =
     return reply["t_ns"] * 1e-9
 
 
-def vision_pid(daemon_pid: int) -> int | None:
-    """The daemon's vision process (the multiprocessing spawn child)."""
-    from vsd.soak.observers import children, comm
+def _udp_inode(port: int) -> str | None:
+    """The socket inode bound to 127.0.0.1:``port`` (UDP), from /proc/net/udp."""
+    want = f"0100007F:{port:04X}"
+    try:
+        with open("/proc/net/udp") as f:
+            next(f)
+            for line in f:
+                cols = line.split()
+                if cols[1] == want:
+                    return cols[9]
+    except OSError:
+        return None
+    return None
 
+
+def vision_pid(daemon_pid: int, camera_port: int) -> int | None:
+    """The daemon's vision process: the child holding the sim camera's control socket (the
+    vision and bus processes are both multiprocessing spawn children, alike in /proc)."""
+    from vsd.soak.observers import children
+
+    inode = _udp_inode(camera_port)
+    if inode is None:
+        return None
+    target = f"socket:[{inode}]"
     for c in children(daemon_pid):
-        if "spawn_main" in comm(c):
-            return c
+        try:
+            fds = os.listdir(f"/proc/{c}/fd")
+        except OSError:
+            continue
+        for fd in fds:
+            try:
+                if os.readlink(f"/proc/{c}/fd/{fd}") == target:
+                    return c
+            except OSError:
+                pass
     return None
 
 

@@ -236,7 +236,7 @@ class Soak:
         if spec.name == "target_hidden":
             return camera_command(self.camera_port, "hide", hold_s)
         if spec.name == "vision_frozen":
-            pid = vision_pid(self.run.pid)
+            pid = vision_pid(self.run.pid, self.camera_port)
             if pid is None:
                 raise RuntimeError("no vision process found among the daemon's children")
             t = time.monotonic()
