@@ -27,8 +27,15 @@ from vsd.sim_drivers.clocked import ClockedVelocityModel
 
 class SimArm(ClockedVelocityModel):
     def __init__(self, info: RobotInfo, b_T_e0: np.ndarray, clock_ns, acceleration: float,
-                 acceleration_rot: float, watchdog_s: float):
+                 acceleration_rot: float, watchdog_s: float, fault_after_s: float = 0.0,
+                 fault_terminal: bool = True):
+        """``fault_after_s`` (fault-injection hook, 0: never): every ``read_state`` from that
+        long after ``open()`` raises a HardwareError whose ``terminal`` is ``fault_terminal``
+        (a terminal fault cannot clear without a restart: it ends the daemon's run)."""
         super().__init__(clock_ns, info.control_rate_hz, 6, watchdog_s)
+        self._fault_after_ns = int(fault_after_s * 1e9)
+        self._fault_terminal = fault_terminal
+        self._fault_at_ns = 0
         self.info = info
         self._b_T_e0 = b_T_e0.copy()
         self._acc = acceleration
@@ -43,18 +50,30 @@ class SimArm(ClockedVelocityModel):
         acc = s.float("speedl_acceleration", 2.0, lo=0.0, lo_open=True, hi=100.0)
         acc_rot = s.float("speedl_acceleration_rot", 6.0, lo=0.0, lo_open=True, hi=1000.0)
         watchdog_s = s.float("watchdog_s", 0.1, lo=0.001, hi=10.0)
+        fault_after_s = s.float("fault_after_s", 0.0, lo=0.0, hi=1e6)
+        fault_terminal = s.bool("fault_terminal", True)
         s.finish()
         lim = cfg.robot.limits
         info = RobotInfo(name="sim-arm", kind="arm", command_space="twist",
                          joint_names=("x", "y", "z", "rx", "ry", "rz"),
                          control_rate_hz=cfg.robot.rate_hz, max_velocity=lim.velocity,
                          max_acceleration=lim.acceleration, max_jerk=lim.jerk)
-        return cls(info, cfg.sim.b_T_e0, context.clock_ns, acc, acc_rot, watchdog_s)
+        return cls(info, cfg.sim.b_T_e0, context.clock_ns, acc, acc_rot, watchdog_s, fault_after_s,
+                   fault_terminal)
 
     # -- driver interface -------------------------------------------------------------
+    def open(self) -> None:
+        super().open()
+        if self._fault_after_ns:
+            self._fault_at_ns = self._clock_ns() + self._fault_after_ns
+
     def read_state(self, timeout_s: float = 0.1) -> RobotState:
         if not self._open:
             raise HardwareError("sim-arm: read_state before open()")
+        if self._fault_at_ns and self._clock_ns() >= self._fault_at_ns:
+            exc = HardwareError("sim-arm: injected hardware fault (robot.options.fault_after_s)")
+            exc.terminal = self._fault_terminal
+            raise exc
         with self._lock:
             self._advance()
             T = self._b_T_e.copy()

@@ -52,3 +52,40 @@ def test_unreachable_hardware_exits_1_with_one_line(tmp_path):
     assert rc == 1, lines
     assert len(lines) == 1 and lines[0].startswith("vsd: ") and str(missing) in lines[0], lines
     assert elapsed < 15
+
+
+@pytest.mark.timeout(90)
+def test_terminal_fault_exits_1_after_publishing_the_fault_logged_once(tmp_path):
+    """Issue 10 item 1 (daemon side): a fault that ends the run is exit 1 (systemd's
+    Restart=on-failure acts), its events reach zenoh before the bus stops, and each is logged
+    once as one readable line."""
+    import json
+
+    from tests.ops.daemon_proc import DaemonProcess
+
+    port = free_port()
+    d = DaemonProcess(tmp_path, [f"zenoh.listen=['tcp/127.0.0.1:{port}']", "robot.options.fault_after_s=4.0"],
+                      duration_s=60).start()
+    events = []
+    s = sub = None
+    try:
+        s = d.connect(f"tcp/127.0.0.1:{port}")
+        sub = s.declare_subscriber("vsd/sim/events", lambda smp: events.append(json.loads(smp.payload.to_bytes())))
+        d.wait_ready(s)
+        d.proc.wait(30)
+    finally:
+        if sub is not None:
+            sub.undeclare()
+        if s is not None:
+            s.close()
+        rc = d.stop()
+    err, out = d.stderr(), d.stdout()
+    assert rc == 1, err[-2000:]
+    faults = [e for e in events if e.get("event") == "fault" and e.get("source") == "robot"]
+    assert faults and "injected hardware fault" in faults[0]["reason"] and faults[0]["terminal"], events
+    assert any(e.get("event") == "run_ended" for e in events), events
+    assert "ended by a fault:" in out and "injected hardware fault" in out
+    fault_lines = [ln for ln in err.splitlines() if "fault (robot)" in ln]
+    assert len(fault_lines) == 1, err
+    assert "event: {" not in err and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1].startswith("vsd: the run ended on a fault: "), err

@@ -172,7 +172,7 @@ def control_loop(d) -> None:
                     d.fault = str(exc)
                     d.event({"event": "fault", "source": "robot", "reason": str(exc), "terminal": terminal})
                 if terminal:
-                    d.end_run(f"robot {cfg.robot.driver}: {exc}")
+                    d.end_run(str(exc))
                     break
                 robot.halt()
                 ctl.limiter.reset()

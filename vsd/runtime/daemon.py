@@ -374,7 +374,7 @@ class Daemon:
         self.fault = self.fault or reason
         if exc_info is not None:
             log.error("%s", reason, exc_info=exc_info)  # with the traceback: a bug to fix
-        self.event({"event": "fault", "source": "daemon", "reason": f"run ended: {reason}",
+        self.event({"event": "run_ended", "source": "daemon", "reason": reason,
                     "_logged": exc_info is not None})
         self.stop_event.set()
 
