@@ -125,6 +125,8 @@ class VelocityLimiter:
         self._inp.current_acceleration = a.tolist()
         self.velocity[:] = v
         self.acceleration[:] = a
+        self._v_held[:] = v  # what the robot has now
+        self._v_prev_cmd[:] = v
 
     def took_effect(self, t_s: float) -> None:
         """Tick robots: the last command took effect on the robot's tick at ``t_s`` (s, control
@@ -190,8 +192,9 @@ class VelocityLimiter:
         # Fallback that respects the acceleration limit (jerk not guaranteed; ruckig failed).
         dv = np.clip(-self.velocity, -self.max_acceleration * dt, self.max_acceleration * dt)
         self.velocity += dv
-        self.acceleration[:] = dv / dt
-        self.reset(self.velocity, np.zeros(self.n))
+        self._inp.current_velocity = self.velocity.tolist()
+        self._inp.current_acceleration = self._zeros
+        self.acceleration[:] = 0.0
 
     def release(self) -> None:
         """Drop the ruckig objects (after the last update).  nanobind reports ruckig objects
