@@ -137,7 +137,7 @@ def test_a_missing_camera_is_a_hardware_error_with_one_line(tmp_path):
     ({"target": {"kind": "aruco"}, "vision": {"tracker": "aruco", "options": {"marker_id": 7}}},
      "vision.options.marker_id", "target.marker_id is 0"),
     ({"target": {"kind": "aruco", "dictionary": "DICT_NOPE"}, "vision": {"tracker": "aruco"}},
-     "target.dictionary", "unknown"),
+     "target.dictionary", "unknown ArUco/AprilTag dictionary 'DICT_NOPE'"),
     ({"target": {"dictionary": "DICT_4X4_50"}}, "target.dictionary", 'only for target.kind = "aruco"'),
     ({"zenoh": {"listen": ["tcp/127.0.0.1"]}}, "zenoh.listen[0]", "host:port"),
     ({"zenoh": {"listen": ["tcp/127.0.0.1:7447", "garbage"]}}, "zenoh.listen[1]", "<protocol>/<address>"),
