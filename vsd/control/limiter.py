@@ -42,6 +42,15 @@ holds now and the pending command, so it repeats the pending command -- unless t
 changed nothing, then it steps one period.  (Always repeating could hold the robot's velocity
 for good when writes keep landing just after the tick; this way it at worst halves the
 acceleration.)  Elapsed times of one tick step one period, two or more are a stall as above.
+So no tick sees more than one period's change; a tick on which the robot held its command
+(a write that missed it) is a jump of the acceleration to zero and back: the jerk bound does
+not hold across it, on any limiter, since the robot's own clock decided.
+
+Which robot is which is the driver's to say (``command_effect_ns``, optional; the daemon).
+The simulated arm and pan-tilt unit say it (their substeps).  The Dynamixel PTU applies on
+the bus write (the default).  The UR applies speedL on its own 2 ms clock but its driver
+does not know the robot's tick phase, so it gets write times; there the driver's own clip (at
+most one period's change per command) and the robot's speedL ramp bound what a tick sees.
 """
 
 from __future__ import annotations
@@ -77,8 +86,9 @@ class VelocityLimiter:
     module docstring for the time rules); after it, ``acceleration`` holds the corresponding
     acceleration (n,) and ``last_dt_s`` the step actually taken (s).  ``limits_hit`` says
     whether the target was clamped in velocity this cycle; ``stalls`` counts updates that
-    followed a stall, ``repeats`` those that repeated the previous command.  A ruckig error never propagates: the limiter then brakes with the
-    maximum allowed deceleration (status "error").
+    followed a stall, ``repeats`` those that repeated the previous command.  A ruckig error
+    never propagates: the limiter then brakes with the maximum allowed deceleration
+    (status "error").
     """
 
     def __init__(self, n: int, dt_s: float, max_velocity: np.ndarray, max_acceleration: np.ndarray,
