@@ -49,8 +49,9 @@ not hold across it, on any limiter, since the robot's own clock decided.
 Which robot is which is the driver's to say (``command_effect_ns``, optional; the daemon).
 The simulated arm and pan-tilt unit say it (their substeps).  The Dynamixel PTU applies on
 the bus write (the default).  The UR applies speedL on its own 2 ms clock but its driver
-does not know the robot's tick phase, so it gets write times; there the driver's own clip (at
-most one period's change per command) and the robot's speedL ramp bound what a tick sees.
+does not know the robot's tick phase, so it gets write times: its driver clips each command
+to one period's change, and a write that misses the robot's tick is left to the robot's
+speedL ramp (``speedl_acceleration``, the norm of the linear part; not measured here).
 """
 
 from __future__ import annotations
