@@ -55,7 +55,7 @@ def build_report(soak) -> dict:
         "elapsed_s": round(time.monotonic() - soak.t0, 1), "reaction_budget_s": REACTION_S,
         "fault_kinds": kinds, "fault_kinds_injected": done,
         "fault_kinds_not_reached": [k for k in kinds if k not in done],
-        "faults": soak.records, "runs": runs, "checks": checks_out, "ok": ok,
+        "faults": soak.records, "runs": runs, "checks": checks_out, "notes": soak.notes, "ok": ok,
         "workdir": str(soak.workdir),
     }
 
@@ -88,6 +88,8 @@ def format_table(rep: dict) -> str:
                  f"(configured detection + {REACTION_S * 1e3:g} ms)")
     if rep["fault_kinds_not_reached"]:
         lines.append(f"not reached in this run: {', '.join(rep['fault_kinds_not_reached'])}")
+    for n in rep.get("notes", []):
+        lines.append(f"note: {n}")
     for name, c in rep["checks"].items():
         lines.append(f"{'ok  ' if c['ok'] else 'FAIL'} {name}: {c['detail']}")
     for r in rep["runs"]:

@@ -131,6 +131,7 @@ class Soak:
         self.observer: ZenohObserver | None = None
         self.records: list[dict] = []
         self.problems: list[str] = []  # failures not tied to one fault
+        self.notes: list[str] = []  # what was seen and is not a failure
         self.t0 = time.monotonic()
 
     # -- daemon lifecycle ---------------------------------------------------------------------
@@ -299,6 +300,10 @@ class Soak:
             fail(f"expected {want} within {r['deadline_ms']:g} ms; saw event after {r.get('event_ms')} ms, "
                  f"mode after {r.get('mode_ms')} ms (modes seen: "
                  f"{checks.modes_between(events, states, t_inj, t_window_end)})")
+        rec["events"] = [{"ms": round((t - t_inj) * 1e3, 1),
+                          **{k: m[k] for k in ("event", "source", "reason", "mode") if k in m}}
+                         for t, m in events if t_pre <= t <= t_window_end + 0.5
+                         and m.get("event") != "setpoint_rejected"][:40]
         rec["rejected_events"] = sum(1 for t, m in events if t >= t_pre and m.get("event") == "setpoint_rejected")
         if spec.expect_mode is None:  # must not fault at all
             seen = checks.modes_between(events, states, t_inj, t_window_end)
@@ -412,6 +417,13 @@ class Soak:
         mode = self.observer.last_mode()
         if mode in ENGAGED:
             return True
+        if mode == "target_lost":  # an expected outcome (e.g. frames late under load): note it, wait
+            t = time.monotonic()
+            t_ok = self._wait_mode(ENGAGED, t, RECOVER_TIMEOUT_S, stable_s=RECOVER_STABLE_S)
+            self.notes.append(f"{t - self.t0:.1f} s: target_lost between faults (nothing injected), "
+                              + (f"servoing again after {(t_ok - t) * 1e3:.0f} ms" if t_ok else "not back"))
+            if t_ok is not None:
+                return True
         t_last = self.t0
         if self.records:
             t_last = self.t0 + self.records[-1]["t_s"] + 1.0

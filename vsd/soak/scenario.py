@@ -85,7 +85,9 @@ def dynamixel_faults(cfg) -> list[FaultSpec]:
         FaultSpec("overload", "robot", 0.3, "fault", "fault", args={"bits": 32}),
         FaultSpec("overheating", "robot", 0.3, "fault", "fault", args={"bits": 4}),
         FaultSpec("bus_closed", "robot", 0.5, "fault", "fault", may_end_run=True),
-        FaultSpec("watchdog_trip", "robot", 0.3, "fault", "fault"),
+        # the driver's documented policy: a trip is seen in the next cycle's read, reported as a
+        # "watchdog" event and re-armed in place with goal 0 (servoing goes on, no mode change)
+        FaultSpec("watchdog_trip", "robot", 0.3, "watchdog", None, rest=False, recovery="auto"),
         FaultSpec("servo_silent", "robot", 0.5, "fault", "fault", detect_budget_s=bridge_s,
                   args={"id": 2}),
         FaultSpec("emulator_killed", "robot", 0.5, "fault", "fault", may_end_run=True,
