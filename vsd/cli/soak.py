@@ -22,6 +22,7 @@ def add_parser(sub) -> None:
     p.add_argument("--light", action="store_true",
                    help="no SCHED_FIFO and no spin for the daemon (shared CI machines; the emulators keep "
                         "theirs: they stand in for hardware)")
+    p.add_argument("--faults", metavar="NAME,...", help="only these faults (default: every fault of the robot)")
     p.add_argument("--workdir", help="where the daemon's and emulators' logs go (default: a new temp dir)")
     p.set_defaults(func=run)
 
@@ -36,8 +37,9 @@ def run(args) -> int:
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix=f"vsd-soak-{args.robot}-"))
     workdir.mkdir(parents=True, exist_ok=True)
     try:
+        only = [x.strip() for x in args.faults.split(",") if x.strip()] if args.faults else None
         soak = Soak(args.robot, args.duration, seed=args.seed, light=args.light, workdir=workdir,
-                    config=args.config)
+                    config=args.config, only=only)
     except (FileNotFoundError, ValueError) as exc:
         print(f"vsd soak: {exc}", file=sys.stderr)
         return 2

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from vsd.soak import checks
-from vsd.soak.scenario import REACTION_S, catalogue
+from vsd.soak.scenario import REACTION_S
 
 RSS_LIMIT_MB = 5.0
 
@@ -31,7 +31,7 @@ def build_report(soak) -> dict:
                      "rss_series_mb": [[round(t, 1), round(m, 2)] for t, m in r.watch.rss]})
     measured = [x for x in runs if x["rss"].get("growth_mb") is not None]
     longest = max(measured, key=lambda x: x["rss"]["span_s"]) if measured else None
-    kinds = [f.name for f in catalogue(soak.robot, soak.cfg)]
+    kinds = [f.name for f in soak.faults]
     done = sorted({r["fault"] for r in soak.records if r["fault"] in kinds})
     failed = [r for r in soak.records if not r.get("ok")]
     checks_out = {

@@ -111,7 +111,7 @@ class DaemonRun:
 
 class Soak:
     def __init__(self, robot: str, duration_s: float, seed: int = 0, light: bool = False,
-                 workdir: Path | None = None, config: str | None = None, log=None):
+                 workdir: Path | None = None, config: str | None = None, log=None, only=None):
         from vsd.config import load_config
 
         if robot not in HARNESSES:
@@ -123,6 +123,13 @@ class Soak:
         self.workdir = Path(workdir)
         self.config_path = config if config is not None else find_config(robot)
         self.cfg = load_config(self.config_path)
+        self.faults = catalogue(robot, self.cfg)
+        if only:
+            known = {f.name for f in self.faults}
+            unknown = [n for n in only if n not in known]
+            if unknown:
+                raise ValueError(f"--faults: unknown for {robot}: {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+            self.faults = [f for f in self.faults if f.name in only]
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
         self.zenoh_port = _free_port()
         self.camera_port = _free_port(socket.SOCK_DGRAM)
@@ -388,7 +395,7 @@ class Soak:
             self.harness.start()
             started = self._start_daemon()
             if started:
-                for spec, gap in schedule(catalogue(self.robot, self.cfg), self.seed):
+                for spec, gap in schedule(self.faults, self.seed):
                     self._sleep_watching(gap)
                     if time.monotonic() >= t_end:
                         break

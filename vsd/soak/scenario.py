@@ -88,7 +88,7 @@ def dynamixel_faults(cfg) -> list[FaultSpec]:
         # the driver's documented policy: a trip is seen in the next cycle's read, reported as a
         # "watchdog" event and re-armed in place with goal 0 (servoing goes on, no mode change)
         FaultSpec("watchdog_trip", "robot", 0.3, "watchdog", None, rest=False, recovery="auto"),
-        FaultSpec("servo_silent", "robot", 0.5, "fault", "fault", detect_budget_s=bridge_s,
+        FaultSpec("servo_silent", "robot", 2.0, "fault", "fault", detect_budget_s=bridge_s,
                   args={"id": 2}),
         FaultSpec("emulator_killed", "robot", 0.5, "fault", "fault", may_end_run=True,
                   args={"watchdog_s": wd_s}),
