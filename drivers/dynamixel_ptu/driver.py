@@ -12,12 +12,14 @@ Faults, and what ends them:
   * a tripped Bus Watchdog (the host was silent too long -- also between a read and a write,
     where no reply tells): seen in the next cycle's read, reported as a "watchdog" event and
     re-armed safely (torque off, watchdog 0, goal 0, torque on, watchdog N; :mod:`.safety`);
-  * the bus lost (any OS-level I/O error of the port): one "bus_lost" event, ``read_state`` and
-    ``write_command`` raise :class:`~.link.BusLost` (a HardwareError, one line), ``halt`` and
-    ``close`` never raise.  With ``reconnect = true`` a thread reopens the port with backoff
+  * the bus lost (any OS-level I/O error of the port): one "bus_lost" event; the call that met
+    it raises :class:`~.link.BusLost` (a HardwareError, one line), then ``read_state`` reports
+    mode "disconnected" with the reason in ``faults`` and ``write_command`` raises BusLost;
+    ``halt`` and ``close`` never raise.  With ``reconnect = true`` a thread reopens the port with backoff
     ``reconnect_backoff_s`` [min, max] and brings the servos to rest ("reconnected" event);
     motion needs an explicit ``reenable()`` then (mode "fault" until it).  With ``reconnect =
-    false`` the fault is terminal (``fault_is_terminal``; ``BusLost.terminal``).
+    false`` the fault is terminal (``fault_is_terminal``; ``BusLost.terminal``): ``read_state``
+    keeps raising.
 ``close()`` leaves the unit at rest whatever its state (goal 0 before the watchdog is cleared,
 torque off first when it had tripped), with torque off unless ``torque_off_on_close = false``.
 
@@ -30,6 +32,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import socket
 import threading
 import time
 from dataclasses import replace
@@ -63,6 +66,21 @@ def dither(x: float, residual: float) -> tuple[int, float]:
     x += residual
     u = int(round(x))
     return u, max(-0.5, min(0.5, x - u))
+
+
+def _emulator_alive(port: str) -> bool:
+    """An emulator answers behind ``port``.  A killed one leaves its symlink, pointing at a pty
+    number the system may have handed to someone else since: never open that."""
+    if not os.path.exists(port):
+        return False
+    if not os.path.islink(port):
+        return True  # a real adapter
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        try:
+            s.connect(port + ".ctl")
+        except OSError:
+            return False
+    return True
 
 
 class DynamixelPTU:
@@ -222,7 +240,7 @@ class DynamixelPTU:
             if self._open:
                 return
             st = self.settings
-            if st.emulator is not None and not os.path.exists(st.port):
+            if st.emulator is not None and not _emulator_alive(st.port):
                 self._start_emulator()
             try:
                 port = link.open_port(st.port, st.latency_timer_ms)
@@ -371,8 +389,10 @@ class DynamixelPTU:
 
     # ------------------------------------------------------------------ cycle
     def read_state(self, timeout_s: float = 0.05) -> RobotState:
-        """One sync read of the cyclic block -> RobotState.  Raises BusLost while the bus is
-        lost, Timeout/HardwareError after ``missed_reads`` failed reads in a row."""
+        """One sync read of the cyclic block -> RobotState.  Raises Timeout/HardwareError after
+        ``missed_reads`` failed reads in a row.  The bus lost: BusLost when it happens (and on
+        every call if terminal), then, while reconnecting, a "disconnected" state (last pose,
+        at rest, the reason in ``faults``)."""
         if not self._lock.acquire(timeout=max(timeout_s, 0.001)):
             # reenable() owns the bus (rebooting, reconfiguring): report the unit as faulted and
             # still, without waiting for it (the control loop keeps its period)
@@ -386,13 +406,23 @@ class DynamixelPTU:
             if not self._open:
                 raise HardwareError("dynamixel: read_state before open()")
             if self._lost is not None:
-                raise self._lost
+                if self._lost.terminal:
+                    raise self._lost
+                return self._disconnected_state()
             try:
                 return self._read_state_locked()
             except BusLost as exc:
                 raise self._on_bus_lost(exc) from None
         finally:
             self._lock.release()
+
+    def _disconnected_state(self) -> RobotState:
+        s = self._last_state
+        if s is None:
+            q = np.zeros(2)
+            s = RobotState(stamp_ns=0, q=q, dq=q, b_T_e=kin.forward(q, self.settings.geometry), v_b=np.zeros(6))
+        return replace(s, stamp_ns=self._clock_ns(), dq=np.zeros(2), v_b=np.zeros(6), mode="disconnected",
+                       faults=self.faults)
 
     def _read_state_locked(self) -> RobotState:
         st = self.settings

@@ -38,8 +38,10 @@ def io_reason(exc: BaseException) -> str:
     """One line for an OS-level error: "Input/output error" rather than a tuple repr."""
     if isinstance(exc, termios.error) and len(exc.args) == 2:
         return str(exc.args[1])
-    text = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
-    return " ".join(str(text).split())
+    text = " ".join(str(getattr(exc, "strerror", None) or str(exc) or type(exc).__name__).split())
+    if "returned no data" in text:  # pyserial's words for a hung-up tty
+        return "device disconnected (readable, but no data)"
+    return text
 
 
 def bus_lost(port: str, exc: BaseException, terminal: bool = False) -> BusLost:

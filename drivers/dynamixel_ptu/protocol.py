@@ -20,6 +20,7 @@ hardware error and a tripped Bus Watchdog at once (2 x 24 bytes on the wire).
 from __future__ import annotations
 
 import functools
+import os
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -76,7 +77,7 @@ def _guarded(method):
         try:
             return method(self, *args, **kwargs)
         except IO_ERRORS as exc:
-            raise bus_lost(self.path, exc) from None
+            raise bus_lost(self.where, exc) from None
     return wrapper
 
 
@@ -96,6 +97,8 @@ class Bus:
         self.on_alert = on_alert
         self.ph = sdk.PacketHandler(2.0)
         self.last_tx_ns = 0
+        real = os.path.realpath(path)  # a symlink (/dev/serial/by-id/..., an emulator's link)
+        self.where = path if real == path else f"{path} ({real})"
 
     def joint(self, dxl_id: int) -> str:
         return self.names.get(dxl_id, f"ID {dxl_id}")

@@ -46,13 +46,16 @@ def kill(emu: EmulatorProcess) -> None:
     emu.stop()
 
 
-def lost_bus_errors(ptu, cycles=20):
-    """Run the daemon's cycle against a dead bus; return the exceptions, whatever their type."""
+def lost_bus_errors(ptu, cycles=20, states=None):
+    """Run the daemon's cycle against a dead bus; return the exceptions, whatever their type
+    (and the states read into ``states``)."""
     errors = []
     for _ in range(cycles):
         for call in (lambda: ptu.read_state(0.05), lambda: ptu.write_command(jv(0.3, 0.0))):
             try:
-                call()
+                s = call()
+                if s is not None and states is not None:
+                    states.append(s)
             except Exception as exc:  # noqa: BLE001 -- the point is to see what escapes
                 errors.append(exc)
         ptu.halt()  # never raises
@@ -67,10 +70,14 @@ def test_bus_lost_is_a_hardware_fault_and_reconnects_only_to_rest(link):
         ptu.open()
         drive(ptu, (0.4, 0.0), 0.2)
         kill(emu)
-        errors = lost_bus_errors(ptu)
+        states = []
+        errors = lost_bus_errors(ptu, states=states)
         assert errors and all(isinstance(e, HardwareError) for e in errors), [type(e) for e in errors]
         msg = str(errors[0])
         assert msg.startswith("dynamixel bus lost: ") and "\n" not in msg, msg
+        # while reconnecting: "disconnected" states at rest, the reason in faults
+        assert states and all(s.mode == "disconnected" and not s.can_move and s.faults == (msg,) for s in states)
+        assert all(np.all(s.dq == 0) for s in states)
         assert not ptu.fault_is_terminal and not errors[0].terminal
         events = ptu.pop_events()
         lost = [e for e in events if e["event"] == "bus_lost"]

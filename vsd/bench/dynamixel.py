@@ -63,7 +63,7 @@ def main(argv: list[str]) -> int:
             wall.append(time.perf_counter() - t)
         results["vsd_driver"] = _stats(wall, time.process_time() - c0)
         t, c0 = time.perf_counter(), time.process_time()
-        ptu._ph.ping(ptu._port, 77)  # a servo that is not there, through the driver's port handler
+        ptu.bus.ph.ping(ptu.bus.port, 77)  # a servo that is not there, through the driver's port handler
         results["vsd_missing_servo"] = {"wall_ms": round((time.perf_counter() - t) * 1e3, 2),
                                         "cpu_ms": round((time.process_time() - c0) * 1e3, 2)}
         ptu.close()
