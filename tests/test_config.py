@@ -150,6 +150,10 @@ def test_a_missing_camera_is_a_hardware_error_with_one_line(tmp_path):
     ({"zenoh": {"connect": ["tcp/127.0.0.1:7447#iface"]}}, "zenoh.connect[0]", "key=value"),
     ({"zenoh": {"mode": "client"}}, "zenoh.connect", 'mode = "client" needs a router'),
     ({"zenoh": {"config_file": "/nonexistent/zenoh.json5"}}, "zenoh.config_file", "No such file or directory"),
+    ({"goal": {"cd_T_o": {"xyz": [0.5, 0.0, 0.45]}}}, "goal.cd_T_o",
+     "puts target.points[0] at (926.2, 179.5) px, outside the 640x480 camera image"),
+    ({"camera": {"width": 320, "height": 240, "cx": 159.5, "cy": 119.5, "fx": 1500.0, "fy": 1500.0}}, "goal.cd_T_o",
+     "outside the 320x240 camera image"),
 ])
 def test_values_and_combinations_that_cannot_work_name_the_keys(over, key, words):
     msg = bad(over)

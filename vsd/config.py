@@ -251,6 +251,7 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
     g.finish()
     if np.any((goal.cd_T_o[:3, :3] @ target.points.T).T[:, 2] + goal.cd_T_o[2, 3] <= 0.0):
         raise ConfigError("goal.cd_T_o", "puts target points behind the desired camera")
+    _check_goal_in_image(goal, target, camera)
 
     k = root.sub("control")
     adaptive = None
@@ -369,6 +370,19 @@ def _check_zenoh_file(path: str) -> None:
     except Exception as exc:  # zenoh raises ZError with a multi-line parser report
         text = re.sub(r"\s+at /\S+:\d+\.?$", "", " ".join(str(exc).split()))  # no Rust source path
         raise ConfigError("zenoh.config_file", f"{path} is not a valid zenoh config: {text}") from None
+
+
+def _check_goal_in_image(goal: GoalConfig, target: TargetConfig, camera: CameraConfig) -> None:
+    """At the goal every target point must be in the image: a goal the camera cannot see is
+    never reached (the tracker reports the target lost as it gets there)."""
+    from vsd.geometry.camera import project, transform_points
+
+    px = project(camera.K, transform_points(goal.cd_T_o, target.points))
+    outside = (px[:, 0] < 0) | (px[:, 0] > camera.width - 1) | (px[:, 1] < 0) | (px[:, 1] > camera.height - 1)
+    if np.any(outside):
+        i = int(np.flatnonzero(outside)[0])
+        raise ConfigError("goal.cd_T_o", f"puts target.points[{i}] at ({px[i, 0]:.1f}, {px[i, 1]:.1f}) px, "
+                                         f"outside the {camera.width}x{camera.height} camera image")
 
 
 def check_against_robot(cfg: Config, info) -> None:
