@@ -8,8 +8,9 @@ A rejected setpoint changes nothing.
 
 Payloads are JSON or a plain value (``0.5``, ``ibvs``, ``true``, ``{"velocity": [...]}``), so a
 generic zenoh client can send them.  Numbers are JSON numbers (``01``, ``+1``, ``.5`` are
-refused with the reason) and never subnormal; at most 16 whitespace characters may pad the value.  The fields, their payloads and examples are in
-:data:`FIELDS` (also printed by ``vsd set --help`` and listed in the README).
+refused with the reason) and never subnormal; at most 16 whitespace characters may pad the
+value.  The fields, their payloads and examples are in :data:`FIELDS` (also printed by
+``vsd set --help`` and listed in the README).
 
 Mode rules: ``stop`` and ``disable`` are accepted in every mode (they only ever bring the robot
 to rest); ``enable`` in every mode (a no-op when the servo is already engaged; in ``fault`` the
