@@ -46,7 +46,8 @@ def build_report(soak) -> dict:
                        if longest else "not measured: no run long enough after warm-up"},
         "no_leftover_processes": {"ok": not soak.leftovers,
                                   "detail": ", ".join(f"{p} {n[:60]}" for p, n in soak.leftovers) or "none"},
-        "harness": {"ok": not soak.problems, "detail": "; ".join(soak.problems) or "ok"},
+        "daemon_lifecycle": {"ok": not soak.problems,
+                             "detail": "; ".join(soak.problems) or "started, servoed, stopped with exit 0 on SIGTERM"},
     }
     ok = all(c["ok"] for c in checks_out.values())
     return {
