@@ -423,12 +423,12 @@ class ServoController:
             status, rank, error_x = self._servo_kernel(
                 self._law_ids[self.law_name], self.K, meas.points_px, meas.Z,
                 _NO_POSE if c_T_o is None else c_T_o, c_T_o is not None,
-                predict, h.t, h.T, h.n, meas.capture_s, state.b_T_e, self.c_T_e, self.e_T_c, self.e_V_c, self.c_V_e, self.estimate_target, self.v_target_b,
-                now_s - meas.capture_s, gxy, gZ, cd_T_o, gL, gLp, meta, gain, self.rcond, twist,
+                predict, h.t, h.T, h.n, meas.capture_s, state.b_T_e, self.c_T_e, self.e_T_c,
+                self.e_V_c, self.c_V_e, self.estimate_target, self.v_target_b, now_s - meas.capture_s, gxy, gZ, cd_T_o, gL, gLp, meta, gain, self.rcond, twist,
                 e_J_q, self._command)
         except TypeError:  # an input of another dtype or shape than the kernel's: no command
             return None
-        if status >= STEP_NOT_FINITE:  # the law ran: its error and rank count, as in numpy
+        if status == STEP_COMMAND or status == STEP_NOT_FINITE:  # the law ran: error and rank count
             self._error_x = error_x
             self.status.rank = int(rank)
         return self._command if status == STEP_COMMAND else None
