@@ -366,8 +366,10 @@ class Soak:
             if t_ok is None:
                 events, _ = self.observer.snapshot()
                 tail = [m for tt, m in events if tt >= t][-3:]
+                _, states = self.observer.snapshot()
+                age = time.monotonic() - states[-1][0] if states else float("nan")
                 fail(f"no servoing within {RECOVER_TIMEOUT_S:g} s after {spec.recovery} "
-                     f"(last mode {self.observer.last_mode()}, events {tail})")
+                     f"(last mode {self.observer.last_mode()}, last state {age:.1f} s ago, events {tail})")
                 if self.run.poll() is not None:
                     rec["exit_code"] = self.run.exit_code
                     fail(f"daemon exited ({self.run.exit_code}) during recovery: {self._tail(self.run)}")
