@@ -190,6 +190,7 @@ def tick_after(t_s, phase_s):
 def run_tick_robot(lim, targets, update_s, write_s, phase_s, report=True):
     """Drive ``lim`` like the daemon does for a tick robot; return the velocity the robot
     applies on each of its ticks (the last command written before the tick)."""
+    lim.ticks = True
     writes = []
     for target, u, w in zip(targets, update_s, write_s):
         v = lim.update(target, tick_after(u, phase_s)).copy()
@@ -252,3 +253,41 @@ def test_tick_robot_without_reports_is_what_failed():
     u = run_tick_robot(lim, [np.full(6, 10.0)] * 300 + [np.zeros(6)] * (n - 300), update_s, write_s,
                        phase_s=1.0e-3, report=False)
     assert np.max(np.abs(np.diff(u, axis=0)) / (AMAX * DT)) > 1.5
+
+
+# -- a robot that applies a command when it receives it, with a latency before the write ------
+
+def run_receipt_robot(lim, targets, update_s, latency_s, report=True):
+    """Receptions ``update + latency`` (never before the previous write returned); returns the
+    reception times and the commands.  ``took_effect`` gets the time the write returned."""
+    received_s, vs, t_free = [], [], -np.inf
+    for target, u, lat in zip(targets, update_s, latency_s):
+        u = max(u, t_free)  # a write that overran delays the next cycle
+        v = lim.update(target, u).copy()
+        r = u + lat
+        t_free = r + 3e-6  # the write returns a little after the reception
+        if report:
+            lim.took_effect(t_free)
+        received_s.append(r)
+        vs.append(v)
+    return np.array(received_s), np.array(vs)
+
+
+@pytest.mark.parametrize("report", [True, False])
+def test_receipt_robot_limits_hold_whatever_the_write_latency(report):
+    """Late cycles (650-960 us) and a latency from the limiter's update to the write of 5-40 us,
+    now and then 0.3-1.2 ms (GIL, preemption): over the real intervals between receptions the
+    acceleration limit holds when the write is reported (without it: what the daemon did
+    before, here up to ~2x)."""
+    rng = np.random.default_rng(30)
+    n = 3000
+    latency = rng.uniform(5e-6, 40e-6, n)
+    slow = rng.random(n) < 0.05
+    latency[slow] = rng.uniform(0.3e-3, 1.2e-3, slow.sum())
+    lim = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    r, vs = run_receipt_robot(lim, random_targets(rng, n), late_schedule(rng, n), latency, report)
+    ratio = np.max(np.abs(np.diff(vs, axis=0)) / np.diff(r)[:, None] / AMAX)
+    if report:
+        assert 0.99 < ratio <= 1 + 1e-9
+    else:
+        assert ratio > 1.2

@@ -1,10 +1,15 @@
 """The daemon on the simulated arm with injected late cycles (650-960 us at 500 Hz): the
-acceleration the arm applies, on the arm's own clock, stays within the limit (issue 10 item 10).
+acceleration the robot sees stays within the limit over real time (issue 10 item 10).
 
-The arm's speedL ramp is made non-binding (it would otherwise hide what the daemon commands),
-so the arm applies each command on the first of its 2 ms ticks after the write.  A late write
-that misses the arm's tick makes the arm hold the previous command for one tick; before the
-fix the next command then carried two periods' change into one tick (2x the limit).
+The arm's speedL ramp is made non-binding (it would otherwise hide what the daemon commands).
+Two ways a robot applies commands, both measured on the robot's side:
+
+* on its own tick (the sim arm as shipped: the first 2 ms substep after the write).  A late
+  write that misses the arm's tick makes the arm hold the previous command for one tick;
+  before the fix the next command then carried two periods' change into one tick (2-3x).
+* on receipt (the same arm declaring no tick, like a Dynamixel on the bus write): the
+  acceleration over the real interval between two receptions; before the fix the short
+  interval after a late cycle got a whole period's change (1.4-2.7x measured).
 """
 
 import threading
@@ -13,10 +18,24 @@ import time
 import numpy as np
 import pytest
 
+from vsd import registry
 from vsd.config import load_config
 from vsd.runtime.daemon import Daemon
+from vsd.sim_drivers.sim_arm import SimArm
 
 ACC = np.array([0.1, 0.1, 0.1, 0.3, 0.3, 0.3])  # low: the approach is acceleration-limited for seconds
+
+
+class OnReceiptArm(SimArm):
+    """The sim arm declaring no tick (the daemon then takes commands as applied on the write),
+    keeping each command with the time it was received (in write_command)."""
+
+    command_effect_ns = None
+
+    def write_command(self, cmd) -> None:
+        t_ns = self._clock_ns()
+        super().write_command(cmd)
+        self.received.append((t_ns, np.array(cmd.values, float)))
 
 
 def record_arm_ticks(arm):
@@ -47,10 +66,11 @@ def inject_late_cycles(daemon, rng, duration_s):
     return injected
 
 
-@pytest.mark.timeout(60)
-def test_arm_applied_acceleration_within_limit_with_late_cycles():
+def run_daemon(driver: str, seed: int, duration_s: float = 4.0):
+    """Start the daemon on ``driver``, wait until it commands motion, inject late cycles for
+    ``duration_s``; returns (daemon, cfg, number injected, arm tick records)."""
     cfg = load_config(None, {
-        "robot": {"limits": {"acceleration": ACC.tolist()},
+        "robot": {"driver": driver, "limits": {"acceleration": ACC.tolist()},
                   "options": {"speedl_acceleration": 100.0, "speedl_acceleration_rot": 1000.0}},
         "vision": {"process": False},
         "telemetry": {"enabled": False},
@@ -58,21 +78,45 @@ def test_arm_applied_acceleration_within_limit_with_late_cycles():
     d = Daemon(cfg)
     d.start()
     try:
+        d.robot.received = []
         ticks, recording = record_arm_ticks(d.robot)
         t_wait = time.monotonic() + 15.0  # vision start-up: until the arm is commanded to move
         while time.monotonic() < t_wait and np.max(np.abs(d.controller.limiter.velocity)) < 1e-3:
             time.sleep(0.01)
-        injected = inject_late_cycles(d, np.random.default_rng(7), 4.0)
+        d.robot.received.clear()
+        ticks.clear()
+        injected = inject_late_cycles(d, np.random.default_rng(seed), duration_s)
         recording.clear()  # the halt at shutdown is the arm's own business, not the limiter's
+        d.robot.received = list(d.robot.received)
     finally:
         d.shutdown()
+    return d, cfg, len(injected), ticks
+
+
+@pytest.mark.timeout(60)
+def test_arm_applied_acceleration_within_limit_with_late_cycles():
+    d, cfg, injected, ticks = run_daemon("sim-arm", seed=7)
     t_ns = np.array([t for t, _ in ticks])
     v = np.array([u for _, u in ticks])
     dt_s = np.diff(t_ns) * 1e-9
     assert np.allclose(dt_s, 1.0 / cfg.robot.rate_hz)  # the arm's own clock, every tick
-    acc = np.diff(v, axis=0) / dt_s[:, None]
-    ratio = np.abs(acc) / ACC
-    assert len(injected) > 100
+    ratio = np.abs(np.diff(v, axis=0) / dt_s[:, None]) / ACC
+    assert injected > 100
     assert ratio.max() > 0.99  # the limit was reached while late cycles were injected
-    assert ratio.max() <= 1 + 1e-6, f"arm acceleration {ratio.max():.3f}x the limit"  # before: ~2x
+    assert ratio.max() <= 1 + 1e-6, f"arm acceleration {ratio.max():.3f}x the limit"  # before: 2-3x
     assert d.controller.limiter.stalls > 10  # late writes that missed the arm's tick happened
+
+
+@pytest.mark.timeout(60)
+def test_acceleration_over_receptions_within_limit_with_late_cycles(monkeypatch):
+    monkeypatch.setitem(registry.ROBOT_DRIVERS, "sim-arm-on-receipt", f"{__name__}:OnReceiptArm")
+    d, cfg, injected, _ticks = run_daemon("sim-arm-on-receipt", seed=8)
+    assert not d.controller.limiter.ticks
+    t_s = np.array([t for t, _ in d.robot.received]) * 1e-9
+    v = np.array([u for _, u in d.robot.received])
+    dt_s = np.diff(t_s)
+    ratio = np.abs(np.diff(v, axis=0) / dt_s[:, None]) / ACC
+    assert injected > 100
+    assert dt_s.min() < 0.7 / cfg.robot.rate_hz  # short intervals after late cycles happened
+    assert ratio.max() > 0.95  # the limit was (nearly: a step ends where the write starts) reached
+    assert ratio.max() <= 1 + 1e-6, f"acceleration over receptions {ratio.max():.3f}x the limit"  # before: 1.4-2.7x

@@ -13,7 +13,13 @@ since the previous command (ruckig's ``delta_time`` is set per update).  Without
 every update is one period ``dt_s`` (the behaviour before, for callers without a clock).
 
 A robot that applies a command when it arrives (a Dynamixel's Goal Velocity, on the bus
-write): ``t_s`` is the command's write time.  With ``elapsed = t_s - t_prev``:
+write): ``t_s`` is the earliest the write can happen (the limiter's update, just before it),
+and after the write the caller reports the latest it can have happened (the time the write
+returned) with :meth:`took_effect`; ``t_prev`` is that.  The step is then never longer than
+the real interval between the two receptions, whatever the latency from update to write
+(under load, the GIL or a preemption there was measured at up to ~1 ms): the limit holds
+over the real interval, at the cost of the write's own duration per step (a step is the
+interval from the end of one write to the start of the next).  With ``elapsed = t_s - t_prev``:
 
 * ``elapsed <= 0`` (two commands for the same instant): the command is repeated unchanged.
 * ``0 < elapsed < 2 dt_s``: one ruckig step of ``elapsed``.  The scheduler re-grids as soon as
@@ -34,8 +40,7 @@ write): ``t_s`` is the command's write time.  With ``elapsed = t_s - t_prev``:
 A robot that applies commands on its own tick (every change then happens within one tick,
 so each change must be at most one period's worth): ``t_s`` is the earliest tick the command
 can take effect on (the first after the update), and after the write the caller reports the
-latest tick it can have taken effect on with :meth:`took_effect` (which switches the limiter
-to this mode).  A write may land before or after a tick close to it, so a command written
+latest tick it can have taken effect on with :meth:`took_effect`; ``ticks`` is set True.  A write may land before or after a tick close to it, so a command written
 while the previous one is still pending for that tick (``elapsed <= 0``) either replaces it
 or follows it one tick later; it must be within one period's change of both what the robot
 holds now and the pending command, so it repeats the pending command -- unless that one
@@ -114,7 +119,7 @@ class VelocityLimiter:
         self.repeats = 0
         self.last_dt_s = dt_s
         self._t_prev_s: float | None = None  # when the last command takes effect
-        self._ticks = False  # the robot applies commands on its own tick (took_effect used)
+        self.ticks = False  # the robot applies commands on its own tick (set by the owner)
         self._v_held = np.zeros(n)  # tick mode: what the robot holds until the last command applies
         self._v_prev_cmd = np.zeros(n)  # the command before the last one
         self._zeros = [0.0] * n
@@ -140,10 +145,10 @@ class VelocityLimiter:
         self._v_prev_cmd[:] = v
 
     def took_effect(self, t_s: float) -> None:
-        """Tick robots: the last command took effect on the robot's tick at ``t_s`` (s, control
-        clock) at the latest.  An estimate later than the truth is on the safe side (the next
-        command is then taken as possibly replacing it)."""
-        self._ticks = True
+        """The last command took effect at ``t_s`` (s, control clock) at the latest: the time
+        the write returned, or for a tick robot the tick a write at that time lands on.  An
+        estimate later than the truth is on the safe side (a shorter next step; for a tick
+        robot, the next command taken as possibly replacing this one)."""
         if self._t_prev_s is not None and math.isfinite(t_s) and t_s > self._t_prev_s:
             # It missed the tick assumed: the robot holds the command before it until t_s.
             self._t_prev_s = t_s
@@ -161,7 +166,7 @@ class VelocityLimiter:
             return self.dt_s
         elapsed = t_s - prev
         if not elapsed > 0.0:
-            if self._ticks and np.array_equal(self.velocity, self._v_held):
+            if self.ticks and np.array_equal(self.velocity, self._v_held):
                 return self.dt_s  # the pending command changed nothing: one step from both
             return 0.0
         self._t_prev_s = t_s
@@ -172,7 +177,7 @@ class VelocityLimiter:
             self._inp.current_acceleration = self._zeros
             self.acceleration[:] = 0.0
             return self.dt_s
-        return self.dt_s if self._ticks else elapsed
+        return self.dt_s if self.ticks else elapsed
 
     def update(self, target_velocity: np.ndarray, t_s: float | None = None) -> np.ndarray:
         """The velocity (n,) to command for the moment ``t_s`` (s, control clock)."""

@@ -108,6 +108,7 @@ def control_loop(d) -> None:
     read_timeout_s = max(0.002, 2.0 / cfg.robot.rate_hz)
     fault_backoff_until = 0
     effect_ns = getattr(robot, "command_effect_ns", None)  # see Daemon._command_time_source
+    ctl.limiter.ticks = effect_ns is not None
     sched.start()
     d.control_start_s = (d.clock.now_ns() - d.t0_ns) * 1e-9
     d._control_running = True
@@ -156,8 +157,10 @@ def control_loop(d) -> None:
                             break
                 else:
                     robot.write_command(RobotCommand(kind, cmd.copy()))
-                    if effect_ns is not None:  # a tick robot: the latest tick the write can be on
-                        ctl.limiter.took_effect((effect_ns(d.clock.now_ns()) - d.t0_ns) * 1e-9)
+                    done_ns = d.clock.now_ns()  # the latest the command can have reached the robot
+                    if effect_ns is not None:  # a tick robot: the latest tick it can be applied on
+                        done_ns = effect_ns(done_ns)
+                    ctl.limiter.took_effect((done_ns - d.t0_ns) * 1e-9)
                     if d.command_log is not None:
                         row = d.command_log[d.commands_logged % d.command_log.shape[0]]
                         row[0] = now_s
