@@ -459,12 +459,11 @@ class Daemon:
 
     # -- control thread helpers -----------------------------------------------------------------
     def _command_time_source(self):
-        """() -> s since t0: when a command computed now takes effect on the robot, for the
-        limiter's real-time steps.  A driver that applies commands on its own tick says which
-        tick a write at a given time lands on (optional ``command_effect_ns(write_ns)``): the
-        limiter gets the earliest (the first tick after now) and, after the write, the latest
-        (control_loop reports it with ``limiter.took_effect``).  Otherwise a command takes
-        effect when written (a few us after the limiter's update)."""
+        """() -> s since t0: the earliest a command computed now can take effect on the robot,
+        for the limiter's real-time steps; after the write control_loop reports the latest with
+        ``limiter.took_effect``.  A command takes effect when written (earliest: now; latest: when
+        the write returned), unless the driver applies commands on its own tick and says which
+        tick a write at a given time lands on (optional ``command_effect_ns(write_ns)``)."""
         clock, t0_ns = self.clock, self.t0_ns
         effect_ns = getattr(self.robot, "command_effect_ns", None)
         if effect_ns is None:
