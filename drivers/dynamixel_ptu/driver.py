@@ -446,7 +446,8 @@ class DynamixelPTU:
             self._note_health(j, dxl_id, data[dxl_id])
             if data[dxl_id].hardware_error:
                 self._record_hardware_error(dxl_id, ct.decode_hardware_error(data[dxl_id].hardware_error))
-        tripped = [i for i in st.ids if data[i].bus_watchdog == -1]
+        # a faulted servo's trip is cleared by its reboot in reenable(), not reported every cycle
+        tripped = [i for i in st.ids if data[i].bus_watchdog == -1 and i not in self._faults]
         if tripped:
             self._watchdog_tripped(tripped)
         if self._faults and st.auto_reboot and self._reboots < st.max_reboots:
@@ -486,8 +487,6 @@ class DynamixelPTU:
         self._event("watchdog", f"bus watchdog tripped on {names}: no packet for {st.bus_watchdog_ms} ms "
                                 "(the host stalled), the servos stopped; re-armed with goal 0")
         for dxl_id in tripped:
-            if dxl_id in self._faults:
-                continue
             safety.rearm_tripped(self.bus, dxl_id, st.bus_watchdog_ms)
             self._armed.add(dxl_id)
         self._residual = [0.0, 0.0]
