@@ -22,6 +22,9 @@ def test_reaction_in_time_late_and_missing():
     # a fault event without the matching mode fails (the mode never came)
     no_mode = checks.reaction(ev[:2], [], 10.01, "fault", "fault", 0.1)
     assert not no_mode["ok"] and no_mode["mode_ms"] is None
+    # already in that mode when the fault took effect: not a reaction
+    pre = checks.reaction(ev, [(10.0, {"mode": "fault"})] + st, 10.01, "fault", "fault", 0.1)
+    assert not pre["ok"] and pre["already_in_mode"]
     # messages before the injection do not count
     assert not checks.reaction(ev, st, 10.08, "fault", "fault", 1.0)["ok"]
 

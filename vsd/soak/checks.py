@@ -59,6 +59,10 @@ def reaction(events, states, t_inj_s: float, expect_event: str | None, expect_mo
             msg = next(m for tt, m in events if tt == t and pred(m))
             out["event"] = {k: msg[k] for k in ("event", "source", "reason", "mode") if k in msg}
     if expect_mode is not None:
+        before = [m.get("mode") for t, m in states if t < t_inj_s][-1:]
+        if before == [expect_mode]:  # a latency of 0 would be a coincidence, not a reaction
+            out["already_in_mode"] = True
+            ok = False
         t_ev = first_after(events, t_inj_s, lambda m: m.get("event") == "mode" and m.get("mode") == expect_mode)
         t_st = first_after(states, t_inj_s, lambda m: m.get("mode") == expect_mode)
         ts = [t for t in (t_ev, t_st) if t is not None]

@@ -301,7 +301,9 @@ class Soak:
         events, states = self.observer.snapshot()
         r = checks.reaction(events, states, t_inj, spec.expect_event, spec.expect_mode, spec.deadline_s)
         rec["reaction"] = r
-        if not r["ok"]:
+        if r.get("already_in_mode"):
+            fail(f"already in mode {spec.expect_mode} when the fault took effect (something else did it first)")
+        elif not r["ok"]:
             want = " and ".join(x for x in (f"event {spec.expect_event}" if spec.expect_event else "",
                                             f"mode {spec.expect_mode}" if spec.expect_mode else "") if x)
             fail(f"expected {want} within {r['deadline_ms']:g} ms; saw event after {r.get('event_ms')} ms, "
