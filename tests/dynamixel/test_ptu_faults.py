@@ -222,3 +222,31 @@ def test_stale_reply_is_never_taken_for_another_request(emulator):
         assert ptu.read_state(0.05).mode == "running"
     finally:
         ptu.close()
+
+
+def test_bus_hang_up_with_the_servos_powered_reconnects_them_at_rest(emulator):
+    """The adapter hangs up (the emulator's close_bus: EIO on the host side) while the servos keep
+    power: their watchdog trips with a stale non-zero goal.  Back on a new pty behind the same
+    link, the reconnect brings them to rest (clearing the trip must not resume that goal)."""
+    ptu = make_ptu(emulator.link, bus_watchdog_ms=100, reconnect_backoff_s=[0.05, 0.2])
+    ptu.open()
+    ctl = emulator.control()
+    try:
+        drive(ptu, (0.5, -0.3), 0.3)
+        ctl.call(op="close_bus")
+        errors = lost_bus_errors(ptu, cycles=5)
+        assert errors and all(isinstance(e, HardwareError) and not e.terminal for e in errors)
+        time.sleep(0.2)
+        assert ctl.servo(1)["bus_watchdog"] == -1 and ctl.servo(1)["goal_velocity"] != 0
+        ctl.call(op="reopen_bus")
+        assert wait_for(lambda: any(e["event"] == "reconnected" for e in ptu.pop_events()), 10.0)
+        time.sleep(0.3)
+        for s in ctl.status()["servos"]:
+            assert s["goal_velocity"] == 0 and s["bus_watchdog"] == 0 and s["torque"], s
+            assert abs(s["velocity_units"]) < 0.5, s
+        assert ptu.read_state(0.05).mode == "fault"
+        ptu.reenable()
+        s = drive(ptu, (0.3, 0.0), 0.4)
+        assert s.mode == "running" and s.dq[0] == pytest.approx(0.3, abs=0.06)
+    finally:
+        ptu.close()
