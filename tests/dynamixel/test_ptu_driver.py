@@ -300,6 +300,10 @@ def test_config_errors_name_the_key():
         make_ptu("/dev/null", bus_watchdog_ms=30)
     with pytest.raises(ConfigError, match=r"robot.options.bogus"):
         make_ptu("/dev/null", bogus=1)
+    with pytest.raises(ConfigError, match=r"robot.options.reconnect_backoff_s: must be \[min, max\]"):
+        make_ptu("/dev/null", reconnect_backoff_s=[2.0, 1.0])
+    with pytest.raises(ConfigError, match=r"robot.options.reconnect"):
+        make_ptu("/dev/null", reconnect="yes")
 
 
 @pytest.mark.emulator_args("--no-reply", "0.1", "--corrupt", "0.05", "--seed", "4")
