@@ -64,8 +64,8 @@ def lost_bus_errors(ptu, cycles=20, states=None):
 
 
 def test_bus_lost_is_a_hardware_fault_and_reconnects_only_to_rest(link):
-    emu = EmulatorProcess(link, (1, 2), ["--rt-priority", "50"])
     ptu = make_ptu(link, reconnect_backoff_s=[0.05, 0.2])
+    emu = EmulatorProcess(link, (1, 2), ["--rt-priority", "50"])
     try:
         ptu.open()
         drive(ptu, (0.4, 0.0), 0.2)
@@ -95,13 +95,15 @@ def test_bus_lost_is_a_hardware_fault_and_reconnects_only_to_rest(link):
         assert s.mode == "running" and s.dq[0] == pytest.approx(0.3, abs=0.06)
         assert [x["bus_watchdog"] for x in emu.control().status()["servos"]] == [5, 5]
     finally:
-        ptu.close()
-        emu.stop()
+        try:
+            ptu.close()
+        finally:
+            emu.stop()
 
 
 def test_bus_lost_without_reconnect_is_terminal(link):
-    emu = EmulatorProcess(link, (1, 2), ["--rt-priority", "50"])
     ptu = make_ptu(link, reconnect=False)
+    emu = EmulatorProcess(link, (1, 2), ["--rt-priority", "50"])
     try:
         ptu.open()
         drive(ptu, (0.2, 0.0), 0.1)
@@ -117,21 +119,26 @@ def test_bus_lost_without_reconnect_is_terminal(link):
         with pytest.raises(HardwareError):
             ptu.reenable()
     finally:
-        ptu.close()  # never raises, whatever the bus did
-        emu.stop()
+        try:
+            ptu.close()  # never raises, whatever the bus did
+        finally:
+            emu.stop()
 
 
 def test_close_after_bus_lost_never_raises(link):
-    emu = EmulatorProcess(link, (1, 2), ["--rt-priority", "50"])
     ptu = make_ptu(link)
+    emu = EmulatorProcess(link, (1, 2), ["--rt-priority", "50"])
     try:
         ptu.open()
         drive(ptu, (0.2, 0.0), 0.1)
         kill(emu)
         ptu.halt()
     finally:
-        ptu.close()
-        ptu.close()
+        try:
+            ptu.close()
+            ptu.close()
+        finally:
+            emu.stop()
 
 
 def test_silent_watchdog_trip_between_read_and_write_is_detected(emulator):
