@@ -121,7 +121,7 @@ class VelocityLimiter:
         self._t_prev_s: float | None = None  # when the last command takes effect
         self.ticks = False  # the robot applies commands on its own tick (set by the owner)
         self._v_held = np.zeros(n)  # tick mode: what the robot holds until the last command applies
-        self._v_prev_cmd = np.zeros(n)  # the command before the last one
+        self._v_prev_cmd = np.zeros(n)  # tick mode: the command before the last one
         self._zeros = [0.0] * n
         self.set_limits(max_velocity, max_acceleration, max_jerk)
 
@@ -152,7 +152,8 @@ class VelocityLimiter:
         if self._t_prev_s is not None and math.isfinite(t_s) and t_s > self._t_prev_s:
             # It missed the tick assumed: the robot holds the command before it until t_s.
             self._t_prev_s = t_s
-            self._v_held[:] = self._v_prev_cmd
+            if self.ticks:
+                self._v_held[:] = self._v_prev_cmd
 
     def _step_s(self, t_s: float | None) -> float:
         """The ruckig step (s) for a command taking effect at ``t_s``; 0 means repeat."""
@@ -170,7 +171,8 @@ class VelocityLimiter:
                 return self.dt_s  # the pending command changed nothing: one step from both
             return 0.0
         self._t_prev_s = t_s
-        self._v_held[:] = self.velocity  # the last command is in effect before t_s
+        if self.ticks:
+            self._v_held[:] = self.velocity  # the last command is in effect before t_s
         if elapsed >= self.stall_s:
             # The robot held the last command: continue from it at zero acceleration.
             self.stalls += 1
@@ -184,7 +186,8 @@ class VelocityLimiter:
         target, self.limits_hit = clamp_preserving_direction(np.asarray(target_velocity, float),
                                                             self.max_velocity)
         dt = self._step_s(t_s)
-        self._v_prev_cmd[:] = self.velocity
+        if self.ticks:
+            self._v_prev_cmd[:] = self.velocity
         if dt == 0.0:
             self.repeats += 1
             return self.velocity
