@@ -66,6 +66,7 @@ class TelemetryBus:
         self._decl = []
         self.published = 0
         self.rejected_setpoints = 0
+        self._closing = False
 
     def open(self) -> None:
         try:
@@ -94,10 +95,12 @@ class TelemetryBus:
 
     def publish_event(self, event: "dict | str | bytes") -> None:
         """``event``: a dict, or an already encoded JSON text."""
+        if self._closing:
+            return
         try:
             self._events_pub.put(event if isinstance(event, (str, bytes)) else dumps(event))
-        except Exception:
-            log.exception("could not publish event")
+        except Exception as exc:
+            log.warning("could not publish an event: %s", " ".join(str(exc).split())[:200])
 
     # -- incoming ---------------------------------------------------------------------------
     def _on_status(self, query) -> None:
@@ -116,6 +119,8 @@ class TelemetryBus:
         return key[len(prefix):] if key.startswith(prefix) else key
 
     def _handle(self, field: str, payload: bytes, via: str) -> dict:
+        if self._closing:
+            return {"applied": False, "field": field, "reason": "the daemon is stopping"}
         if self.setpoint_handler is None:
             reply = {"applied": False, "field": field, "reason": "this daemon accepts no setpoints"}
         else:
@@ -155,11 +160,12 @@ class TelemetryBus:
     def close(self) -> None:
         if self.session is None:
             return
+        self._closing = True  # callbacks still in flight answer "stopping" and publish nothing
         try:
             self._token.undeclare()
         except Exception:
             pass
-        for d in self._decl:
+        for d in reversed(self._decl):  # subscribers and queryables first, publishers last
             try:
                 d.undeclare()
             except Exception:
