@@ -18,7 +18,8 @@ def build_report(soak) -> dict:
     for r in soak.runs:
         tbs = checks.tracebacks(r.stderr())
         tbs_total += len(tbs)
-        crash = r.exit_code is not None and (r.exit_code < 0 or (r.ended_by is None and r.exit_code != 0))
+        crash = r.exit_code is not None and r.ended_by != "daemon_killed" and (
+            r.exit_code < 0 or (r.ended_by is None and r.exit_code != 0))
         crash = crash or "control loop crashed" in r.stderr()
         crashes += int(crash)
         child = {}

@@ -192,10 +192,10 @@ class Soak:
         lines = [x for x in run.stderr().strip().splitlines() if x.strip()]
         return " | ".join(lines[-n:])[:500] or "(no stderr)"
 
-    def _sleep_watching(self, seconds: float) -> None:
-        """Sleep, returning early if the daemon exits."""
+    def _sleep_watching(self, seconds: float, watch: bool = True) -> None:
+        """Sleep, returning early if the daemon exits (``watch``)."""
         t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end and self.run.poll() is None:
+        while time.monotonic() < t_end and (self.run.poll() is None or not watch):
             time.sleep(min(0.05, max(0.0, t_end - time.monotonic())))
 
     def _wait_mode(self, modes, t_from: float, timeout_s: float, stable_s: float = 0.0) -> float | None:
@@ -238,6 +238,11 @@ class Soak:
         if spec.target == "robot":
             t = time.monotonic()
             self.harness.inject(spec)
+            return t
+        if spec.target == "daemon":
+            self.run.poll()  # note its children first: none may outlive it
+            t = time.monotonic()
+            os.kill(self.run.pid, signal.SIGKILL)
             return t
         if spec.name == "camera_stall":
             return camera_command(self.camera_port, "stall", hold_s)
@@ -291,7 +296,7 @@ class Soak:
         else:  # hold it at least until the robot must be at rest, plus time to see it resting
             hold_end = max(t_inj + spec.hold_s, rest_deadline + 0.3 if spec.rest else 0.0,
                            t_inj + spec.deadline_s + 0.3)
-            self._sleep_watching(hold_end - time.monotonic())
+            self._sleep_watching(hold_end - time.monotonic(), watch=spec.target != "daemon")
             t_window_end = time.monotonic()
         if spec.target == "robot":
             try:
@@ -327,6 +332,19 @@ class Soak:
         if self.run.poll() is None and spec.may_end_run:
             self._sleep_watching(1.0)
         ended = self.run.poll() is not None
+        if spec.target == "daemon":  # no child may outlive the daemon
+            t_gone = time.monotonic() + 2.0
+            while time.monotonic() < t_gone and any(alive(p) for p in self.run.children_seen):
+                time.sleep(0.05)
+            orphans = [(p, n) for p, n in self.run.children_seen.items() if alive(p)]
+            rec["orphans"] = [f"{p} {n[:60]}" for p, n in orphans]
+            if orphans:
+                fail(f"{len(orphans)} child process(es) outlived the SIGKILLed daemon by 2 s: {rec['orphans']}")
+                for p, _ in orphans:
+                    try:
+                        os.kill(p, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
         if ended:
             rec["exit_code"] = self.run.exit_code
             self.run.ended_by = spec.name
@@ -394,10 +412,10 @@ class Soak:
     def execute(self) -> dict:
         from vsd.soak.report import build_report
 
-        t_end = self.t0 + self.duration_s
         try:
             self.harness.start()
             started = self._start_daemon()
+            t_end = time.monotonic() + self.duration_s  # faults for duration_s once it servos
             if started:
                 for spec, gap in schedule(self.faults, self.seed):
                     self._sleep_watching(gap)

@@ -58,10 +58,19 @@ def common_faults(cfg) -> list[FaultSpec]:
     ]
 
 
+def daemon_killed(dead_man_s: float | None) -> FaultSpec:
+    """SIGKILL of the daemon: the robot's own dead-man (UR RTDE watchdog, servo Bus Watchdog)
+    must stop it, no child process may outlive the daemon, and a new daemon must take over.
+    ``dead_man_s`` None: nothing outside the daemon to watch (the simulated robot dies with it)."""
+    return FaultSpec("daemon_killed", "daemon", 0.0, None, None, detect_budget_s=dead_man_s or 0.0,
+                     rest=dead_man_s is not None, recovery="none", may_end_run=True)
+
+
 def ur_faults(cfg) -> list[FaultSpec]:
     o = cfg.robot.options
     age = float(o.get("max_state_age_s", 0.1))
     return [
+        daemon_killed(1.0 / float(o.get("watchdog_hz", 10.0))),
         FaultSpec("protective_stop", "robot", 0.5, "fault", "fault"),
         FaultSpec("emergency_stop", "robot", 0.5, "fault", "fault"),
         FaultSpec("program_stop", "robot", 0.3, "fault", "fault"),
@@ -82,6 +91,7 @@ def dynamixel_faults(cfg) -> list[FaultSpec]:
     bridge_s = missed / rate  # the driver bridges that many lost status packets by config
     wd_s = float(o.get("bus_watchdog_ms", 100)) / 1000.0
     return [
+        daemon_killed(wd_s),
         FaultSpec("overload", "robot", 0.3, "fault", "fault", args={"bits": 32}),
         FaultSpec("overheating", "robot", 0.3, "fault", "fault", args={"bits": 4}),
         FaultSpec("bus_closed", "robot", 0.5, "fault", "fault", may_end_run=True),
@@ -97,7 +107,7 @@ def dynamixel_faults(cfg) -> list[FaultSpec]:
 
 def catalogue(robot: str, cfg) -> list[FaultSpec]:
     own = {"ur": ur_faults, "dynamixel": dynamixel_faults}.get(robot)
-    return (own(cfg) if own else []) + common_faults(cfg)
+    return (own(cfg) if own else [daemon_killed(None)]) + common_faults(cfg)
 
 
 def schedule(faults: list[FaultSpec], seed: int):
