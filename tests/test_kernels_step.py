@@ -109,7 +109,9 @@ def test_compiled_step_keeps_the_gil_next_to_a_busy_thread(law):
             # positive control: a call that releases the GIL pays about a switch interval each time
             assert best_time(lambda: time.sleep(0), 3) > 0.5 * CALLS * SWITCH_S
             step()
-            assert best_time(step, 10) < 0.25 * CALLS * SWITCH_S
+            # best of 30: a forced switch (every 5 ms) or an OS preemption on a loaded machine
+            # falls inside some of the ~1 ms windows, not inside all of them
+            assert best_time(step, 30) < 0.25 * CALLS * SWITCH_S
             assert ctl.status.mode in ("servoing", "converged")
         finally:
             stop.set()

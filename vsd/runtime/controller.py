@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vsd.control.gains import StartupBlend, adaptive_gain, clamp_gain, error_measure
+from vsd.control.gains import StartupBlend, adaptive_gain, clamp_gain, delay_periods, error_measure
 from vsd.control.interaction import point_interaction_matrix
 from vsd.control.kernels.codes import COMMAND as STEP_COMMAND
 from vsd.control.kernels.codes import NOT_FINITE as STEP_NOT_FINITE
@@ -169,11 +169,15 @@ class ServoController:
         self.v_target_b = np.zeros(3)  # estimated target velocity, base frame (m/s)
         self._target_prev: tuple[float, np.ndarray] | None = None  # (capture_s, b_p_o)
         self._target_seen_s = -1.0
+        self._gain_key = None  # (requested gain, delay in periods) of the cached decision
+        self._gain_decision = None
         self._servo_kernel = load_servo_command(kernels)
         self.kernels = "numpy" if self._servo_kernel is None else "compiled"
         if self._servo_kernel is not None:
-            from vsd.control.kernels.laws import LAW_IDS, goal_arrays  # noqa: PLC0415 (numba)
-            self._law_ids, self._goal_arrays = LAW_IDS, goal_arrays
+            from vsd.control.kernels import step as kstep  # noqa: PLC0415 (numba)
+            from vsd.control.kernels.laws import LAW_IDS  # noqa: PLC0415
+            self._law_ids, self._kstep = LAW_IDS, kstep
+            self._consts = kstep.pack_consts(self.K, self.c_T_e, self.e_T_c, self.e_V_c, self.c_V_e)
         self._command = np.zeros(n)  # the compiled step's output buffer (reused)
 
     # -- goal -----------------------------------------------------------------------------
@@ -253,7 +257,12 @@ class ServoController:
         lam = self.gain if a is None else adaptive_gain(error_x, a.lambda_0, a.lambda_inf, a.slope_0)
         st = self.status
         if self.delay_aware:
-            dec = clamp_gain(lam, self.period_s, self._delay_s)
+            # the bound depends on the delay in whole periods only: decide again when that or
+            # the requested gain changes (a few us of Python saved on most cycles)
+            key = (lam, delay_periods(self.period_s, self._delay_s))
+            if key != self._gain_key:
+                self._gain_key, self._gain_decision = key, clamp_gain(lam, self.period_s, self._delay_s)
+            dec = self._gain_decision
             st.gain_bound, st.gain_clamped = dec.bound, dec.clamped
             return dec.gain
         st.gain_bound, st.gain_clamped = float("inf"), False
@@ -410,28 +419,38 @@ class ServoController:
         """:meth:`_servo_command` in one compiled call (same result to rounding; the returned
         array is reused)."""
         h = self.history
+        ks = self._kstep
         predict = self.predict and h.covers(meas.capture_s)  # the kernel looks the pose up
         delay = self.period_s if predict else max(self.period_s, now_s - meas.capture_s)
         self._delay_s += 0.02 * (delay - self._delay_s)
         gain = self.current_gain(self._error_x)
         self.status.gain = gain
-        gxy, gZ, cd_T_o, gL, gLp, meta = self._goal_arrays(self.goal, self.rcond)
         c_T_o = meas.c_T_o
         twist = self.info.command_space == "twist"
-        e_J_q = _NO_JACOBIAN if twist else self.jacobian(state.q)
+        flags = ((ks.HAS_POSE if c_T_o is not None else 0) | (ks.PREDICT if predict else 0)
+                 | (ks.ESTIMATE if self.estimate_target else 0) | (ks.TWIST if twist else 0))
         try:
             status, rank, error_x = self._servo_kernel(
-                self._law_ids[self.law_name], self.K, meas.points_px, meas.Z,
-                _NO_POSE if c_T_o is None else c_T_o, c_T_o is not None,
-                predict, h.t, h.T, h.n, meas.capture_s, state.b_T_e, self.c_T_e, self.e_T_c,
-                self.e_V_c, self.c_V_e, self.estimate_target, self.v_target_b, now_s - meas.capture_s, gxy, gZ, cd_T_o, gL, gLp, meta, gain, self.rcond, twist,
-                e_J_q, self._command)
+                self._law_ids[self.law_name], flags, self._consts, meas.points_px, meas.Z,
+                _NO_POSE if c_T_o is None else c_T_o, h.t, h.T, h.n, meas.capture_s, state.b_T_e,
+                self.v_target_b, now_s - meas.capture_s, self._goal_pack(), gain, self.rcond,
+                _NO_JACOBIAN if twist else self.jacobian(state.q), self._command)
         except TypeError:  # an input of another dtype or shape than the kernel's: no command
             return None
         if status == STEP_COMMAND or status == STEP_NOT_FINITE:  # the law ran: error and rank count
             self._error_x = error_x
             self.status.rank = int(rank)
         return self._command if status == STEP_COMMAND else None
+
+    def _goal_pack(self) -> np.ndarray:
+        """The goal's terms for the compiled step, computed once per goal (cached on it)."""
+        cache = self.goal.derived
+        key = ("compiled_pack", self.rcond)
+        pack = cache.get(key)
+        if pack is None:
+            from vsd.control.kernels.laws import goal_arrays  # noqa: PLC0415 (numba)
+            pack = cache[key] = self._kstep.pack_goal(*goal_arrays(self.goal, self.rcond))
+        return pack
 
 
 _NO_POSE = np.full((4, 4), np.nan)

@@ -2,19 +2,20 @@
 one compiled call, the compiled twin of ``ServoController._servo_command``'s numpy path.
 
 Frames as in :mod:`vsd.runtime.controller`: b the robot base, e the end effector (flange/TCP
-or tilt link), c the camera, o the target.  Inputs (SI units, float64):
-``K`` (3,3) intrinsics; ``points_px`` (N,2) measured pixels, ``Z`` (N,) depths (m) and
-``c_T_o`` (4,4) (``has_pose``) at the frame's capture time ``capture_s``; ``b_T_e`` (4,4) the
-pose now; ``predict``: move the features to now with the pose at capture, looked up in the
-controller's pose-history ring;
-``c_T_e``, ``e_T_c`` (4,4) hand-eye; ``e_V_c`` (6,6) twist transform c -> e, ``c_V_e`` (6,6);
-``estimate``: add the target's velocity ``v_target_b`` (3,) (base frame, m/s) over ``dt_s``
-(now - capture) and feed it forward; the goal terms of :func:`vsd.control.kernels.laws.goal_terms`;
-``twist``: command an end-effector twist (b's orientation, e's origin) into ``out`` (6,),
-else joint velocities (n,) through ``e_J_q`` (6,n) (rad/s).
-Returns ``(status, rank, error_x)``: :data:`COMMAND` when ``out`` holds the command, else why
-not (then the controller reports target_lost); ``rank`` and ``error_x`` (= ||e||_inf) are
-valid from :data:`NOT_FINITE` on, as in the reference.
+or tilt link), c the camera, o the target.  Inputs (SI units, float64), few so the call is
+cheap (numba checks every argument's type on each call, ~0.1-0.2 us each):
+``flags`` (HAS_POSE, PREDICT, ESTIMATE, TWIST bits); ``consts`` (5,6,6) the controller's
+constant matrices (:func:`pack_consts`: K, c_T_e, e_T_c, e_V_c, c_V_e); ``points_px`` (N,2)
+measured pixels, ``Z`` (N,) depths (m) and ``c_T_o`` (4,4) at the frame's capture time
+``capture_s``; the pose-history ring (``hist_t``, ``hist_T``, ``hist_n``) to look the pose at
+capture up (PREDICT: move the features to now with the robot's motion since); ``b_T_e`` (4,4)
+the pose now; ESTIMATE: add the target's velocity ``v_target_b`` (3,) (base frame, m/s) over
+``dt_s`` (now - capture) and feed it forward; ``goal`` the packed goal terms
+(:func:`pack_goal`); TWIST: an end-effector twist (b's orientation, e's origin) into ``out``
+(6,), else joint velocities (n,) through ``e_J_q`` (6,n) (rad/s).
+Returns ``(status, rank, error_x)``: COMMAND when ``out`` holds the command, else why not
+(:mod:`vsd.control.kernels.codes`; the controller then reports target_lost); ``rank`` and
+``error_x`` (= ||e||_inf) are valid for COMMAND and NOT_FINITE, as in the reference.
 """
 
 from __future__ import annotations
@@ -128,15 +129,67 @@ def pose_at(hist_t, hist_T, hist_n, t_s):
     return -1 if k >= n else (newest - k) % cap
 
 
+#: ``flags`` bits of :func:`servo_command`
+HAS_POSE, PREDICT, ESTIMATE, TWIST = 1, 2, 4, 8
+#: ``consts`` planes of :func:`servo_command` (each (6,6), top-left block used)
+C_K, C_C_T_E, C_E_T_C, C_E_V_C, C_C_V_E = range(5)
+
+
+def pack_consts(K, c_T_e, e_T_c, e_V_c, c_V_e) -> np.ndarray:
+    """(5,6,6) the controller's constant matrices, zero-padded, for :func:`servo_command`."""
+    out = np.zeros((5, 6, 6))
+    for i, M in enumerate((K, c_T_e, e_T_c, e_V_c, c_V_e)):
+        M = np.asarray(M, dtype=float)
+        out[i, :M.shape[0], :M.shape[1]] = M
+    return out
+
+
+def pack_goal(gxy, gZ, cd_T_o, gL, gLp, meta) -> np.ndarray:
+    """One C-contiguous (27N+21,) vector of the goal terms (see :func:`unpack_goal`)."""
+    return np.ascontiguousarray(np.concatenate([np.ravel(gxy), np.ravel(gZ), np.ravel(cd_T_o),
+                                                np.ravel(gL), np.ravel(gLp), np.ravel(meta)]), dtype=float)
+
+
+@helper
+def unpack_goal(goal):
+    """(xy* (N,2), Z* (N,), cd_T_o (4,4), L* (2N,6), L*^+ (6,2N), meta (5,)) views of a
+    :func:`pack_goal` vector."""
+    n = (goal.shape[0] - 21) // 27
+    o = 0
+    gxy = goal[o:o + 2 * n].reshape((n, 2))
+    o += 2 * n
+    gZ = goal[o:o + n]
+    o += n
+    cd = goal[o:o + 16].reshape((4, 4))
+    o += 16
+    gL = goal[o:o + 12 * n].reshape((2 * n, 6))
+    o += 12 * n
+    gLp = goal[o:o + 12 * n].reshape((6, 2 * n))
+    o += 12 * n
+    return gxy, gZ, cd, gL, gLp, goal[o:o + 5]
+
+
 @kernel(types.UniTuple(_f8, 3)(
-    _i8, _A2, _A2, _A1, _A2, _b1, _b1, _A1, _A3, _i8, _f8, _A2, _A2, _A2, _A2, _A2, _b1, _A1,
-    _f8, _A2, _A1, _A2, _A2, _A2, _A1, _f8, _f8, _b1, _A2, _A1))
-def servo_command(law, K, points_px, Z, c_T_o, has_pose, predict, hist_t, hist_T, hist_n,
-                  capture_s, b_T_e, c_T_e, e_T_c, e_V_c, c_V_e, estimate, v_target_b, dt_s,
-                  goal_xy, goal_Z, cd_T_o, gL, gLp, meta, gain, rcond, twist, e_J_q, out):
-    """One servo command into ``out``; returns (status, rank, error_x) as floats.  With
-    ``predict`` the pose at ``capture_s`` comes from the history ring (``hist_t`` (cap,) s,
-    ``hist_T`` (cap,4,4), ``hist_n`` poses pushed); none that old: no prediction."""
+    _i8, _i8, _A3, _A2, _A1, _A2, _A1, _A3, _i8, _f8, _A2, _A1, _f8, types.float64[::1],
+    _f8, _f8, _A2, _A1))
+def servo_command(law, flags, consts, points_px, Z, c_T_o, hist_t, hist_T, hist_n, capture_s,
+                  b_T_e, v_target_b, dt_s, goal, gain, rcond, e_J_q, out):
+    """One servo command into ``out``; returns (status, rank, error_x) as floats.
+
+    ``flags``: HAS_POSE (c_T_o is an estimate), PREDICT, ESTIMATE, TWIST bits; ``consts``
+    from :func:`pack_consts`; ``goal`` from :func:`pack_goal`.  With PREDICT the pose at
+    ``capture_s`` comes from the history ring (``hist_t`` (cap,) s, ``hist_T`` (cap,4,4),
+    ``hist_n`` poses pushed); none that old: no prediction (the caller knew: ``covers``)."""
+    has_pose = (flags & HAS_POSE) != 0
+    predict = (flags & PREDICT) != 0
+    estimate = (flags & ESTIMATE) != 0
+    twist = (flags & TWIST) != 0
+    K = consts[C_K]
+    c_T_e = consts[C_C_T_E]
+    e_T_c = consts[C_E_T_C]
+    e_V_c = consts[C_E_V_C]
+    c_V_e = consts[C_C_V_E]
+    goal_xy, goal_Z, cd_T_o, gL, gLp, meta = unpack_goal(goal)
     n_pts = points_px.shape[0]
     xy = np.empty((n_pts, 2))
     for i in range(n_pts):  # pixels -> normalized
