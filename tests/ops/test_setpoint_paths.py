@@ -79,7 +79,7 @@ def test_request_counters_cannot_be_overwritten_by_a_flood():
         flood = [ring.push(encode_command(CMD_GAIN, 0.7)) for _ in range(1000)]
         assert flood.count(True) == 8  # the rest were refused ("busy"), none silently dropped
         assert reader.new_requests() == ["stop"]
-        assert reader.new_requests() == []
+        assert not reader.new_requests()
         counters.request("enable")
         counters.request("disable")
         assert reader.new_requests() == ["enable", "disable"]

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vsd.control.laws import LAWS
-from vsd.runtime.channels import RequestCounters, ShmBytesSlot, ShmRing
+from vsd.runtime.channels import RequestCounters, ShmBytesSlot, ShmCounter, ShmRing
 from vsd.runtime.records import (CMD_ADAPTIVE, CMD_GAIN, CMD_GOAL, CMD_LAW, CMD_LIMITS, CMD_TEACH,
                                  CMD_TIMEOUT, LAW_NAMES, StateLayout, encode_command, state_message)
 from vsd.runtime.slots import SharedArraySlot
@@ -75,7 +75,7 @@ class BusSide:
         self.commands = ShmRing(ch.commands_capacity, ch.commands_record, name=ch.commands)
         self.requests = RequestCounters(name=ch.requests)
         self.status = ShmBytesSlot(ch.status_bytes, name=ch.status)
-        self.status_wanted = RequestCounters(name=ch.status_wanted)
+        self.status_wanted = ShmCounter(name=ch.status_wanted)
 
     def latest_state(self) -> dict:
         _, rec = self.state.read()
@@ -172,7 +172,7 @@ class StatusSource:
         side = self._side
         now = time.monotonic()
         if now - self._last_t > STATUS_FRESH_S:
-            side.status_wanted.request("stop")  # any counter word: "a status record, please"
+            side.status_wanted.bump()  # "a fresh status record, please"
             t_end = now + STATUS_WAIT_S
             while side.status.seq == self._last_seq and time.monotonic() < t_end:
                 time.sleep(0.005)

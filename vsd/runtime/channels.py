@@ -11,6 +11,7 @@ processes, no blocking calls):
   sequence numbers.  The control thread compares them every cycle; a flood of other setpoints
   cannot overwrite or delay a counter, and the order of the last request of each kind is kept.
 * :class:`ShmBytesSlot` -- a seqlock latest-value slot of bytes (the low-rate status record).
+* :class:`ShmCounter` -- one increasing counter ("a fresh status record, please").
 
 Ordering: the producer writes a record, then publishes it by storing the new write index (an
 aligned 8-byte store); each record also carries its own sequence number, checked before and
@@ -154,13 +155,13 @@ class RequestCounters(_Shm):
         self._w[i] = seq
         return seq
 
-    def new_requests(self) -> list[str]:
+    def new_requests(self) -> "list[str] | tuple[()]":
         """Kinds requested since the last call (the reader's side; never waits)."""
         w = self._w
         s, d, e = int(w[1]), int(w[2]), int(w[3])
         seen = self._seen
         if s == seen[0] and d == seen[1] and e == seen[2]:
-            return []
+            return ()
         out = []
         for k, (now, before) in enumerate(((s, seen[0]), (d, seen[1]), (e, seen[2]))):
             if now != before:
@@ -218,4 +219,30 @@ class ShmBytesSlot(_Shm):
 
     def close(self) -> None:
         self._w = self._b = None  # type: ignore[assignment]
+        self._release()
+
+
+class ShmCounter(_Shm):
+    """One uint64 counter: the writer ``bump()``s it, the reader asks ``changed()`` (one writer,
+    one reader; never waits)."""
+
+    def __init__(self, name: str | None = None):
+        super().__init__(8, name)
+        self._w = np.ndarray((1,), dtype=np.uint64, buffer=self._shm.buf)
+        if self._owner:
+            self._w[0] = 0
+        self._seen = int(self._w[0])
+
+    def bump(self) -> None:
+        self._w[0] = int(self._w[0]) + 1
+
+    def changed(self) -> bool:
+        v = int(self._w[0])
+        if v == self._seen:
+            return False
+        self._seen = v
+        return True
+
+    def close(self) -> None:
+        self._w = None  # type: ignore[assignment]
         self._release()

@@ -39,7 +39,7 @@ from vsd.errors import ConfigError, HardwareError, VsdError
 from vsd.ops.journal import format_event
 from vsd.registry import DriverContext, robot_driver_class
 from vsd.runtime.bus_process import BusChannels, DaemonFacts, bus_process_main
-from vsd.runtime.channels import RequestCounters, ShmBytesSlot, ShmRing
+from vsd.runtime.channels import RequestCounters, ShmBytesSlot, ShmCounter, ShmRing
 from vsd.runtime.clock import MonotonicClock
 from vsd.runtime.control_loop import control_loop
 from vsd.runtime.controller import ServoController
@@ -218,7 +218,7 @@ class Daemon:
         self.ch_commands = ShmRing(COMMANDS_CAPACITY, command_record_bytes(cfg.target.points.shape[0], n_axes))
         self.ch_requests = RequestCounters()
         self.ch_status = ShmBytesSlot(STATUS_RECORD_BYTES)
-        self.ch_status_wanted = RequestCounters()
+        self.ch_status_wanted = ShmCounter()
         self._channels_open = [self.ch_state, self.ch_events, self.ch_commands, self.ch_requests,
                                self.ch_status, self.ch_status_wanted]
         ctl = self.controller
@@ -310,7 +310,7 @@ class Daemon:
             for ev in self.events.pop_all() + self._driver_events():
                 self._log_event(ev)
                 self._forward_event(ev)
-            if self.ch_status_wanted.new_requests():
+            if self.ch_status_wanted.changed():
                 now = time.monotonic()
                 if now - self._last_status_t >= STATUS_MIN_INTERVAL_S or stopping:
                     self._last_status_t = now
