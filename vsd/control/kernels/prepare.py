@@ -19,10 +19,12 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import importlib.util
 import os
 import platform
 import subprocess
 import sys
+from importlib import metadata
 from pathlib import Path
 
 _HERE = Path(__file__).resolve().parent
@@ -45,11 +47,13 @@ def _stamp_dir() -> Path | None:
 
 
 def _fingerprint() -> str:
-    import numba  # noqa: PLC0415 (only when numba is there)
     h = hashlib.sha256()
     for name in _SOURCES + ("../pinv.py",):
-        h.update((_HERE / name).read_bytes())
-    h.update(f"{numba.__version__} {sys.version} {platform.machine()}".encode())
+        path = _HERE / name
+        st = path.stat()  # numba's cache index is keyed on each source's mtime and size too
+        h.update(path.read_bytes())
+        h.update(f"{st.st_mtime_ns} {st.st_size}".encode())
+    h.update(f"{metadata.version('numba')} {sys.version} {platform.machine()}".encode())
     return h.hexdigest()
 
 
@@ -75,11 +79,8 @@ def _write_stamp() -> None:
 
 
 def numba_available() -> bool:
-    try:
-        import numba  # noqa: F401, PLC0415
-    except ImportError:
-        return False
-    return True
+    """Without importing it (0.3-0.8 s): a stale cache must not cost the start-up that."""
+    return importlib.util.find_spec("numba") is not None
 
 
 def import_servo_command():
