@@ -135,3 +135,21 @@ def test_no_kernel_is_compiled_to_release_the_gil():
     assert len(kernels) >= 20
     for k in kernels:
         assert not k.targetoptions.get("nogil", False), k.py_func.__name__
+
+
+def test_auto_loads_only_a_stamped_cache_and_otherwise_builds_in_the_background(tmp_path, monkeypatch):
+    from vsd.control.kernels import prepare
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    builds = []
+    monkeypatch.setattr(prepare, "start_background_build", lambda: builds.append(1))
+    assert not prepare.stamp_is_fresh()
+    assert prepare.load_servo_command("auto") is None  # cold: numpy this run, never a compile here
+    assert builds == [1]
+    prepare._write_stamp()  # what a finished build leaves
+    assert prepare.stamp_is_fresh()
+    (tmp_path / prepare._STAMP).write_text("another build\n")
+    assert not prepare.stamp_is_fresh()
+    assert prepare.load_servo_command("numpy") is None
+    with pytest.raises(ValueError):
+        prepare.load_servo_command("fast")

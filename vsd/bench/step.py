@@ -155,6 +155,7 @@ def measure_law(law: str, cycles: int, warmup: int) -> dict:
         finally:
             if enabled:
                 gc.enable()
+        breakdown = _breakdown(rig, min(cycles, 1000))
         ref, fast = (np.array(c) for c in commands)
         diff = max_relative_difference(fast, ref)
         numpy_s, compiled_s = _stats_us(times[0]), _stats_us(times[1])
@@ -162,10 +163,36 @@ def measure_law(law: str, cycles: int, warmup: int) -> dict:
                 "ratio_p50": numpy_s["p50"] / compiled_s["p50"],
                 "ratio_p99": numpy_s["p99"] / compiled_s["p99"],
                 "max_command_difference": diff, "equivalent": diff <= EQUAL_TOL,
+                "compiled_breakdown_p50_us": breakdown,
                 "kernels": [c.kernels for c in rig.controllers],
                 "modes_sampled": modes, "robot": rig.robot.info.name}
     finally:
         rig.close()
+
+
+def _breakdown(rig: Rig, cycles: int) -> dict:
+    """p50 (us) of the compiled controller's servo command (prediction + law + mapping, the
+    kernel and its Python wrapper) and of its limiter update, in a separate pass (the timing
+    wrappers would add to the step's own numbers)."""
+    ctl = rig.controllers[1]
+    samples: dict[str, list[int]] = {"servo_command": [], "limiter_update": []}
+    clock = time.perf_counter_ns
+
+    def timed(fn, key):
+        def wrapper(*args):
+            t0 = clock()
+            r = fn(*args)
+            samples[key].append(clock() - t0)
+            return r
+        return wrapper
+
+    ctl._servo_command = timed(ctl._servo_command, "servo_command")
+    ctl.limiter.update = timed(ctl.limiter.update, "limiter_update")
+    try:
+        rig.run(cycles)
+    finally:
+        del ctl._servo_command, ctl.limiter.update
+    return {k: (float(np.median(v)) / 1000.0 if v else None) for k, v in samples.items()}
 
 
 _IMPORT_ONLY = ("import time; t = time.perf_counter(); import vsd.runtime.controller; "
@@ -219,12 +246,14 @@ def main(argv: list[str]) -> int:
     print(f"control step, 4 points, a measurement every {MEASURE_EVERY}th cycle, {a.cycles} cycles per law, "
           f"python {platform.python_version()}, numpy {np.__version__}")
     print(f"{'law':13s} {'numpy p50':>10s} {'p99':>8s} {'compiled p50':>13s} {'p99':>8s} "
-          f"{'ratio p50':>10s} {'max diff':>9s}  modes")
+          f"{'ratio p50':>10s} {'max diff':>9s}  {'of which: servo cmd':>19s} {'limiter':>8s}  modes")
     for law in laws:
         r = results[law] = measure_law(law, a.cycles, a.warmup)
+        b = r["compiled_breakdown_p50_us"]
         print(f"{law:13s} {r['numpy_us']['p50']:10.1f} {r['numpy_us']['p99']:8.1f} "
               f"{r['compiled_us']['p50']:13.1f} {r['compiled_us']['p99']:8.1f} {r['ratio_p50']:10.1f} "
-              f"{r['max_command_difference']:9.1e}  {r['modes_sampled']}", flush=True)
+              f"{r['max_command_difference']:9.1e}  {b['servo_command']:19.1f} {b['limiter_update']:8.1f}  "
+              f"{r['modes_sampled']}", flush=True)
     checks = {"equivalent_1e-12": all(r["equivalent"] for r in results.values()),
               f"every_law_p50_le_{TARGET_STEP_US:g}us": all(r["compiled_us"]["p50"] <= TARGET_STEP_US
                                                           for r in results.values())}
