@@ -25,12 +25,12 @@ Event = Callable[..., None]  # event(kind, message, dxl_id=None)
 
 
 def _ping_all(bus: Bus, ids) -> dict[int, int]:
+    """{id: model number} of the servos that answer a ping (one retry each)."""
     models = {}
     for dxl_id in ids:
         model = bus.ping(dxl_id)
-        if model is None:
-            break
-        models[dxl_id] = model
+        if model is not None:
+            models[dxl_id] = model
     return models
 
 
@@ -44,6 +44,10 @@ def find_servos(bus: Bus, st: PTUSettings, event: Event) -> None:
         if models:
             found_at = baud
             break
+    for _ in range(3):  # one servo answered: the baud rate is right, a lost ping is not a missing servo
+        if not models or len(models) == 2:
+            break
+        models.update((i, m) for i in st.ids if i not in models and (m := bus.ping(i)) is not None)
     if len(models) != 2:
         missing = [i for i in st.ids if i not in models]
         raise Timeout(f"dynamixel: no reply from servo ID {', '.join(map(str, missing))} on {st.port} "

@@ -50,6 +50,8 @@ from vsd.interfaces import RobotCommand, RobotInfo, RobotState
 
 JOINTS = ("pan", "tilt")
 TEMPERATURE_WARNING_C = 5
+#: reenable() while the bus is lost: try to reopen it now and wait this long for it
+REENABLE_RECONNECT_WAIT_S = 3.0
 _EVENT_LIMIT = 256
 
 
@@ -298,7 +300,9 @@ class DynamixelPTU:
     def reenable(self) -> None:
         """Recover: after the bus came back, reconfigure everything; else reboot every servo with
         a hardware error, re-arm a tripped Bus Watchdog, reconfigure, torque on.  Raises
-        HardwareError if the bus is still lost or an error persists after the reboot."""
+        HardwareError if the bus is still lost (after trying to reopen it for up to
+        REENABLE_RECONNECT_WAIT_S) or an error persists after the reboot."""
+        self._await_reconnect()
         with self._lock:
             if not self._open:
                 raise HardwareError("dynamixel: reenable() before open()")
@@ -322,6 +326,17 @@ class DynamixelPTU:
             while self._state_gen == gen and time.monotonic() < deadline:
                 time.sleep(0.001)
             self._stale_handed_out = False
+
+    def _await_reconnect(self) -> None:
+        """The bus lost and reconnecting: try now instead of at the next backoff step, and wait
+        for the hand-over (without the lock, which the hand-over takes)."""
+        rc = self._reconnector
+        if self._lost is None or rc is None:
+            return
+        rc.poke()
+        deadline = time.monotonic() + REENABLE_RECONNECT_WAIT_S
+        while self._lost is not None and self._open and time.monotonic() < deadline:
+            time.sleep(0.01)
 
     def _reconfigure_after_relink(self) -> None:
         st = self.settings

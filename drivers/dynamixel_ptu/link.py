@@ -121,8 +121,8 @@ def close_quietly(port: PortHandler | None) -> None:
 
 class Reconnector:
     """A thread that calls ``attempt()`` until it returns without raising, waiting
-    ``backoff_min_s``, doubling up to ``backoff_max_s`` between tries.  ``on_failure(exc,
-    wait_s)`` reports each failed try.  :meth:`stop` ends it (joins)."""
+    ``backoff_min_s``, doubling up to ``backoff_max_s`` between tries (:meth:`poke`: try now).
+    ``on_failure(exc, wait_s)`` reports each failed try.  :meth:`stop` ends it (joins)."""
 
     def __init__(self, attempt: Callable[[], None], on_failure: Callable[[HardwareError, float], None],
                  backoff_min_s: float, backoff_max_s: float, name: str = "dynamixel-reconnect"):
@@ -130,6 +130,7 @@ class Reconnector:
         self._on_failure = on_failure
         self._min_s, self._max_s = backoff_min_s, backoff_max_s
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
@@ -137,9 +138,17 @@ class Reconnector:
     def stopping(self) -> bool:
         return self._stop.is_set()
 
+    def poke(self) -> None:
+        """Try again now (an operator asked to re-enable): the backoff wait is cut short."""
+        self._wake.set()
+
     def _run(self) -> None:
         wait_s = self._min_s
-        while not self._stop.wait(wait_s):
+        while True:
+            self._wake.wait(wait_s)
+            self._wake.clear()
+            if self._stop.is_set():
+                return
             try:
                 self._attempt()
                 return
@@ -150,5 +159,6 @@ class Reconnector:
 
     def stop(self, timeout_s: float = 5.0) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread is not threading.current_thread():
             self._thread.join(timeout=timeout_s)

@@ -257,3 +257,30 @@ def test_bus_hang_up_with_the_servos_powered_reconnects_them_at_rest(emulator):
         assert s.mode == "running" and s.dq[0] == pytest.approx(0.3, abs=0.06)
     finally:
         ptu.close()
+
+
+def test_reenable_while_reconnecting_tries_now_and_waits_boundedly(link):
+    """An operator's enable during the backoff: the driver reopens the bus at once (not at the
+    next backoff step, here 2 s away) and re-enables; with no bus it fails within a few seconds."""
+    ptu = make_ptu(link, reconnect_backoff_s=[2.0, 5.0])
+    emu = EmulatorProcess(link, (1, 2), ["--rt-priority", "50"])
+    try:
+        ptu.open()
+        drive(ptu, (0.2, 0.0), 0.1)
+        kill(emu)
+        lost_bus_errors(ptu, cycles=2)
+        t = time.monotonic()
+        with pytest.raises(HardwareError, match="not reconnected yet"):
+            ptu.reenable()  # no bus at all
+        assert time.monotonic() - t < 5.0
+        emu = EmulatorProcess(link, (1, 2), ["--rt-priority", "50"])
+        t = time.monotonic()
+        ptu.reenable()
+        assert time.monotonic() - t < 3.0
+        s = drive(ptu, (0.3, 0.0), 0.4)
+        assert s.mode == "running" and s.dq[0] == pytest.approx(0.3, abs=0.06)
+    finally:
+        try:
+            ptu.close()
+        finally:
+            emu.stop()
