@@ -1,6 +1,8 @@
-"""The fault-injection soak in CI: ``vsd soak`` for 20 s per robot (about 60 s of faults in
-all), light scheduling (no SCHED_FIFO: a shared CI machine), and every check of the soak must
-pass.  The 10-minute soaks are run by hand: ``vsd soak --robot ur --duration 600``."""
+"""The fault-injection soak in CI: ``vsd soak`` for 20 s of faults per robot (about 60 s in
+all), the daemon with its configured scheduling (SCHED_FIFO control thread: on a loaded shared
+machine, ``--light`` starves the daemon into Bus Watchdog and RTDE watchdog trips nobody
+injected), and every check of the soak must pass.  The 10-minute soaks are run by hand:
+``vsd soak --robot ur --duration 600``."""
 
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ def test_soak_checks_pass(robot, tmp_path):
     out = tmp_path / "soak.json"
     proc = subprocess.run(
         [sys.executable, "-m", "vsd.cli.main", "soak", "--robot", robot, "--duration", str(SOAK_S),
-         "--seed", "1", "--light", "--json", str(out), "--workdir", str(tmp_path / "work")],
+         "--seed", "1", "--json", str(out), "--workdir", str(tmp_path / "work")],
         cwd=str(ROOT), capture_output=True, text=True, timeout=280)
     table = proc.stdout + proc.stderr[-3000:]
     assert out.exists(), f"soak wrote no report (exit {proc.returncode}):\n{table}"
