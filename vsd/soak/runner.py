@@ -287,6 +287,7 @@ class Soak:
             t_inj = self._inject(spec, rec)
         except Exception as exc:
             fail(f"injection failed: {type(exc).__name__}: {exc}")
+            rec["ok"] = False
             return rec
         rest_deadline = t_inj + spec.deadline_s + self._rest_time_s()
         if spec.recovery == "auto":  # it clears itself: the robot rests until then
