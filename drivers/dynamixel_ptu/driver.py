@@ -17,7 +17,8 @@ Faults, and what ends them:
     mode "disconnected" with the reason in ``faults`` and ``write_command`` raises BusLost;
     ``halt`` and ``close`` never raise.  With ``reconnect = true`` a thread reopens the port with backoff
     ``reconnect_backoff_s`` [min, max] and brings the servos to rest ("reconnected" event);
-    motion needs an explicit ``reenable()`` then (mode "fault" until it).  With ``reconnect =
+    motion needs an explicit ``reenable()`` then (mode "fault" until it; a ``reenable()`` during
+    the backoff tries to reopen at once and waits up to REENABLE_RECONNECT_WAIT_S).  With ``reconnect =
     false`` the fault is terminal (``fault_is_terminal``; ``BusLost.terminal``): ``read_state``
     keeps raising.
 ``close()`` leaves the unit at rest whatever its state (goal 0 before the watchdog is cleared,
@@ -250,6 +251,7 @@ class DynamixelPTU:
                 self._stop_emulator()
                 raise
             self.bus, self._lost, self._relink = self._new_bus(port), None, None
+            self._missed, self._residual = 0, [0.0, 0.0]
             self._open = True
             try:
                 bringup.find_servos(self.bus, st, self._event)
