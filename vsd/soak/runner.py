@@ -428,6 +428,9 @@ class Soak:
                         if not self._start_daemon():
                             break
                         continue
+                    if spec.target == "daemon" and self.duration_s >= 60.0 and \
+                            time.monotonic() < t_end - 0.25 * self.duration_s:
+                        continue  # a restart would cut the run RSS growth is measured on
                     if not self._engaged_before_fault():
                         continue
                     rec = self._fault(spec)
