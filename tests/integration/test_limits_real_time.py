@@ -32,6 +32,10 @@ class OnReceiptArm(SimArm):
 
     command_effect_ns = None
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.received = []
+
     def write_command(self, cmd) -> None:
         t_ns = self._clock_ns()
         super().write_command(cmd)
@@ -52,10 +56,11 @@ def record_arm_ticks(arm):
     return ticks, recording
 
 
-def inject_late_cycles(daemon, rng, duration_s):
-    """Make the control thread late by 650-960 us, one cycle at a time, every 6-30 ms."""
-    injected, t_end = [], time.monotonic() + duration_s
-    while time.monotonic() < t_end:
+def inject_late_cycles(daemon, rng, count=120, max_s=15.0):
+    """Make the control thread late by 650-960 us, one cycle at a time, every 6-30 ms, ``count``
+    times (or for ``max_s``: the loop runs slower when the machine is loaded)."""
+    injected, t_end = [], time.monotonic() + max_s
+    while len(injected) < count and time.monotonic() < t_end:
         s = float(rng.uniform(650e-6, 960e-6))
         daemon.stall_s = s
         t_wait = time.monotonic() + 0.5
@@ -66,28 +71,31 @@ def inject_late_cycles(daemon, rng, duration_s):
     return injected
 
 
-def run_daemon(driver: str, seed: int, duration_s: float = 4.0):
-    """Start the daemon on ``driver``, wait until it commands motion, inject late cycles for
-    ``duration_s``; returns (daemon, cfg, number injected, arm tick records)."""
+def run_daemon(driver: str, seed: int):
+    """Start the daemon on ``driver``, wait until it commands motion, inject late cycles;
+    returns (daemon, cfg, number injected, arm tick records)."""
     cfg = load_config(None, {
         "robot": {"driver": driver, "limits": {"acceleration": ACC.tolist()},
-                  "options": {"speedl_acceleration": 100.0, "speedl_acceleration_rot": 1000.0}},
+                  # the arm's command watchdog would stop it at once (100 m/s^2) when this
+                  # loaded machine starves the control thread for 0.1 s: the arm's doing, not the limiter's
+                  "options": {"speedl_acceleration": 100.0, "speedl_acceleration_rot": 1000.0,
+                              "watchdog_s": 5.0}},
         "vision": {"process": False},
         "telemetry": {"enabled": False},
     })
     d = Daemon(cfg)
     d.start()
     try:
-        d.robot.received = []
         ticks, recording = record_arm_ticks(d.robot)
         t_wait = time.monotonic() + 15.0  # vision start-up: until the arm is commanded to move
         while time.monotonic() < t_wait and np.max(np.abs(d.controller.limiter.velocity)) < 1e-3:
             time.sleep(0.01)
-        d.robot.received.clear()
+        received = getattr(d.robot, "received", [])
+        received.clear()
         ticks.clear()
-        injected = inject_late_cycles(d, np.random.default_rng(seed), duration_s)
+        injected = inject_late_cycles(d, np.random.default_rng(seed))
         recording.clear()  # the halt at shutdown is the arm's own business, not the limiter's
-        d.robot.received = list(d.robot.received)
+        d.robot.received = list(received)
     finally:
         d.shutdown()
     return d, cfg, len(injected), ticks
@@ -101,10 +109,10 @@ def test_arm_applied_acceleration_within_limit_with_late_cycles():
     dt_s = np.diff(t_ns) * 1e-9
     assert np.allclose(dt_s, 1.0 / cfg.robot.rate_hz)  # the arm's own clock, every tick
     ratio = np.abs(np.diff(v, axis=0) / dt_s[:, None]) / ACC
-    assert injected > 100
-    assert ratio.max() > 0.99  # the limit was reached while late cycles were injected
+    assert injected > 100, injected
+    assert ratio.max() > 0.99, ratio.max()  # the limit was reached while late cycles were injected
     assert ratio.max() <= 1 + 1e-6, f"arm acceleration {ratio.max():.3f}x the limit"  # before: 2-3x
-    assert d.controller.limiter.stalls > 10  # late writes that missed the arm's tick happened
+    assert d.controller.limiter.stalls > 10, d.controller.limiter.stalls  # writes that missed the arm's tick
 
 
 @pytest.mark.timeout(60)
@@ -116,7 +124,7 @@ def test_acceleration_over_receptions_within_limit_with_late_cycles(monkeypatch)
     v = np.array([u for _, u in d.robot.received])
     dt_s = np.diff(t_s)
     ratio = np.abs(np.diff(v, axis=0) / dt_s[:, None]) / ACC
-    assert injected > 100
-    assert dt_s.min() < 0.7 / cfg.robot.rate_hz  # short intervals after late cycles happened
-    assert ratio.max() > 0.95  # the limit was (nearly: a step ends where the write starts) reached
+    assert injected > 100, injected
+    assert dt_s.min() < 0.7 / cfg.robot.rate_hz, dt_s.min()  # short intervals after late cycles happened
+    assert ratio.max() > 0.95, ratio.max()  # the limit was (nearly: a step ends where the write starts) reached
     assert ratio.max() <= 1 + 1e-6, f"acceleration over receptions {ratio.max():.3f}x the limit"  # before: 1.4-2.7x
