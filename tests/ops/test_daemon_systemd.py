@@ -53,9 +53,13 @@ def test_ready_watchdog_stall_and_stopping(tmp_path):
         assert ready is not None, (tmp_path / "daemon.err").read_text()[-2000:]
         t_ready, _, pid = ready
         assert pid == proc.pid  # NotifyAccess=main: only the main process may notify
-        # healthy: periodic pings at WATCHDOG_USEC/2
+        # healthy: periodic pings at WATCHDOG_USEC/2 once the loop cycles (the stall is armed
+        # STALL_AT_S after that: start-up may take seconds on a loaded machine)
+        first = sock.wait_for("WATCHDOG=1", 30.0)
+        assert first is not None, (tmp_path / "daemon.err").read_text()[-2000:]
+        t_first = first[0]
         sock.receive(STALL_AT_S - 1.0)
-        before = [t for t in pings(sock, t_ready) if t < t_ready + STALL_AT_S - 0.5]
+        before = [t for t in pings(sock, t_ready) if t < t_first + STALL_AT_S - 0.5]
         assert len(before) >= 5, before
         gaps = [b - a for a, b in zip(before, before[1:])]
         assert max(gaps) < 1.0, gaps  # nominally 0.2 s; slack for a loaded test machine
@@ -65,7 +69,7 @@ def test_ready_watchdog_stall_and_stopping(tmp_path):
         gaps = [(b - a, a) for a, b in zip(all_pings, all_pings[1:])]
         longest, started = max(gaps)
         assert longest > STALL_S - 1.0, gaps  # no ping while stalled (0.5 s grace in loop_healthy)
-        assert started > t_ready + STALL_AT_S - 1.0
+        assert started > t_first + STALL_AT_S - 1.0
         assert pings(sock, started + longest + 0.01), "pings did not resume after the stall"
         statuses = [line for line in sock.lines() if line.startswith("STATUS=")]
         assert len(statuses) >= 2 and any("stalled" in s for s in statuses)
