@@ -19,7 +19,10 @@ W, H, FPS = 160, 120, 30.0
 
 
 def _config(width=W, height=H, fps=FPS):
-    return load_config(None, {"camera": {"width": width, "height": height, "fps": fps,
+    # The focal length scales with the image (600 px at the default 640x480), so the embedded
+    # goal view of the target stays inside the image (the config refuses a goal outside it).
+    f = 600.0 * width / 640.0
+    return load_config(None, {"camera": {"width": width, "height": height, "fps": fps, "fx": f, "fy": f,
                                          "cx": (width - 1) / 2, "cy": (height - 1) / 2}})
 
 
