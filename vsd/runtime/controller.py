@@ -24,6 +24,7 @@ update per cycle).  In order:
 from __future__ import annotations
 
 import itertools
+import threading
 from collections import deque
 from dataclasses import dataclass
 
@@ -108,11 +109,15 @@ class PoseHistory:
 
 
 class ServoController:
-    def __init__(self, cfg, info: RobotInfo, jacobian=None, kernels: str = "auto"):
+    def __init__(self, cfg, info: RobotInfo, jacobian=None, kernels: str = "auto",
+                 load_in_background: bool = False):
         """``cfg``: validated Config; ``info``: the robot's RobotInfo; ``jacobian``: for
         joint-velocity robots, a callable q -> (6,n) e_J_q; ``kernels``: "compiled" (the
         fused numba step), "numpy" (the reference) or "auto" (compiled when its cache is warm,
-        see :mod:`vsd.control.kernels.prepare`).  Loaded here, never on the control thread."""
+        see :mod:`vsd.control.kernels.prepare`).  Loaded here, never on the control thread;
+        ``load_in_background``: in a helper thread instead, while the caller starts other
+        things; the numpy step runs until :meth:`finish_loading` (call it before the control
+        thread starts)."""
         self.cfg = cfg
         self.info = info
         self.jacobian = jacobian
@@ -171,14 +176,52 @@ class ServoController:
         self._target_seen_s = -1.0
         self._gain_key = None  # (requested gain, delay in periods) of the cached decision
         self._gain_decision = None
-        self._servo_kernel = load_servo_command(kernels)
-        self.kernels = "numpy" if self._servo_kernel is None else "compiled"
-        if self._servo_kernel is not None:
+        self._servo_kernel = None
+        self.kernels = "numpy"
+        self._command = np.zeros(n)  # the compiled step's output buffer (reused)
+        self._kernel_loader: threading.Thread | None = None
+        self._loaded: list = []
+        if load_in_background:
+            self._kernel_loader = threading.Thread(target=lambda: self._loaded.append(self._load(kernels)),
+                                                   name="vsd-kernel-load", daemon=True)
+            self._kernel_loader.start()
+        else:
+            self._use(self._load(kernels))
+
+    def _load(self, kernels: str):
+        """(servo_command, kstep, LAW_IDS) or None; an error is returned to be raised by the
+        caller's thread."""
+        try:
+            kernel = load_servo_command(kernels)
+            if kernel is None:
+                return None
             from vsd.control.kernels import step as kstep  # noqa: PLC0415 (numba)
             from vsd.control.kernels.laws import LAW_IDS  # noqa: PLC0415
-            self._law_ids, self._kstep = LAW_IDS, kstep
-            self._consts = kstep.pack_consts(self.K, self.c_T_e, self.e_T_c, self.e_V_c, self.c_V_e)
-        self._command = np.zeros(n)  # the compiled step's output buffer (reused)
+            return kernel, kstep, LAW_IDS
+        except Exception as exc:  # noqa: BLE001 (re-raised in finish_loading)
+            return exc
+
+    def _use(self, loaded) -> None:
+        if isinstance(loaded, Exception):
+            raise loaded
+        if loaded is None:
+            return
+        kernel, kstep, law_ids = loaded
+        self._law_ids, self._kstep = law_ids, kstep
+        self._consts = kstep.pack_consts(self.K, self.c_T_e, self.e_T_c, self.e_V_c, self.c_V_e)
+        self._servo_kernel = kernel
+        self.kernels = "compiled"
+
+    def finish_loading(self, timeout_s: float | None = None) -> str:
+        """Wait for a background kernel load and switch to its result; returns ``kernels``."""
+        t = self._kernel_loader
+        if t is not None:
+            t.join(timeout_s)
+            if t.is_alive():
+                return self.kernels  # still loading: stays on numpy (never switches later)
+            self._kernel_loader = None
+            self._use(self._loaded[0] if self._loaded else None)
+        return self.kernels
 
     # -- goal -----------------------------------------------------------------------------
     def set_goal_pose(self, cd_T_o: np.ndarray) -> None:

@@ -135,7 +135,9 @@ class Daemon:
             raise HardwareError(f"robot {cfg.robot.driver}: {type(exc).__name__}: {exc}") from exc
         # After open: drivers narrow their info to what the hardware reports (e.g. the servos'
         # own Velocity Limit), and the limiter must know the narrowed limits.
-        self.controller = ServoController(cfg, self.robot.info, getattr(self.robot, "jacobian", None))
+        # the compiled step loads while the vision and bus processes start (finish_loading below)
+        self.controller = ServoController(cfg, self.robot.info, getattr(self.robot, "jacobian", None),
+                                          load_in_background=True)
         self.controller.command_time_s = self._command_time_source()
         self._publish_pose(state)
         self._open_channels()
@@ -145,6 +147,7 @@ class Daemon:
         t = threading.Thread(target=self._relay_loop, name="vsd-relay", daemon=True)
         t.start()
         self._threads.append(t)
+        self.controller.finish_loading()  # never on the control thread
         gc.collect()
         if cfg.runtime.gc_mode == "freeze":
             gc.freeze()
