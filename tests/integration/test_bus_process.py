@@ -74,6 +74,9 @@ def test_stop_survives_a_flood_sent_while_the_control_thread_is_stuck():
         st = _wait_status(s, pred=lambda st: st["mode"] == "stopped", timeout_s=10.0)
         assert st["mode"] == "stopped", st
         assert d.controller.stopped and not d.controller.enabled
+        deadline = time.monotonic() + 2.0  # the ring drains a few records per cycle
+        while d.controller.gain != applied[-1] and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert d.controller.gain == applied[-1]  # every applied setpoint reached the controller
         assert busy > 0  # the ring filled up: later setpoints were refused, not accepted and dropped
     finally:
@@ -132,7 +135,10 @@ def test_killed_bus_process_rests_the_robot_reports_and_restarts(caplog):
     d = Daemon(load_config(None, over))
     d.start()
     try:
-        assert _wait_status(watcher, pred=lambda st: st["mode"] in ("servoing", "converged")) is not None
+        st = _wait_status(watcher, pred=lambda st: st["mode"] in ("servoing", "converged"))
+        assert st is not None
+        tight = [0.5 * v for v in st["hard_limits"]["velocity"]]
+        assert get_json(watcher, "vsd/sim/setpoint/limits", json.dumps({"velocity": tight}))["applied"]
         old_pid = d._bus_proc.pid
         with caplog.at_level(logging.WARNING, logger="vsd"):
             os.kill(old_pid, signal.SIGKILL)
@@ -151,7 +157,10 @@ def test_killed_bus_process_rests_the_robot_reports_and_restarts(caplog):
         assert [e["event"] for e in bus_events][:2] == ["fault", "bus_restarted"], events
         lines = [r.getMessage() for r in caplog.records if "bus process died" in r.getMessage()]
         assert len(lines) == 1, lines
-        # and it takes setpoints again
+        # and it takes setpoints again, keeping the limits set before the restart
+        jerk = [0.5 * v for v in st["hard_limits"]["jerk"]]
+        r = get_json(watcher, "vsd/sim/setpoint/limits", json.dumps({"jerk": jerk}))
+        assert r is not None and r["applied"] and r["value"]["velocity"] == pytest.approx(tight), r
         r = get_json(watcher, "vsd/sim/setpoint/enable", "")
         assert r is not None and r["applied"]
     finally:

@@ -61,6 +61,7 @@ class DaemonFacts:
 
     command_space: str
     hard_limits: tuple  # (velocity, acceleration, jerk) lists, after the driver narrowed them
+    limits: tuple  # the operating limits in force when this bus process was spawned (same shape)
     n_points: int
     image_size: tuple
 
@@ -224,7 +225,8 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
         static = {"name": cfg.name, "config": source, "versions": _versions()}
         status_fn = StatusSource(side, static)
 
-        bus = TelemetryBus(cfg.zenoh, cfg.name, status_fn, SetpointHandler(BusControls(side, facts)))
+        limits = dict(zip(("velocity", "acceleration", "jerk"), facts.limits))
+        bus = TelemetryBus(cfg.zenoh, cfg.name, status_fn, SetpointHandler(BusControls(side, facts), limits))
         bus.open()
         ready_event.set()
         _publish_loop(bus, side, facts, cfg.telemetry.state_rate_hz, stop_event)

@@ -41,7 +41,7 @@ from vsd.registry import DriverContext, robot_driver_class
 from vsd.runtime.bus_process import BusChannels, DaemonFacts, bus_process_main
 from vsd.runtime.channels import RequestCounters, ShmBytesSlot, ShmCounter, ShmRing
 from vsd.runtime.clock import MonotonicClock
-from vsd.runtime.control_loop import control_loop
+from vsd.runtime.control_loop import StateWriter, control_loop
 from vsd.runtime.controller import ServoController
 from vsd.runtime.loop import TimingStats
 from vsd.runtime.realtime import RealtimeReport
@@ -224,7 +224,9 @@ class Daemon:
         self.ch_status_wanted = ShmCounter()
         self._channels_open = [self.ch_state, self.ch_events, self.ch_commands, self.ch_requests,
                                self.ch_status, self.ch_status_wanted]
-        ctl = self.controller
+        # The first state record before the control thread runs (memory locking may delay its
+        # first cycle by seconds): the bus process must not read a zeroed record as "servoing".
+        StateWriter(self.ch_state, self.state_layout).write(self, 0.0, self.controller.status.mode, 0, 0)
         self._bus_channels = BusChannels(
             state=self.ch_state.name, state_n=n_axes, events=self.ch_events.name,
             events_capacity=EVENTS_CAPACITY, events_record=EVENT_RECORD_BYTES,
@@ -232,9 +234,14 @@ class Daemon:
             commands_record=self.ch_commands.record_bytes, requests=self.ch_requests.name,
             status=self.ch_status.name, status_bytes=STATUS_RECORD_BYTES,
             status_wanted=self.ch_status_wanted.name)
-        self._bus_facts = DaemonFacts(
+
+    def _bus_facts(self) -> DaemonFacts:
+        cfg, ctl = self.cfg, self.controller
+        lim = ctl.limiter
+        return DaemonFacts(
             command_space=self.robot.info.command_space,
             hard_limits=tuple(h.tolist() for h in ctl.hard_limits),
+            limits=(lim.max_velocity.tolist(), lim.max_acceleration.tolist(), lim.max_jerk.tolist()),
             n_points=int(cfg.target.points.shape[0]), image_size=(cfg.camera.width, cfg.camera.height))
 
     def _spawn_bus(self) -> None:
@@ -246,7 +253,7 @@ class Daemon:
         ctx = mp.get_context("spawn")
         stop, ready, errors = ctx.Event(), ctx.Event(), ctx.Queue()
         proc = ctx.Process(target=bus_process_main, name="vsd-bus", daemon=True,
-                           args=(cfg.raw, cfg.source, self._bus_channels, self._bus_facts, stop, ready, errors))
+                           args=(cfg.raw, cfg.source, self._bus_channels, self._bus_facts(), stop, ready, errors))
         proc.start()
         t_end = time.monotonic() + 30.0
         while not ready.wait(timeout=0.05):

@@ -385,10 +385,15 @@ class SetpointHandler:
     of velocity/acceleration/jerk keeps the others.
     """
 
-    def __init__(self, controls: DaemonControls):
+    def __init__(self, controls: DaemonControls, limits: dict | None = None):
+        """``limits``: the operating limits in force (velocity/acceleration/jerk arrays), when the
+        handler starts on a daemon that already has some (a restarted bus process); None: the
+        hard limits."""
         self._controls = controls
         self._lock = threading.Lock()
-        self._limits: dict[str, np.ndarray] | None = None  # last applied, None: the hard limits
+        # last applied, None: the hard limits
+        self._limits: dict[str, np.ndarray] | None = (
+            None if limits is None else {k: np.asarray(v, float).copy() for k, v in limits.items()})
         self._dispatch = {
             "enable": self._enable, "disable": self._disable, "stop": self._stop,
             "law": self._law, "gain": self._gain, "desired_features": self._desired_features,
