@@ -43,5 +43,5 @@ def test_flood_is_summarised_in_the_log_and_the_daemon_stays_up(tmp_path):
     # One burst per kind and window, then one summary: a handful of lines, not thousands.
     assert 0 < len(applied) <= 20, applied[:30]
     assert 0 < len(rejected) <= 60, rejected[:30]  # several kinds of rejection reasons
-    assert any("same message repeated" in ln for ln in applied + rejected), lines[-20:]
+    assert any("more lines of the form" in ln for ln in applied + rejected), lines[-20:]
     assert len(lines) < 150, lines[:50]

@@ -11,7 +11,8 @@ control thread) never waits for I/O; when the queue is full the record is droppe
 
 Repeated lines are summarised (:class:`RepeatFilter`): the first few records of a kind (same
 logger, level and message template) in a window pass, the others are counted, and one
-"same message repeated N times in T s" line follows when the window ends.  A flood of
+"N more lines of the form '<template>' in T s; the last: <message>" line follows when the
+window ends.  A flood of
 setpoints or a device timing out every cycle writes a few lines, not thousands; a state that
 changes back and forth a few times (stalled / healthy again) is still logged every time.
 """
@@ -86,8 +87,8 @@ class RepeatFilter(logging.Filter):
 
     A kind is (logger name, level, message template): ``"no RTDE data for %.2f s"`` repeats as
     one kind whatever the number.  When a window with suppressed records ends (noticed at the
-    next record of any kind, or at :meth:`flush`), one record "same message repeated N times
-    in T s: <last message>" is emitted through ``emit`` (the handler the filter guards).
+    next record of any kind, or at :meth:`flush`), one record "N more lines of the form
+    '<template>' in T s; the last: <message>" is emitted through ``emit`` (the handler the filter guards).
     Thread-safe; holds its lock only for a dict lookup.
     """
 
@@ -152,8 +153,11 @@ class RepeatFilter(logging.Filter):
             return
         rec = logging.makeLogRecord({
             "name": last.name, "levelno": last.levelno, "levelname": last.levelname,
-            "msg": "same message repeated %d times in %.1f s: %s",
-            "args": (n, span_s, last.getMessage()), "_vsd_summary": True})
+            # Records of one kind share a template, not necessarily their arguments (a flood of
+            # different setpoints is one kind): say so, and show the template and the last one.
+            "msg": "%d more lines of the form %r in %.1f s; the last: %s",
+            "args": (n, last.msg if isinstance(last.msg, str) else repr(last.msg), span_s,
+                     last.getMessage()), "_vsd_summary": True})
         self.emit(rec)
 
 
