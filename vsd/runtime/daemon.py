@@ -431,9 +431,18 @@ class Daemon:
         if self.controller is not None:
             self.controller.resting = True
         self.stop_event.set()
+        phases, t_phase = [], time.monotonic()
+
+        def phase(name: str) -> None:
+            nonlocal t_phase
+            now = time.monotonic()
+            phases.append((name, now - t_phase))
+            t_phase = now
+
         if self._control_started and not self._control_done.wait(timeout=rest_timeout_s + 2.0):
             log.error("control thread did not finish; halting the robot directly")
         self._close_robot()
+        phase("rest")
         if getattr(self, "_mp_stop", None) is not None:
             self._mp_stop.set()
         if self._vision_proc is not None:
@@ -442,11 +451,17 @@ class Daemon:
                 self._vision_proc.kill()
                 self._vision_proc.join(timeout=2.0)
             self._vision_proc = None
+        phase("vision")
         self._relay_stop.set()  # last events forwarded before the bus process stops
         for t in self._threads:
             t.join(timeout=3.0)
         self._threads = []
+        phase("threads")
         self._stop_bus()
+        phase("bus")
+        total = sum(dt for _, dt in phases)
+        if total > 5.0:  # say where a slow stop spent its time (TimeoutStopSec budgets)
+            log.warning("stopping took %.1f s (%s)", total, ", ".join(f"{n} {dt:.1f} s" for n, dt in phases))
         for ch in self._channels_open:
             ch.close()
         self._channels_open = []
