@@ -9,7 +9,9 @@ measurement), so the two are timed alternately, cycle by cycle (machine noise fa
 alike), and their commands are compared every cycle: equal to 1e-12 (relative to the
 command's size, floor 1) or the check fails.  Each step is timed alone with perf_counter_ns,
 gc collected and disabled as in the daemon.
-Also measured: the start-up cost the compiled step adds to ``vsd run`` (a fresh interpreter
+Also measured, in separate passes: the p50 of the servo command (prediction, law, mapping)
+and of the limiter update inside each controller's step, and the servo-command ratio.
+And the start-up cost the compiled step adds to ``vsd run`` (a fresh interpreter
 importing the controller with and without loading the kernels from the cache; ``--cold``
 also compiles into an empty cache).
 Targets: ibvs compiled step <= 1/10 of the numpy step; every law's compiled step <= 30 us p50;
@@ -157,6 +159,7 @@ def measure_law(law: str, cycles: int, warmup: int) -> dict:
             if enabled:
                 gc.enable()
         breakdown = _breakdown(rig, min(cycles, 1000))
+        numpy_breakdown = _breakdown(rig, min(cycles, 1000), which=0)
         ref, fast = (np.array(c) for c in commands)
         diff = max_relative_difference(fast, ref)
         numpy_s, compiled_s = _stats_us(times[0]), _stats_us(times[1])
@@ -164,18 +167,19 @@ def measure_law(law: str, cycles: int, warmup: int) -> dict:
                 "ratio_p50": numpy_s["p50"] / compiled_s["p50"],
                 "ratio_p99": numpy_s["p99"] / compiled_s["p99"],
                 "max_command_difference": diff, "equivalent": diff <= EQUAL_TOL,
-                "compiled_breakdown_p50_us": breakdown,
+                "compiled_breakdown_p50_us": breakdown, "numpy_breakdown_p50_us": numpy_breakdown,
+                "servo_command_ratio_p50": numpy_breakdown["servo_command"] / breakdown["servo_command"],
                 "kernels": [c.kernels for c in rig.controllers],
                 "modes_sampled": modes, "robot": rig.robot.info.name}
     finally:
         rig.close()
 
 
-def _breakdown(rig: Rig, cycles: int) -> dict:
-    """p50 (us) of the compiled controller's servo command (prediction + law + mapping, the
+def _breakdown(rig: Rig, cycles: int, which: int = 1) -> dict:
+    """p50 (us) of one controller's servo command (prediction + law + mapping; compiled: the
     kernel and its Python wrapper) and of its limiter update, in a separate pass (the timing
     wrappers would add to the step's own numbers)."""
-    ctl = rig.controllers[1]
+    ctl = rig.controllers[which]
     samples: dict[str, list[int]] = {"servo_command": [], "limiter_update": []}
     clock = time.perf_counter_ns
 
@@ -257,14 +261,15 @@ def main(argv: list[str]) -> int:
     print(f"control step, 4 points, a measurement every {MEASURE_EVERY}th cycle, {a.cycles} cycles per law, "
           f"python {platform.python_version()}, numpy {np.__version__}")
     print(f"{'law':13s} {'numpy p50':>10s} {'p99':>8s} {'compiled p50':>13s} {'p99':>8s} "
-          f"{'ratio p50':>10s} {'max diff':>9s}  {'of which: servo cmd':>19s} {'limiter':>8s}  modes")
+          f"{'ratio p50':>10s} {'max diff':>9s}  {'of which: servo cmd':>19s} {'limiter':>8s} "
+          f"{'servo cmd ratio':>15s}  modes")
     for law in laws:
         r = results[law] = measure_law(law, a.cycles, a.warmup)
         b = r["compiled_breakdown_p50_us"]
         print(f"{law:13s} {r['numpy_us']['p50']:10.1f} {r['numpy_us']['p99']:8.1f} "
               f"{r['compiled_us']['p50']:13.1f} {r['compiled_us']['p99']:8.1f} {r['ratio_p50']:10.1f} "
-              f"{r['max_command_difference']:9.1e}  {b['servo_command']:19.1f} {b['limiter_update']:8.1f}  "
-              f"{r['modes_sampled']}", flush=True)
+              f"{r['max_command_difference']:9.1e}  {b['servo_command']:19.1f} {b['limiter_update']:8.1f} "
+              f"{r['servo_command_ratio_p50']:15.1f}  {r['modes_sampled']}", flush=True)
     checks = {"equivalent_1e-12": all(r["equivalent"] for r in results.values()),
               f"every_law_p50_le_{TARGET_STEP_US:g}us": all(r["compiled_us"]["p50"] <= TARGET_STEP_US
                                                           for r in results.values())}
