@@ -86,7 +86,7 @@ def test_open_refuses_a_controller_that_never_streams_instead_of_freezing():
         time.sleep(0.2)
         arm = build({"host": emu.address, "connect_timeout_s": 1.0})
         t = time.monotonic()
-        with pytest.raises(HardwareError, match="does not answer and stream"):
+        with pytest.raises(HardwareError, match="does not stream: no data"):
             arm.open()
         assert time.monotonic() - t < 2.0
         assert emu.status()["runtime_state"] == "STOPPED"  # ur-rtde was never started

@@ -1,0 +1,230 @@
+"""Every fault the emulator's fault interface injects gives the driver's state a clear reason
+naming what happened, one event (pop_events), a refused command, and recovery only through an
+explicit reenable(); a killed and restarted controller is reconnected by the supervisor.
+
+Each test gets the module's arm in fresh state (conftest.fresh_state)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from vsd.errors import HardwareError, SafetyStop, Timeout
+from vsd.interfaces import RobotCommand
+
+from .conftest import EmulatedUR, make_arm, on_control_thread
+
+EMULATOR = (None, [])  # a free loopback address
+pytestmark = pytest.mark.timeout(40)
+
+
+def twist(*v) -> RobotCommand:
+    return RobotCommand("twist", np.array(v, dtype=float))
+
+
+def step(arm, cmd: RobotCommand, always_write: bool = False) -> tuple[str | None, str]:
+    """One control cycle as the daemon does it (``always_write``: the command even when the state
+    says the robot cannot move -- the race of a link dying between the read and the write):
+    (error text or None, state mode after it)."""
+    err = None
+    try:
+        state = arm.read_state(0.05)
+        if state.can_move or always_write:
+            arm.write_command(cmd)
+        mode = state.mode
+    except HardwareError as exc:
+        err, mode = str(exc), "error"
+    return err, mode
+
+
+def run(arm, cmd: RobotCommand, seconds: float, always_write: bool = False) -> tuple[list[str], list]:
+    """Control cycles at ~500 Hz for ``seconds`` on a SCHED_FIFO thread, as the daemon's:
+    (distinct error texts, distinct (mode, faults))."""
+    return on_control_thread(_run, arm, cmd, seconds, always_write)
+
+
+def _run(arm, cmd: RobotCommand, seconds: float, always_write: bool) -> tuple[list[str], list]:
+    errors: list[str] = []
+    states: list = []
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        err, _ = step(arm, cmd, always_write)
+        if err is not None and err not in errors:
+            errors.append(err)
+        try:
+            s = arm.read_state(0.05)
+            key = (s.mode, s.faults)
+            if key not in states:
+                states.append(key)
+        except HardwareError:
+            pass
+        time.sleep(0.002)
+    return errors, states
+
+
+def wait_mode(arm, pred, timeout_s: float, what: str):
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        try:
+            s = arm.read_state(0.05)
+            if pred(s.mode):
+                return s
+        except HardwareError:
+            pass
+        time.sleep(0.01)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def events(arm) -> list[dict]:
+    return arm.pop_events()
+
+
+def names(evs: list[dict]) -> list[str]:
+    return [e["event"] for e in evs]
+
+
+@pytest.mark.parametrize("fault, args, mode, reason", [
+    ("protective_stop", {"reason": "test"}, "protective_stop", "protective"),
+    ("emergency_stop", {}, "emergency_stop", "emergency stop"),
+    ("stop_program", {}, "program_stopped", "control script not running"),
+])
+def test_a_safety_or_program_stop_names_itself_once_and_needs_reenable(arm, emulator, fault, args, mode, reason):
+    run(arm, twist(0.0, 0.0, 0.01, 0.0, 0.0, 0.0), 0.1)
+    emulator.faults.call(fault, **args)
+    s = wait_mode(arm, lambda m: m == mode, 2.0, mode)
+    assert any(reason in f for f in s.faults), s.faults
+    errors, _ = run(arm, twist(0.0, 0.0, 0.01, 0.0, 0.0, 0.0), 0.3)  # the daemon keeps cycling
+    evs = [e for e in events(arm) if e["event"] == mode]
+    assert len(evs) == 1 and reason in evs[0]["reason"] and "re-enable" in evs[0]["reason"], evs
+    expected = SafetyStop if mode != "program_stopped" else HardwareError
+    with pytest.raises(expected, match=reason):
+        arm.write_command(twist(0.0, 0.0, 0.01, 0.0, 0.0, 0.0))
+    t_end = time.monotonic() + 2.0
+    while max(abs(x) for x in emulator.status()["tcp_speed"]) > 0.0:
+        assert time.monotonic() < t_end, "the arm did not come to rest"
+        time.sleep(0.01)
+    if fault == "emergency_stop":
+        emulator.faults.call("release_emergency_stop")
+    if fault == "protective_stop":
+        time.sleep(0.45)  # the controller's unlock delay (0.4 s here)
+    # the cause is gone on the controller, yet only an explicit re-enable brings motion back
+    time.sleep(0.1)
+    assert not arm.read_state(0.1).can_move
+    arm.reenable()
+    z0 = arm.read_state(0.1).b_T_e[2, 3]
+    run(arm, twist(0.0, 0.0, 0.02, 0.0, 0.0, 0.0), 0.3)
+    arm.halt()
+    assert arm.read_state(0.1).b_T_e[2, 3] > z0 + 0.002
+
+
+def test_a_stalled_stream_is_one_event_and_one_fault_text_then_a_summary(arm, emulator):
+    """The unreachable-stream log flood: the same Timeout text for the whole outage (a daemon that
+    logs each new fault text logs it once), one stream_stalled event, one summary when data flow
+    again -- not one per cycle."""
+    arm.read_state(0.1)
+    emulator.faults.call("stall", seconds=0.8)
+    texts = []
+    n = 0
+    t_end = time.monotonic() + 0.7
+    while time.monotonic() < t_end:
+        try:
+            arm.read_state(0.02)
+        except Timeout as exc:
+            texts.append(str(exc))
+        n += 1
+    assert len(texts) >= 5, f"{len(texts)} timeouts in {n} reads"
+    assert len(set(texts)) == 1 and "stream stalled" in texts[0], set(texts)
+    time.sleep(0.3)
+    arm.read_state(0.2)  # data again
+    evs = events(arm)
+    stalled = [e for e in evs if e["event"] == "stream_stalled"]
+    resumed = [e for e in evs if e["event"] == "stream_resumed"]
+    assert len(stalled) == 1 and "no RTDE data for" in stalled[0]["reason"], evs
+    assert len(resumed) == 1 and "repeats not reported" in resumed[0]["reason"], evs
+
+
+def test_injected_latency_keeps_a_clear_state(arm, emulator):
+    """Packages 150 ms late: a stale stream is a Timeout naming the stall, never a crash or a
+    motion; the arm is usable again once the latency is gone (after a re-enable if the
+    watchdog stopped the program meanwhile)."""
+    emulator.faults.call("set_latency", seconds=0.15)
+    errors, states = run(arm, twist(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.5)
+    assert all("stream stalled" in e or "motion refused" in e for e in errors), errors
+    emulator.faults.call("set_latency", seconds=0.0)
+    time.sleep(0.3)
+    s = arm.read_state(0.2)
+    if s.mode != "running":
+        arm.reenable()
+    assert arm.read_state(0.1).mode == "running"
+
+
+def test_dropped_connections_name_the_loss_and_recover_after_reconnect_and_reenable(arm, emulator):
+    run(arm, twist(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.05)
+    emulator.faults.call("drop_connections", refuse_s=0.5)
+    s = wait_mode(arm, lambda m: m == "disconnected", 1.0, "disconnected")
+    assert "RTDE stream lost" in s.faults[0], s.faults
+    errors, _ = run(arm, twist(0.01, 0.0, 0.0, 0.0, 0.0, 0.0), 0.2)
+    assert errors == [] or all("RTDE stream lost" in e for e in errors), errors
+    with pytest.raises(HardwareError, match="RTDE stream lost"):
+        arm.write_command(twist(0.01, 0.0, 0.0, 0.0, 0.0, 0.0))
+    s = wait_mode(arm, lambda m: m != "disconnected", 8.0, "reconnected")
+    assert s.mode == "idle" and "re-enable" in s.faults[0] and "connection lost" in s.faults[0], s.faults
+    evs = events(arm)
+    lost = [e for e in evs if e["event"] == "disconnected"]
+    assert len(lost) == 1 and "RTDE stream lost" in lost[0]["reason"], evs
+    assert "reconnected" in names(evs)
+    arm.reenable()
+    assert arm.read_state(0.1).mode == "running"
+
+
+def test_a_killed_controller_says_so_and_a_restarted_one_is_reconnected():
+    """Issue 10 item 11: the emulator SIGKILLed while the driver streams.  Every fault text says
+    the RTDE stream was lost (never ur-rtde's own reconnect failing at the dashboard), the state
+    soon says the controller is gone (its port refuses), the refused reconnects are one event;
+    after a restart on the same address the supervisor reconnects, and motion comes back only
+    after reenable()."""
+    emu = EmulatedUR(None, ["--unlock-delay", "0.4", "--rt-priority", "70"])
+    address = emu.address
+    arm = make_arm(address)
+    arm.open()
+    restarted = None
+    try:
+        run(arm, twist(0.0, 0.0, 0.01, 0.0, 0.0, 0.0), 0.3)
+        os.kill(emu.proc.pid, signal.SIGKILL)
+        emu.proc.proc.wait(5)
+        errors, states = run(arm, twist(0.0, 0.0, 0.01, 0.0, 0.0, 0.0), 1.5, always_write=True)
+        assert errors, "no fault after the controller died"
+        for text in errors:
+            assert "RTDE stream lost" in text and "dashboard" not in text.split("(then")[0], text
+        for mode, faults in states:
+            assert mode == "running" or (mode == "disconnected" and "RTDE stream lost" in faults[0]), (mode, faults)
+        s = arm.read_state(0.1)
+        assert s.mode == "disconnected" and "controller gone" in s.faults[0] and "refused" in s.faults[0], s.faults
+        evs = events(arm)
+        lost = [e for e in evs if e["event"] == "disconnected"]
+        assert len(lost) == 1 and "controller gone" in lost[0]["reason"], evs
+        assert names(evs).count("reconnect_failed") == 1, evs  # several attempts, one event
+        assert arm.counters["disconnects"] == 1
+
+        restarted = EmulatedUR(address, ["--unlock-delay", "0.4", "--rt-priority", "70"])
+        s = wait_mode(arm, lambda m: m != "disconnected", 10.0, "reconnected")
+        assert s.mode == "idle" and "re-enable" in s.faults[0], s.faults
+        with pytest.raises(HardwareError):
+            arm.write_command(twist(0.0, 0.0, 0.01, 0.0, 0.0, 0.0))
+        evs = events(arm)
+        back = [e for e in evs if e["event"] == "reconnected"]
+        assert len(back) == 1 and "repeats not reported" in back[0]["reason"], evs
+        arm.reenable()
+        z0 = arm.read_state(0.1).b_T_e[2, 3]
+        run(arm, twist(0.0, 0.0, 0.02, 0.0, 0.0, 0.0), 0.3)
+        arm.halt()
+        assert arm.read_state(0.1).b_T_e[2, 3] > z0 + 0.002
+    finally:
+        arm.close()
+        if restarted is not None:
+            restarted.close()
+        emu.close()
