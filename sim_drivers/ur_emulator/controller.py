@@ -75,6 +75,7 @@ class Controller:
         self.rate_hz = 500.0 if version.e_series else 125.0
         self.dt = 1.0 / self.rate_hz
         self.arm = ArmModel(model, q0, flange_T_tcp)
+        self.q0 = np.array(q0, dtype=float)  # the start pose, for reset()
         self.unlock_delay_s = unlock_delay_s
         self.echo_registers = echo_registers
         self.serial_number = serial_number
@@ -108,7 +109,17 @@ class Controller:
         self.speed_target_changes = 0
         self._last_speed_target = None
         self.exec_time_s = 0.0
-        self.stats = {"ticks": 0, "late_ticks": 0, "input_packages": 0, "watchdog_trips": 0}
+        self.stats = {"ticks": 0, "late_ticks": 0, "input_packages": 0, "watchdog_trips": 0,
+                      "watchdog_deferred": 0, "max_tick_late_ms": 0.0,
+                      "max_input_gap_ms": 0.0, "max_input_read_gap_ms": 0.0}
+        # Set by the emulator: bytes the clients sent that this process has not read yet, and
+        # how late the tick thread woke for this cycle.  The watchdog judges the clients by
+        # when their packages arrived (kernel receive stamps), so an emulator starved of CPU on
+        # a shared machine does not blame the client for its own delay.
+        self.unread_input_bytes = lambda: 0
+        self.tick_late_ns = 0
+        self._watchdog_armed_ns = 0
+        self._last_read_ns = 0
         # the arm's motion on the controller's own clock, one row per tick (fault port
         # ``motion_log``): (monotonic_ns, timestamp_s, motion, qd, tcp_speed); 20 s at 500 Hz
         self.motion_log: collections.deque = collections.deque(maxlen=10000)
@@ -125,16 +136,25 @@ class Controller:
         return self.ticks * self.dt
 
     # -- inputs (from RTDE clients) ----------------------------------------------------
-    def write_inputs(self, fields: list[tuple], values: tuple, recv_ns: int) -> None:
+    def write_inputs(self, fields: list[tuple], values: tuple, recv_ns: int, read_ns: int | None = None) -> None:
         """Apply one input data package: ``fields`` (name, register kind or None, index, count)
-        per recipe entry, ``values`` flattened in recipe order."""
+        per recipe entry, ``values`` flattened in recipe order.  ``recv_ns``: when it arrived
+        (the kernel's receive stamp, CLOCK_MONOTONIC), ``read_ns``: when this process read it."""
+        read_ns = recv_ns if read_ns is None else read_ns
         with self.lock:
             i = 0
             for name, kind, idx, n in fields:
                 if kind == "int":
                     self.in_int[idx] = int(values[i])
                     if idx in self.last_write_ns:
-                        self.last_write_ns[idx] = recv_ns
+                        if idx == self.watchdog_register and self.watchdog_hz is not None:
+                            st = self.stats
+                            st["max_input_gap_ms"] = max(st["max_input_gap_ms"],
+                                                         (recv_ns - self.last_write_ns[idx]) * 1e-6)
+                            st["max_input_read_gap_ms"] = max(st["max_input_read_gap_ms"],
+                                                              (read_ns - self._last_read_ns) * 1e-6)
+                            self._last_read_ns = read_ns
+                        self.last_write_ns[idx] = max(self.last_write_ns[idx], recv_ns)
                 elif kind == "double":
                     self.in_double[idx] = float(values[i])
                 elif kind == "bit":
@@ -238,7 +258,8 @@ class Controller:
     def set_watchdog(self, min_frequency_hz: float) -> None:
         if min_frequency_hz > 0.0 and math.isfinite(min_frequency_hz):
             self.watchdog_hz = min_frequency_hz
-            self.last_write_ns[self.watchdog_register] = time.monotonic_ns()
+            now = time.monotonic_ns()
+            self.last_write_ns[self.watchdog_register] = self._watchdog_armed_ns = self._last_read_ns = now
             self.event(f"watchdog armed on input_int_register_{self.watchdog_register} "
                        f"at {min_frequency_hz:g} Hz (action: stop)")
 
@@ -313,6 +334,29 @@ class Controller:
                 self.event("brakes released (RUNNING)")
             return "Brake releasing"
 
+    def reset(self) -> None:
+        """The state of a freshly started controller (fault port ``reset``; tests): no program
+        (so no watchdog), safety NORMAL, no emergency stop, robot RUNNING, the arm at rest at
+        its start pose, counters, logs and events cleared.  The I/O registers keep their values,
+        as across a program restart (ur-rtde's client relies on them)."""
+        with self.lock:
+            self._pending_script = None
+            self.script = None
+            self.runtime_state = RUNTIME_STOPPED
+            self.program_name = "<none>"
+            self.watchdog_hz = None
+            self.estop_engaged = False
+            self.safety_mode = SAFETY_NORMAL
+            self.protective_stop_ns = None
+            self.robot_mode = ROBOT_MODE["RUNNING"]
+            self.arm = ArmModel(self.model, self.q0, self.arm.flange_T_tcp)
+            for k in self.stats:
+                self.stats[k] = type(self.stats[k])()
+            self.apply_log.clear()
+            self.events.clear()
+            self._update_vectors()
+            self.event("reset: program stopped, safety normal, arm at rest at its start pose")
+
     def reachable(self, b_T_goal: np.ndarray) -> bool:
         shoulder = np.array([0.0, 0.0, self.model.d[0]])
         return float(np.linalg.norm(b_T_goal[:3, 3] - shoulder)) <= 0.98 * self.model.reach_m
@@ -323,16 +367,25 @@ class Controller:
         with self.lock:
             self.ticks += 1
             self.stats["ticks"] += 1
+            self.stats["max_tick_late_ms"] = max(self.stats["max_tick_late_ms"], self.tick_late_ns * 1e-6)
             if self._pending_script is not None:
                 self._start_pending()
             if self.runtime_state == RUNTIME_PLAYING and self.script is not None:
                 if self.watchdog_hz is not None:
-                    silent_s = (time.monotonic_ns() - self.last_write_ns[self.watchdog_register]) * 1e-9
+                    now = time.monotonic_ns()
+                    silent_s = (now - self.last_write_ns[self.watchdog_register]) * 1e-9
                     if silent_s > 1.0 / self.watchdog_hz:
-                        self.stats["watchdog_trips"] += 1
-                        self._end_program(f"RTDE watchdog: input_int_register_{self.watchdog_register} "
-                                          f"not updated for {silent_s * 1e3:.0f} ms "
-                                          f"(minimum {self.watchdog_hz:g} Hz)")
+                        if self.unread_input_bytes():
+                            # input arrived that this process has not read yet: its own delay,
+                            # not the client's; judged by the arrival stamps once read
+                            self.stats["watchdog_deferred"] += 1
+                        else:
+                            self.stats["watchdog_trips"] += 1
+                            self._end_program(
+                                f"RTDE watchdog: input_int_register_{self.watchdog_register} "
+                                f"not updated for {silent_s * 1e3:.0f} ms (minimum {self.watchdog_hz:g} Hz; "
+                                f"armed {(now - self._watchdog_armed_ns) * 1e-6:.0f} ms ago; this cycle "
+                                f"{self.tick_late_ns * 1e-6:.1f} ms late)")
                 if self.script is not None and not self.script.cycle():
                     self._end_program("stopScript")
             if self.robot_mode == ROBOT_MODE["RUNNING"]:

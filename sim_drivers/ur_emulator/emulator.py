@@ -75,6 +75,7 @@ class URControllerEmulator:
             for server in made:
                 server.close()
             raise
+        self.ctrl.unread_input_bytes = self.rtde.unread_input_bytes
         self._stop = threading.Event()
         self._tick_thread = threading.Thread(target=self._run_ticks, name="control-cycle", daemon=True)
         self._fault_thread = threading.Thread(target=self._run_scheduled, name="faults", daemon=True)
@@ -105,6 +106,7 @@ class URControllerEmulator:
                 time.sleep((nxt - now) * 1e-9)
                 continue
             n = 0
+            self.ctrl.tick_late_ns = now - nxt
             while nxt <= now and n < 10:
                 self.ctrl.tick()
                 nxt += period_ns

@@ -6,6 +6,8 @@ One JSON object per line in, one per line out (``{"ok": true, ...}`` or ``{"ok":
 - ``status``: modes, joint and TCP state, counters, recent events, per-connection stats;
 - ``protective_stop`` (``reason``), ``emergency_stop``, ``release_emergency_stop``;
 - ``stop_program`` (as if stopped on the pendant);
+- ``reset``: every fault cleared and the controller as freshly started (Controller.reset: no
+  program, safety normal, the arm at rest at its start pose); clients stay connected;
 - ``drop_connections`` (``refuse_s``: also refuse new connections that long);
 - ``stall`` (``seconds``: send no data packages that long);
 - ``set_latency`` (``seconds``), ``set_drop_rate`` (``rate`` 0..1), ``set_input_latency``
@@ -47,6 +49,13 @@ def apply_fault(emu, cmd: str, args: dict) -> dict:
         c.emergency_stop(str(args.get("reason", "injected by the fault port")))
     elif cmd == "release_emergency_stop":
         c.release_emergency_stop()
+    elif cmd == "reset":
+        f.stall_until_ns = f.refuse_until_ns = 0
+        f.latency_s = f.drop_rate = f.input_latency_s = 0.0
+        with emu.rtde.lock:
+            for conn in emu.rtde.conns:
+                conn.delayed.clear()
+        c.reset()
     elif cmd == "stop_program":
         c.stop_program(str(args.get("reason", "stopped on the pendant (fault port)")))
     elif cmd == "drop_connections":

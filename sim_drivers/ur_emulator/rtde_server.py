@@ -17,10 +17,12 @@ controller.
 from __future__ import annotations
 
 import collections
+import fcntl
 import random
 import socket
 import struct
 import sys
+import termios
 import threading
 import time
 
@@ -38,6 +40,8 @@ T_START = ord("S")
 T_PAUSE = ord("P")
 
 _HEADER = struct.Struct(">HB")
+_SO_TIMESTAMPNS = 35  # Linux SO_TIMESTAMPNS == SCM_TIMESTAMPNS (not exported by the socket module)
+_STAMP = struct.Struct("qq")  # struct timespec
 
 
 def package(ptype: int, payload: bytes) -> bytes:
@@ -164,11 +168,21 @@ class RTDEConnection:
         set_fifo(self.server.rt_priority)
         buf = b""
         try:
+            stamped = True
+            try:  # the kernel's receive time of each segment (CLOCK_REALTIME)
+                self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            except OSError:
+                stamped = False
             while not self.closed:
-                chunk = self.sock.recv(65536)
+                chunk, ancillary, _, _ = self.sock.recvmsg(65536, socket.CMSG_SPACE(_STAMP.size) if stamped else 0)
                 if not chunk:
                     break
-                recv_ns = time.monotonic_ns()
+                read_ns = recv_ns = time.monotonic_ns()
+                for level, kind, data in ancillary:
+                    if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= _STAMP.size:
+                        sec, nsec = _STAMP.unpack_from(data)
+                        # the newest segment's arrival, on CLOCK_MONOTONIC (never after the read)
+                        recv_ns = min(read_ns, sec * 1_000_000_000 + nsec - (time.time_ns() - time.monotonic_ns()))
                 buf += chunk
                 while len(buf) >= 3:
                     size, ptype = _HEADER.unpack_from(buf)
@@ -177,7 +191,7 @@ class RTDEConnection:
                     if len(buf) < size:
                         break
                     payload, buf = buf[3:size], buf[size:]
-                    self.handle(ptype, payload, recv_ns)
+                    self.handle(ptype, payload, recv_ns, read_ns)
         except ConnectionResetError:
             pass  # the client went away: nothing to report
         except (OSError, ValueError, struct.error) as exc:
@@ -186,7 +200,7 @@ class RTDEConnection:
         finally:
             self.close()
 
-    def handle(self, ptype: int, payload: bytes, recv_ns: int) -> None:
+    def handle(self, ptype: int, payload: bytes, recv_ns: int, read_ns: int | None = None) -> None:
         ctrl = self.server.ctrl
         if ptype == T_DATA_PACKAGE:
             rid = payload[0]
@@ -199,7 +213,7 @@ class RTDEConnection:
                 wait = recv_ns + int(delay * 1e9) - time.monotonic_ns()
                 if wait > 0:
                     time.sleep(wait * 1e-9)
-            ctrl.write_inputs(recipe.fields, values, recv_ns)
+            ctrl.write_inputs(recipe.fields, values, recv_ns, read_ns)
         elif ptype == T_PROTOCOL_VERSION:
             (version,) = struct.unpack_from(">H", payload)
             self.reply(package(T_PROTOCOL_VERSION, bytes([1 if version == 2 else 0])))
@@ -285,6 +299,18 @@ class RTDEServer:
     def claimed_by_other(self, conn: RTDEConnection, name: str) -> bool:
         with self.lock:
             return any(name in c.claimed for c in self.conns if c is not conn and not c.closed)
+
+    def unread_input_bytes(self) -> int:
+        """Bytes received from input-recipe clients that their reader threads have not read yet."""
+        with self.lock:
+            socks = [c.sock for c in self.conns if c.inputs and not c.closed]
+        total = 0
+        for sock in socks:
+            try:
+                total += struct.unpack("i", fcntl.ioctl(sock, termios.FIONREAD, b"\0\0\0\0"))[0]
+            except OSError:
+                pass
+        return total
 
     def drop_all(self) -> int:
         with self.lock:

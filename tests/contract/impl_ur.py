@@ -47,7 +47,7 @@ def make_emulated_ur():
     from vsd.sim_drivers.ur_emulator.process import emulator_process, free_loopback_address
 
     address = free_loopback_address(164, 32)
-    with emulator_process(address):
+    with emulator_process(address, ["--rt-priority", "70"]):  # realtime, as a real controller
         arm = _arm(address, "e-series")
         try:
             yield arm, Pacer()

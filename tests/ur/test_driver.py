@@ -1,7 +1,8 @@
 """The UR driver against the emulated controller, through the real ur-rtde client.
 
 One emulator and one opened URArm per module (each ur-rtde connect/disconnect pair costs about
-1.5 s).  Tests run in file order; each leaves the arm running and at rest for the next one.
+1.5 s); each test gets them in fresh state (conftest.fresh_state: emulator reset, arm re-enabled,
+both checked), so no test depends on another one's ending.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from vsd.errors import HardwareError, SafetyStop, Timeout
 from vsd.geometry.se3 import thetau_from_rot
 from vsd.interfaces import RobotCommand, RobotState
 
+from .conftest import on_control_thread
+
 EMULATOR = (None, [])  # a free loopback address
 pytestmark = pytest.mark.timeout(30)
 
@@ -24,7 +27,12 @@ def twist(*v) -> RobotCommand:
 
 
 def drive(arm, cmd: RobotCommand, seconds: float) -> list[RobotState]:
-    """Command every 2 ms (absolute deadlines) for ``seconds``; the states read on the way."""
+    """Command every 2 ms (absolute deadlines) for ``seconds`` from a SCHED_FIFO thread, as
+    the daemon does; the states read on the way."""
+    return on_control_thread(_drive, arm, cmd, seconds)
+
+
+def _drive(arm, cmd: RobotCommand, seconds: float) -> list[RobotState]:
     period = 1.0 / arm.info.control_rate_hz
     states = []
     t0 = time.monotonic()
