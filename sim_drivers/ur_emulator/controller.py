@@ -337,8 +337,8 @@ class Controller:
     def reset(self) -> None:
         """The state of a freshly started controller (fault port ``reset``; tests): no program
         (so no watchdog), safety NORMAL, no emergency stop, robot RUNNING, the arm at rest at
-        its start pose, counters, logs and events cleared.  The I/O registers keep their values,
-        as across a program restart (ur-rtde's client relies on them)."""
+        its start pose, counters, logs and events cleared, the input registers zero (in place:
+        recipes hold the lists), so a new script finds no stale command in them."""
         with self.lock:
             self._pending_script = None
             self.script = None
@@ -350,6 +350,8 @@ class Controller:
             self.protective_stop_ns = None
             self.robot_mode = ROBOT_MODE["RUNNING"]
             self.arm = ArmModel(self.model, self.q0, self.arm.flange_T_tcp)
+            self.in_int[:] = [0] * len(self.in_int)
+            self.in_double[:] = [0.0] * len(self.in_double)
             for k in self.stats:
                 self.stats[k] = type(self.stats[k])()
             self.apply_log.clear()
