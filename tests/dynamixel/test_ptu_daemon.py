@@ -23,8 +23,10 @@ from vsd.config import load_config
 from vsd.runtime.daemon import Daemon
 from vsd.sim_drivers.dynamixel_emulator.control import EmulatorControl
 
+from tests.net import free_tcp_port
+
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "ptu-emulated.toml"
-PORT = 17463
+PORT = free_tcp_port()  # per session: a second copy of the suite may run at the same time
 SETTLE_S = 3.0
 MEASURE_S = 10.0  # one period of the target's circle
 # measured 0.56-0.66 px RMS (max 1.1-2.6 px) with the daemon's target-motion feed-forward on this

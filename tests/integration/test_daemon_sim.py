@@ -11,7 +11,9 @@ import zenoh
 from vsd.config import load_config
 from vsd.runtime.daemon import Daemon
 
-PORT = 17461
+from tests.net import free_tcp_port
+
+PORT = free_tcp_port()  # per session: a second copy of the suite may run at the same time
 HIDE = (1.5, 3.0)  # seconds after the control loop started: while the arm is moving fast
 
 

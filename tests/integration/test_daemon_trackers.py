@@ -6,13 +6,16 @@ import pytest
 from vsd.config import load_config
 from vsd.runtime.daemon import Daemon
 
+from tests.net import free_tcp_port
+
 
 @pytest.mark.timeout(90)
-@pytest.mark.parametrize("kind, tracker, process, port", [
-    ("texture", "esm", False, 17471),
-    ("aruco", "aruco", True, 17472),
+@pytest.mark.parametrize("kind, tracker, process", [
+    ("texture", "esm", False),
+    ("aruco", "aruco", True),
 ])
-def test_daemon_converges_with_tracker(kind, tracker, process, port):
+def test_daemon_converges_with_tracker(kind, tracker, process):
+    port = free_tcp_port()  # a second copy of the suite may run at the same time
     cfg = load_config(None, {"target": {"kind": kind}, "vision": {"tracker": tracker, "process": process},
                              "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]}})
     d = Daemon(cfg)
