@@ -35,6 +35,8 @@ class Faults:
     #: replies preceded by a copy of this servo's previous status packet (a late reply still in
     #: the adapter's buffer, or an echo): the host must check each reply's ID, length, instruction
     stale_count: int = 0
+    #: apply the faults only to replies to this instruction (e.g. 0x82 Sync Read); 0: to all
+    instruction: int = 0
 
     def active(self) -> bool:
         return bool(self.no_reply_rate or self.no_reply_count or self.corrupt_rate or self.corrupt_count
@@ -206,7 +208,7 @@ class Chain:
                         continue  # an absent servo stays silent; the host times out on it
                     s.touch(now_s)
                     err, data = s.read(addr, n)
-                    out += self._reply(s, err, data, level=1)
+                    out += self._reply(s, err, data, level=1, inst=inst)
                 return out
             body = p[4:]
             if n == 0 or len(body) % (n + 1):
@@ -240,14 +242,17 @@ class Chain:
                 s.write(addr, data)
         return []
 
-    def _reply(self, s: Servo, err: int, params: bytes = b"", level: int = 2):
+    def _reply(self, s: Servo, err: int, params: bytes = b"", level: int = 2, inst: int | None = None):
         """The status packet of ``s`` if its Status Return Level allows, with faults applied.
 
-        ``level``: 0 ping (always answered), 1 read, 2 everything else.
+        ``level``: 0 ping (always answered), 1 read, 2 everything else; ``inst``: the request's
+        instruction where a fault may be limited to it (``Faults.instruction``).
         """
         if s.status_return_level < level:
             return []
         f = self.fault_for(s.dxl_id)
+        if f.instruction and inst != f.instruction:
+            f = Faults()
         c = self.counters
         if f.no_reply_count > 0 or (f.no_reply_rate and self.rng.random() < f.no_reply_rate):
             if f.no_reply_count > 0:

@@ -10,7 +10,7 @@ line in, one per line out.  Operations (``op``): ``ping``, ``status``, ``read`` 
 length), ``poke`` (id, name, value: set a register bypassing the checks, for test set-up),
 ``hardware_error`` (id, bits, sticky), ``condition`` (id, temperature_c / input_voltage_v),
 ``faults`` (id or null for all; no_reply_rate, no_reply_count, corrupt_rate, corrupt_count,
-slow_reply_ms, stale_count), ``clear_faults``, ``quit``; and for fault-injection soaks: ``motion`` (since_s:
+slow_reply_ms, stale_count; instruction: only replies to it, e.g. 130 Sync Read), ``clear_faults``, ``quit``; and for fault-injection soaks: ``motion`` (since_s:
 the servos' motion sampled every ``STEP_S`` on the emulator's CLOCK_MONOTONIC, rows
 ``[t_s, [[id, goal_velocity, velocity, torque, hardware_error, bus_watchdog], ...]]`` in velocity
 units), ``trip_watchdog`` (id or null for all: as if the host had been silent longer than the
@@ -247,7 +247,8 @@ class PtyEmulator:
                 corrupt_rate=float(req.get("corrupt_rate", 0.0)),
                 corrupt_count=int(req.get("corrupt_count", 0)),
                 slow_reply_s=float(req.get("slow_reply_ms", 0.0)) / 1000.0,
-                stale_count=int(req.get("stale_count", 0)))
+                stale_count=int(req.get("stale_count", 0)),
+                instruction=int(req.get("instruction", 0)))
             return {"ok": True}
         if op == "clear_faults":
             ch.faults.clear()
