@@ -10,8 +10,15 @@ Faults, and what ends them:
   * a hardware error (Alert / register 70): mode "fault", events; ``reenable()`` reboots and
     reconfigures (``auto_reboot`` does it on the spot, at most ``max_reboots`` times);
   * a tripped Bus Watchdog (the host was silent too long -- also between a read and a write,
-    where no reply tells): seen in the next cycle's read, reported as a "watchdog" event and
-    re-armed safely (torque off, watchdog 0, goal 0, torque on, watchdog N; :mod:`.safety`);
+    where no reply tells): seen in the next cycle's read, a "watchdog" event, goal 0 to both,
+    mode "fault"; ``reenable()`` clears it safely (torque off, watchdog 0, goal 0, torque on) and
+    the next command re-arms it (like the UR's RTDE watchdog: motion again only after enable);
+  * a servo that stops answering: lost replies are bridged with the last state for at most
+    ``missed_reads`` reads and ``silent_after_ms`` since the first miss (no retry inside a cycle
+    once one is missing), then a "servo_silent" event, goal 0 to both and a Timeout naming the
+    servo (the same line on every read while it stays silent; the daemon makes it a fault that
+    needs ``enable``).  The silent servo itself is stopped by that goal if it still hears, else
+    by its armed Bus Watchdog;
   * the bus lost (any OS-level I/O error of the port): one "bus_lost" event; the call that met
     it raises :class:`~.link.BusLost` (a HardwareError, one line), then ``read_state`` reports
     mode "disconnected" with the reason in ``faults`` and ``write_command`` raises BusLost;
@@ -54,6 +61,12 @@ TEMPERATURE_WARNING_C = 5
 #: reenable() while the bus is lost: try to reopen it now and wait this long for it
 REENABLE_RECONNECT_WAIT_S = 3.0
 _EVENT_LIMIT = 256
+#: open(): the first cyclic read is retried for this long (a start under load: the emulator or a
+#: busy adapter can miss several replies in a row) ...
+STARTUP_READ_WINDOW_S = 0.5
+#: ... at most this many times, STARTUP_READ_GAP_S apart
+STARTUP_READ_ATTEMPTS = 10
+STARTUP_READ_GAP_S = 0.02
 
 
 def dither(x: float, residual: float) -> tuple[int, float]:
@@ -108,7 +121,11 @@ class DynamixelPTU:
         self._emulator = None
         self._events: list[dict] = []
         self._events_lock = threading.Lock()
-        self._faults: dict[int, list[str]] = {}
+        self._faults: dict[int, list[str]] = {}  # hardware errors (reenable reboots these)
+        #: faults that need reenable() but no reboot (a tripped Bus Watchdog)
+        self._held: dict[int, str] = {}
+        self._silent_error: str | None = None  # raised by read_state while a servo stays silent
+        self._first_miss_ns = 0
         self._last_state: RobotState | None = None
         self._vel_limit_units = [1023, 1023]
         self._reboots = 0
@@ -168,6 +185,7 @@ class DynamixelPTU:
         if self._lost is not None:
             return (str(self._lost),)
         out = tuple(f"{self._joint(i)} (ID {i}): {n}" for i, names in sorted(self._faults.items()) for n in names)
+        out += tuple(f"{self._joint(i)} (ID {i}): {r}" for i, r in sorted(self._held.items()))
         if self._relink:
             out += (f"{self._relink}; the bus is back: call reenable()",)
         return out
@@ -181,7 +199,7 @@ class DynamixelPTU:
     def _mode(self) -> str:
         if not self._open or self._lost is not None:
             return "disconnected"
-        return "fault" if self._faults or self._relink else "running"
+        return "fault" if self._faults or self._held or self._relink else "running"
 
     # ------------------------------------------------------------------ the bus lost and back
     def _new_bus(self, port: link.PortHandler) -> Bus:
@@ -259,19 +277,33 @@ class DynamixelPTU:
                     bringup.configure(self.bus, st, dxl_id, self._event, first=True)
                     self._armed.discard(dxl_id)
                     self._faults.pop(dxl_id, None)
+                self._held.clear()
+                self._silent_error = None
                 self._apply_limits()
                 self._last_state = None
-                for attempt in range(st.retries + 1):
-                    try:
-                        self._last_state = self._read_state_locked()
-                        break
-                    except HardwareError:
-                        if attempt == st.retries:
-                            raise
+                self._last_state = self._first_state()
             except BaseException:
                 self._open = False
                 self._close_port()
                 raise
+
+    def _first_state(self) -> RobotState:
+        """The first cyclic read of open(), retried for up to STARTUP_READ_WINDOW_S and
+        STARTUP_READ_ATTEMPTS tries (issue 10: one start under load failed on a single
+        'sync read: no reply'); the last error if none succeeds."""
+        deadline = time.monotonic() + STARTUP_READ_WINDOW_S
+        for attempt in range(STARTUP_READ_ATTEMPTS):
+            try:
+                state = self._read_state_locked()
+                self._missed = 0
+                return state
+            except BusLost:
+                raise
+            except HardwareError:
+                if attempt + 1 == STARTUP_READ_ATTEMPTS or time.monotonic() + STARTUP_READ_GAP_S > deadline:
+                    raise
+                time.sleep(STARTUP_READ_GAP_S)
+        raise AssertionError("unreachable")
 
     def _apply_limits(self) -> None:
         vel_units, temp_c, vmax, plim = bringup.read_limits(self.bus, self.settings, self._event)
@@ -346,6 +378,8 @@ class DynamixelPTU:
             bringup.configure(self.bus, st, dxl_id, self._event, first=True)
         self._apply_limits()
         self._faults.clear()
+        self._held.clear()
+        self._silent_error = None
         self._armed.clear()
         self._residual = [0.0, 0.0]
         self._relink = None
@@ -371,6 +405,9 @@ class DynamixelPTU:
                 if bus.read(dxl_id, ct.ADDR_TORQUE_ENABLE, 1, "Torque Enable") != 1:
                     bus.write(dxl_id, ct.ADDR_TORQUE_ENABLE, 1, 1, "Torque Enable")
         self._faults.clear()
+        self._held.clear()
+        self._silent_error = None
+        self._missed = 0
         self._residual = [0.0, 0.0]
         names = ", ".join(f"{self._joint(i)} (ID {i})" for i in faulted)
         self._event("recovered", f"rebooted {names} and reconfigured" if faulted else "reconfigured")
@@ -445,26 +482,36 @@ class DynamixelPTU:
         st = self.settings
         t0 = self._clock_ns()
         try:
-            data = self.bus.read_cyclic(st.ids)
+            # once a reply is missing, no retry inside the cycle: each read then costs one reply
+            # timeout at most, and the time since the first miss decides (silent_after_ms)
+            data = self.bus.read_cyclic(st.ids, retry=self._missed == 0)
         except BusLost:
             raise
-        except HardwareError:
-            # a lost or damaged reply: the last state (with its own, older stamp) for up to
-            # missed_reads cycles in a row, then the error; the commands keep flowing meanwhile
-            # and the Bus Watchdog stays the dead-man
+        except HardwareError as exc:
+            if self._last_state is None:
+                raise  # open(): no state to bridge with (open retries)
+            if self._missed == 0:
+                self._first_miss_ns = t0
             self._missed += 1
             self.counters["missed_reads"] += 1
-            if self._missed <= st.missed_reads and self._last_state is not None:
+            if self._silent_error is not None:
+                raise Timeout(self._silent_error) from None  # the same line: one fault event
+            silent_ns = self._clock_ns() - self._first_miss_ns
+            # a lost or damaged reply: the last state (with its own, older stamp) for up to
+            # missed_reads cycles in a row and silent_after_ms, then a fault; the commands keep
+            # flowing meanwhile and the Bus Watchdog stays the dead-man
+            if self._missed <= st.missed_reads and silent_ns < st.silent_after_ms * 1e6:
                 return self._last_state
-            raise
+            raise self._servo_silent(exc, silent_ns) from None
         self._missed = 0
+        self._silent_error = None
         t1 = self._clock_ns()
         for j, dxl_id in enumerate(st.ids):
             self._note_health(j, dxl_id, data[dxl_id])
             if data[dxl_id].hardware_error:
                 self._record_hardware_error(dxl_id, ct.decode_hardware_error(data[dxl_id].hardware_error))
         # a faulted servo's trip is cleared by its reboot in reenable(), not reported every cycle
-        tripped = [i for i in st.ids if data[i].bus_watchdog == -1 and i not in self._faults]
+        tripped = [i for i in st.ids if data[i].bus_watchdog == -1 and i not in self._faults and i not in self._held]
         if tripped:
             self._watchdog_tripped(tripped)
         if self._faults and st.auto_reboot and self._reboots < st.max_reboots:
@@ -494,19 +541,53 @@ class DynamixelPTU:
         elif not hot:
             self._hot.discard(dxl_id)
 
+    def _halt_all(self) -> None:
+        """Goal Velocity 0 to both servos (one sync write, no reply).  A tripped servo refuses
+        it silently (it is stopped already); BusLost propagates."""
+        try:
+            self.bus.sync_write(ct.ADDR_GOAL_VELOCITY, 4, [(i, 0) for i in self.settings.ids], "Goal Velocity")
+        except BusLost:
+            raise
+        except HardwareError:
+            pass  # a short write: the Bus Watchdog is the backstop
+
     def _watchdog_tripped(self, tripped: list[int]) -> None:
         """The servos stopped by themselves: the host was silent for longer than the watchdog
         period at some point since the last cycle (also between a read and a write, where the
-        refused sync write gets no reply).  Report it and re-arm with goal 0."""
+        refused sync write gets no reply).  A fault, like the UR's RTDE watchdog: goal 0 to
+        both, mode "fault", motion again only after reenable() (which clears and re-arms)."""
         st = self.settings
         self.counters["watchdog_trips"] += 1
         names = ", ".join(f"{self._joint(i)} (ID {i})" for i in tripped)
-        self._event("watchdog", f"bus watchdog tripped on {names}: no packet for {st.bus_watchdog_ms} ms "
-                                "(the host stalled), the servos stopped; re-armed with goal 0")
         for dxl_id in tripped:
-            safety.rearm_tripped(self.bus, dxl_id, st.bus_watchdog_ms)
-            self._armed.add(dxl_id)
+            self._held[dxl_id] = f"Bus Watchdog tripped (no packet for {st.bus_watchdog_ms} ms)"
+            self._armed.discard(dxl_id)
         self._residual = [0.0, 0.0]
+        self._halt_all()
+        self._event("watchdog", f"bus watchdog tripped on {names}: no packet for {st.bus_watchdog_ms} ms "
+                                "(the host stalled), the servos stopped; fault: motion again after reenable()")
+
+    def _servo_silent(self, exc: HardwareError, silent_ns: int) -> Timeout:
+        """Lost replies beyond the bridge: declare the servo silent (event, mode "fault" until
+        reenable()), goal 0 to both, and return the Timeout to raise (one line)."""
+        st = self.settings
+        dxl_id = self.bus.failed_id if self.bus.failed_id in st.ids else st.ids[0]
+        name = f"{self._joint(dxl_id)} (ID {dxl_id})"
+        self._halt_all()
+        # it hears the goal 0 or nothing at all; then its watchdog (armed with the first command)
+        # stops it within the period
+        if dxl_id in self._armed and st.bus_watchdog_ms:
+            stop = f"its Bus Watchdog stops it within {st.bus_watchdog_ms} ms if it hears nothing"
+        else:
+            stop = "its goal was 0 (no command since the last enable)" if dxl_id not in self._armed \
+                else "bus_watchdog_ms = 0: nothing stops it if it hears nothing"
+        reason = str(exc).removeprefix("dynamixel: ")
+        msg = (f"dynamixel: {name} silent: no good reply for {silent_ns / 1e6:.0f} ms "
+               f"({self._missed} reads; last: {reason}); goal 0 sent to both, {stop}; call reenable()")
+        self._silent_error = msg
+        self._residual = [0.0, 0.0]
+        self._event("servo_silent", msg, dxl_id, silent_ms=round(silent_ns / 1e6, 1), reads=self._missed)
+        return Timeout(msg)
 
     def write_command(self, cmd: RobotCommand) -> None:
         if cmd.kind != "joint_velocity":

@@ -97,6 +97,7 @@ class Bus:
         self.on_alert = on_alert
         self.ph = sdk.PacketHandler(2.0)
         self.last_tx_ns = 0
+        self.failed_id: int | None = None  # the servo the last failed sync read stopped at
         real = os.path.realpath(path)  # a symlink (/dev/serial/by-id/..., an emulator's link)
         self.where = path if real == path else f"{path} ({real})"
 
@@ -229,11 +230,14 @@ class Bus:
             raise HardwareError(f"dynamixel: sync write {what}: {exc}") from None
 
     @_guarded
-    def sync_read(self, addr: int, size: int, ids: tuple[int, ...]) -> dict[int, tuple[bytes, int]]:
-        """{id: (data, status error byte)} by one Sync Read (one retry at most: this runs inside a
-        control cycle, the driver's missed_reads bridges more)."""
+    def sync_read(self, addr: int, size: int, ids: tuple[int, ...],
+                  retry: bool = True) -> dict[int, tuple[bytes, int]]:
+        """{id: (data, status error byte)} by one Sync Read (one retry at most, none if not
+        ``retry``: this runs inside a control cycle, the driver's missed_reads bridges more).
+        On failure ``failed_id`` names the servo whose reply was missing or bad."""
         last: HardwareError | None = None
-        for attempt in range(min(self.retries, 1) + 1):
+        self.failed_id = None
+        for attempt in range(min(self.retries, 1 if retry else 0) + 1):
             if attempt:
                 self.counters["retries"] += 1
             self._tx(sdk.BROADCAST_ID, sdk.INST_SYNC_READ, [addr & 0xFF, addr >> 8, size & 0xFF, size >> 8, *ids])
@@ -250,13 +254,15 @@ class Bus:
                 raise
             except HardwareError as exc:
                 last = exc
+                self.failed_id = dxl_id
                 self._after_failure()
                 continue
             return out
         raise last
 
-    def read_cyclic(self, ids: tuple[int, ...]) -> dict[int, Cyclic]:
-        return {i: decode_cyclic(d, e) for i, (d, e) in self.sync_read(ADDR_INDIRECT_DATA_1, CYCLIC_SIZE, ids).items()}
+    def read_cyclic(self, ids: tuple[int, ...], retry: bool = True) -> dict[int, Cyclic]:
+        data = self.sync_read(ADDR_INDIRECT_DATA_1, CYCLIC_SIZE, ids, retry)
+        return {i: decode_cyclic(d, e) for i, (d, e) in data.items()}
 
     @_guarded
     def clear(self) -> None:

@@ -52,13 +52,6 @@ def arm_watchdog(bus: Bus, dxl_id: int, watchdog_ms: int) -> None:
     bus.write(dxl_id, ct.ADDR_BUS_WATCHDOG, 1, watchdog_ms // 20, "Bus Watchdog")
 
 
-def rearm_tripped(bus: Bus, dxl_id: int, watchdog_ms: int) -> None:
-    """A tripped watchdog: at rest (torque off first, goal 0, torque on), then armed again."""
-    rest(bus, dxl_id, keep_torque=True)
-    if watchdog_ms:
-        arm_watchdog(bus, dxl_id, watchdog_ms)
-
-
 def hardware_error(bus: Bus, dxl_id: int) -> list[str]:
     """The servo's Hardware Error Status (70), decoded ([] when none)."""
     bits = bus.read(dxl_id, ct.ADDR_HARDWARE_ERROR, 1, "Hardware Error Status", note_alert=False)

@@ -38,6 +38,7 @@ class PTUSettings:
     geometry: kin.PanTiltGeometry
     retries: int
     missed_reads: int  # consecutive failed cyclic reads answered with the last state
+    silent_after_ms: float  # no good cyclic reply for this long after the first miss: servo silent (fault)
     velocity_dither: bool  # error-feedback rounding of Goal Velocity to its 0.229 rpm unit
     torque_off_on_close: bool
     auto_reboot: bool
@@ -103,6 +104,9 @@ def parse_settings(options: dict, section: str, rate_hz: float, limits=None) -> 
         directions=dirs, zero_offsets_rad=np.radians(s.vec("zero_offsets_deg", 2, [0.0, 0.0], lo=-180, hi=180)),
         geometry=geom, retries=s.int("retries", 2, lo=0, hi=10),
         missed_reads=s.int("missed_reads", 4, lo=0, hi=50),
+        # issue 10: every fault -> event and mode within 100 ms; the bridge of lost replies ends
+        # here whatever missed_reads allows (the daemon's publishing takes the rest of 100 ms)
+        silent_after_ms=s.float("silent_after_ms", 50.0, lo=5.0, hi=80.0),
         velocity_dither=s.bool("velocity_dither", True),
         torque_off_on_close=s.bool("torque_off_on_close", True),
         auto_reboot=s.bool("auto_reboot", False), max_reboots=s.int("max_reboots", 3, lo=0, hi=100),

@@ -33,8 +33,9 @@ def make_ptu(port, **options):
     from vsd.drivers.dynamixel_ptu import DynamixelPTU
 
     # 5 ms latency allowance (reply timeout ~12 ms): the emulator is a user process on a shared
-    # 2-core machine; a real FTDI adapter with latency_timer 1 uses the 1 ms default
-    options = {"port": port, "latency_timer_ms": 5.0, **options}
+    # 2-core machine; a real FTDI adapter with latency_timer 1 uses the 1 ms default.  For the
+    # same reason lost replies are bridged for the longest silent_after_ms (80 ms; default 50)
+    options = {"port": port, "latency_timer_ms": 5.0, "silent_after_ms": 80.0, **options}
     return DynamixelPTU.from_config(options, DriverContext("robot.options", time.monotonic_ns))
 
 

@@ -114,10 +114,12 @@ def test_bus_watchdog_stops_motion_when_commands_stop(emulator):
         state = ptu.read_state(0.05)
         events = ptu.pop_events()
         assert any(e["event"] == "watchdog" for e in events)
-        assert state.mode == "running" and ptu.counters["watchdog_trips"] == 1
+        assert state.mode == "fault" and ptu.counters["watchdog_trips"] == 1  # motion after reenable
+        ptu.reenable()
         s = emulator.control().servo(1)
-        assert s["bus_watchdog"] == 5 and s["goal_velocity"] == 0  # re-armed, old goal not resumed
+        assert s["bus_watchdog"] == 0 and s["goal_velocity"] == 0  # cleared, old goal not resumed
         s = drive(ptu, (0.3, 0.0), 0.3)
+        assert emulator.control().servo(1)["bus_watchdog"] == 5  # re-armed by the first command
         assert s.dq[0] == pytest.approx(0.3, abs=0.05)
     finally:
         ptu.close()
@@ -196,13 +198,15 @@ def test_no_reply_is_retried_then_raises_timeout(emulator):
 
 
 def test_missed_reads_answer_with_the_last_state_then_raise(emulator):
-    ptu = make_ptu(emulator.link, missed_reads=2)
+    # the count bound here (silent_after_ms, the time bound, is in test_ptu_silent.py): one
+    # bridged read costs ~40 ms with the tests' 5 ms latency allowance
+    ptu = make_ptu(emulator.link, missed_reads=1, silent_after_ms=80)
     ptu.open()
     try:
         ptu.write_command(jv(0.0, 0.0))  # arms the Bus Watchdog (a write with a reply)
         good = ptu.read_state(0.05)
         emulator.control().call(op="faults", id=1, no_reply_rate=1.0)
-        for _ in range(2):
+        for _ in range(1):
             s = ptu.read_state(0.05)
             assert s.stamp_ns == good.stamp_ns and np.array_equal(s.q, good.q)  # honest: old stamp
             ptu.write_command(jv(0.0, 0.0))  # commands keep flowing
@@ -210,7 +214,7 @@ def test_missed_reads_answer_with_the_last_state_then_raise(emulator):
             ptu.read_state(0.05)
         emulator.control().call(op="clear_faults")
         assert ptu.read_state(0.05).stamp_ns > good.stamp_ns
-        assert ptu.counters["missed_reads"] == 3
+        assert ptu.counters["missed_reads"] == 2
     finally:
         ptu.close()
 

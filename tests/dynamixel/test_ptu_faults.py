@@ -143,7 +143,8 @@ def test_close_after_bus_lost_never_raises(link):
 
 def test_silent_watchdog_trip_between_read_and_write_is_detected(emulator):
     """150 ms between read_state and write_command: the servos' watchdog (100 ms) trips, and the
-    sync write that follows gets no reply (so no error).  The next cycles must notice."""
+    sync write that follows gets no reply (so no error).  The next cycle must notice, and it is a
+    fault: motion again only after reenable()."""
     ptu = make_ptu(emulator.link, bus_watchdog_ms=100)
     ptu.open()
     try:
@@ -151,13 +152,24 @@ def test_silent_watchdog_trip_between_read_and_write_is_detected(emulator):
         ptu.read_state(0.05)
         time.sleep(0.15)  # the stall
         ptu.write_command(jv(0.6, 0.0))  # refused by the tripped servos, silently
-        s = drive(ptu, (0.6, 0.0), 0.5)
+        s = ptu.read_state(0.05)
         events = ptu.pop_events()
         assert any(e["event"] == "watchdog" for e in events), events
-        assert ptu.counters["watchdog_trips"] >= 1
-        servo = emulator.control().servo(1)
-        assert servo["bus_watchdog"] == 5  # re-armed
+        assert ptu.counters["watchdog_trips"] == 1
+        # a fault (like the UR's RTDE watchdog trip): no motion until reenable()
+        assert s.mode == "fault" and not s.can_move and any("Bus Watchdog tripped" in f for f in s.faults), s
+        with pytest.raises(HardwareError, match="reenable"):
+            ptu.write_command(jv(0.6, 0.0))
+        time.sleep(0.2)
+        ctl = emulator.control()
+        assert all(abs(x["velocity_units"]) < 0.5 for x in ctl.status()["servos"])  # at rest
+        assert ptu.read_state(0.05).mode == "fault"  # still, however many cycles
+        ptu.reenable()
+        assert ctl.servo(1)["bus_watchdog"] == 0 and ctl.servo(1)["goal_velocity"] == 0  # old goal not resumed
+        s = drive(ptu, (0.6, 0.0), 0.5)
+        assert ctl.servo(1)["bus_watchdog"] == 5  # re-armed by the first command
         assert s.mode == "running" and s.dq[0] == pytest.approx(0.6, abs=0.06)  # and moving again
+        assert ptu.counters["watchdog_trips"] == 1
     finally:
         ptu.close()
 
