@@ -96,13 +96,15 @@ class DaemonProcess:
                 time.sleep(0.2)
 
     def wait_ready(self, session, name: str = "sim", timeout_s: float = 40.0) -> dict:
-        """Poll the status queryable through ``session`` until the daemon answers."""
+        """Poll the status queryable through ``session`` until the daemon answers and its control
+        loop cycles (the bus process answers first; on a loaded machine the first control cycle
+        can come seconds later, and setpoints take effect only then)."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise AssertionError(f"daemon exited with {self.proc.returncode}: {self.stderr()[-2000:]}")
             st = get_json(session, f"vsd/{name}/status", timeout_s=0.5)
-            if st is not None:
+            if st is not None and st.get("timing", {}).get("cycles", 1) > 0:
                 return st
             time.sleep(0.1)
         raise AssertionError(f"daemon did not answer within {timeout_s} s: {self.stderr()[-2000:]}")

@@ -64,15 +64,16 @@ def test_terminal_fault_exits_1_after_publishing_the_fault_logged_once(tmp_path)
     from tests.ops.daemon_proc import DaemonProcess
 
     port = free_port()
-    d = DaemonProcess(tmp_path, [f"zenoh.listen=['tcp/127.0.0.1:{port}']", "robot.options.fault_after_s=4.0"],
+    # The fault comes 8 s after the robot opened: time for a loaded machine to start the daemon
+    # and for us to subscribe before it.
+    d = DaemonProcess(tmp_path, [f"zenoh.listen=['tcp/127.0.0.1:{port}']", "robot.options.fault_after_s=8.0"],
                       duration_s=60).start()
     events = []
     s = sub = None
     try:
         s = d.connect(f"tcp/127.0.0.1:{port}")
         sub = s.declare_subscriber("vsd/sim/events", lambda smp: events.append(json.loads(smp.payload.to_bytes())))
-        d.wait_ready(s)
-        d.proc.wait(30)
+        d.proc.wait(40)
     finally:
         if sub is not None:
             sub.undeclare()

@@ -118,16 +118,22 @@ def _run(args, load_config, Daemon, notifier, WatchdogPinger) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    failed = None
     try:
         daemon.start()
     except ConfigError as exc:
         print(f"vsd: {exc}", file=sys.stderr)
-        daemon.shutdown()
-        return 2
+        failed = 2
     except (HardwareError, DriverNotFound) as exc:
         print(f"vsd: {exc}", file=sys.stderr)
+        failed = 1
+    if failed is not None:
         daemon.shutdown()
-        return 1
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        del daemon, on_signal  # freed before exit (see below)
+        gc.collect()
+        return failed
     # WATCHDOG=1 only while the control loop cycles on time (see Daemon.loop_healthy).
     pinger = WatchdogPinger(notifier, daemon.loop_healthy)
     pinger.start()

@@ -470,7 +470,7 @@ class Daemon:
                 slot.close()
         self._meas_slot = self._pose_slot = None
         self.realtime.close()
-        if self.controller is not None and self._control_done.is_set():
+        if self.controller is not None and (self._control_done.is_set() or not self._control_started):
             self.controller.limiter.release()
         if self.cfg.runtime.gc_mode == "freeze":
             gc.unfreeze()
