@@ -86,18 +86,17 @@ def ur_faults(cfg) -> list[FaultSpec]:
 
 def dynamixel_faults(cfg) -> list[FaultSpec]:
     o = cfg.robot.options
-    rate = float(cfg.robot.rate_hz)
-    missed = int(o.get("missed_reads", 3))
-    bridge_s = missed / rate  # the driver bridges that many lost status packets by config
+    # the driver bridges lost status packets for at most silent_after_ms since the first miss
+    bridge_s = float(o.get("silent_after_ms", 50.0)) / 1000.0
     wd_s = float(o.get("bus_watchdog_ms", 100)) / 1000.0
     return [
         daemon_killed(wd_s),
         FaultSpec("overload", "robot", 0.3, "fault", "fault", args={"bits": 32}),
         FaultSpec("overheating", "robot", 0.3, "fault", "fault", args={"bits": 4}),
         FaultSpec("bus_closed", "robot", 0.5, "fault", "fault", may_end_run=True),
-        # the driver's documented policy: a trip is seen in the next cycle's read, reported as a
-        # "watchdog" event and re-armed in place with goal 0 (servoing goes on, no mode change)
-        FaultSpec("watchdog_trip", "robot", 0.3, "watchdog", None, rest=False, recovery="auto"),
+        # a trip is seen in the next cycle's read and is a fault (like the UR's RTDE watchdog):
+        # mode fault, the unit at rest, motion again only after enable (reenable() clears it)
+        FaultSpec("watchdog_trip", "robot", 0.3, "fault", "fault"),
         FaultSpec("servo_silent", "robot", 2.0, "fault", "fault", detect_budget_s=bridge_s,
                   args={"id": 2}),
         FaultSpec("emulator_killed", "robot", 0.5, "fault", "fault", may_end_run=True,
