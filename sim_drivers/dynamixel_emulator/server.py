@@ -34,6 +34,9 @@ from vsd.sim_drivers.dynamixel_emulator.chain import Chain, Faults
 _SPEEDS = {getattr(termios, n): int(n[1:]) for n in dir(termios)
            if n.startswith("B") and n[1:].isdigit()}
 STEP_S = 0.002  # physics and watchdog tick when the bus is idle
+#: motion rows encoded per turn of the serve loop: a soak's motion request (seconds of rows) once
+#: kept the bus unserved for ~100 ms while it was encoded, and the driver saw a silent servo
+MOTION_ROWS_PER_TURN = 100
 SPIN_S = 0.0015  # replies due sooner than this are sent by busy-waiting
 
 
@@ -73,6 +76,8 @@ class PtyEmulator:
             self.ctl.bind(self.control_path)
             self.ctl.listen(4)
         self.clients: dict[socket.socket, bytearray] = {}
+        #: replies still being encoded, per client, in request order (iterators of bytes)
+        self.outbox: dict[socket.socket, collections.deque] = {}
         self.pending: list[tuple[float, bytes]] = []
         self.running = True
         self.motion_log: collections.deque = collections.deque(maxlen=10000)  # 20 s at STEP_S
@@ -125,7 +130,7 @@ class PtyEmulator:
     def serve(self, until_s: float | None = None) -> None:
         while self.running and (until_s is None or time.monotonic() < until_s):
             now = time.monotonic()
-            timeout = STEP_S
+            timeout = 0.0 if self.outbox else STEP_S
             if self.pending:
                 timeout = max(0.0, min(timeout, self.pending[0][0] - now))
             rlist = ([self.master] if self.master is not None else []) + ([self.ctl] if self.ctl else []) \
@@ -144,6 +149,22 @@ class PtyEmulator:
             self._flush(now)
             self.chain.step(now)
             self._record_motion(now)
+            self._send_some()
+
+    def _send_some(self) -> None:
+        """One piece of each client's reply in progress (the bus is served between pieces)."""
+        for conn in list(self.outbox):
+            q = self.outbox[conn]
+            try:
+                piece = next(q[0], None)
+                if piece is None:
+                    q.popleft()
+                else:
+                    conn.sendall(piece)
+            except OSError:
+                q.clear()
+            if not q:
+                del self.outbox[conn]
 
     def _on_bus(self, now: float) -> None:
         try:
@@ -183,6 +204,7 @@ class PtyEmulator:
             data = b""
         if not data:
             self.clients.pop(conn, None)
+            self.outbox.pop(conn, None)
             conn.close()
             return
         buf = self.clients[conn]
@@ -191,10 +213,36 @@ class PtyEmulator:
             line, _, rest = bytes(buf).partition(b"\n")
             buf[:] = rest
             try:
-                reply = self.handle_control(json.loads(line))
+                req = json.loads(line)
+                if isinstance(req, dict) and req.get("op") == "motion":
+                    # seconds of rows: encoded piecewise between bus turns (see _send_some)
+                    self.outbox.setdefault(conn, collections.deque()).append(
+                        self._motion_reply(float(req.get("since_s", 0.0))))
+                    continue
+                reply = self.handle_control(req)
             except Exception as exc:  # a bad request must never stop the bus
                 reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
-            conn.sendall((json.dumps(reply) + "\n").encode())
+            data = (json.dumps(reply) + "\n").encode()
+            if conn in self.outbox:  # behind a reply in progress: keep the order
+                self.outbox[conn].append(iter((data,)))
+            else:
+                conn.sendall(data)
+
+    def _motion_reply(self, since: float):
+        """The ``motion`` reply as bytes pieces of MOTION_ROWS_PER_TURN rows: the rows newer than
+        ``since`` (scanned from the newest; the log is in time order), snapshot now."""
+        self.chain.step(time.monotonic())
+        rows = []
+        for t, servos in reversed(self.motion_log):
+            if t <= since:
+                break
+            rows.append((t, servos))
+        rows.reverse()
+        yield b'{"ok": true, "rows": ['
+        for k in range(0, len(rows), MOTION_ROWS_PER_TURN):
+            chunk = json.dumps([[t, [list(x) for x in servos]] for t, servos in rows[k:k + MOTION_ROWS_PER_TURN]])
+            yield (("," if k else "") + chunk[1:-1]).encode()
+        yield b"]}\n"
 
     def handle_control(self, req: dict) -> dict:
         op = req.get("op")
@@ -253,9 +301,9 @@ class PtyEmulator:
         if op == "clear_faults":
             ch.faults.clear()
             return {"ok": True}
-        if op == "motion":
+        if op == "motion":  # answered piecewise by _on_client; here for direct callers
             since = float(req.get("since_s", 0.0))
-            return {"ok": True, "rows": [[t, [list(x) for x in rows]] for t, rows in self.motion_log if t > since]}
+            return json.loads(b"".join(self._motion_reply(since)))
         if op == "trip_watchdog":
             for s in ([servo()] if req.get("id") is not None else ch.servos):
                 s.mem[98] = 0xFF  # tripped: the servo stops, goals read-only until 98 is written 0

@@ -138,3 +138,37 @@ def test_start_up_still_fails_clearly_when_a_servo_never_answers_the_reads(emula
     with pytest.raises(Timeout, match="pan .ID 1.: sync read: no reply"):
         ptu.open()
     assert time.monotonic() - t < 5.0  # bounded
+
+
+def test_a_motion_request_does_not_keep_the_bus_unserved(emulator):
+    """The soak polls the emulator's motion record (seconds of rows at 2 ms); encoding it in one
+    go left the bus unanswered for tens of ms (the soak saw 'pan (ID 1) silent' with nothing
+    injected).  Every cyclic read must be answered while such requests are served."""
+    import threading
+
+    ptu = make_ptu(emulator.link)
+    ptu.open()
+    ctl = emulator.control()
+    try:
+        time.sleep(4.0)  # 2,000 motion rows
+        t0 = time.monotonic() - 10.0
+        rows, done = [], threading.Event()
+
+        def poll():
+            try:
+                for _ in range(8):
+                    rows.append(len(ctl.call(op="motion", since_s=t0)["rows"]))
+            finally:
+                done.set()
+
+        th = threading.Thread(target=poll)
+        before = ptu.counters["rx_timeouts"]
+        th.start()
+        while not done.is_set():
+            ptu.read_state(0.05)
+            time.sleep(0.002)
+        th.join()
+        assert min(rows) >= 1500, rows
+        assert ptu.counters["rx_timeouts"] == before, ptu.counters
+    finally:
+        ptu.close()
