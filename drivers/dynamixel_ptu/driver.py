@@ -214,14 +214,15 @@ class DynamixelPTU:
             st = self.settings
             self._lost = BusLost(str(exc), terminal=not st.reconnect)
             self._relink = f"bus lost earlier ({exc})"
+            then = ("reconnecting with backoff; motion needs reenable() once it is back" if st.reconnect
+                    else "reconnect = false: the fault is terminal")
+            # stamped at detection, before closing the dead port (its close may block)
+            self._event("bus_lost", f"{exc}; {then}", terminal=not st.reconnect)
             if self.bus is not None:
                 link.close_quietly(self.bus.port)
             self.bus = None
             self._armed.clear()
             self.counters["disconnects"] += 1
-            then = ("reconnecting with backoff; motion needs reenable() once it is back" if st.reconnect
-                    else "reconnect = false: the fault is terminal")
-            self._event("bus_lost", f"{exc}; {then}", terminal=not st.reconnect)
             if st.reconnect and self._reconnector is None:
                 self._reconnector = link.Reconnector(self._reconnect_attempt, self._reconnect_failed,
                                                      st.backoff_min_s, st.backoff_max_s)

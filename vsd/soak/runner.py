@@ -315,7 +315,11 @@ class Soak:
             fail(f"expected {want} within {r['deadline_ms']:g} ms; saw event after {r.get('event_ms')} ms, "
                  f"mode after {r.get('mode_ms')} ms (modes seen: "
                  f"{checks.modes_between(events, states, t_inj, t_window_end)})")
+        # "stamp_ms": the driver's own detection stamp (CLOCK_MONOTONIC, as t_inj), where the event
+        # has one: detection vs publication (a late "ms" with an early "stamp_ms" is the relay)
         rec["events"] = [{"ms": round((t - t_inj) * 1e3, 1),
+                          **({"stamp_ms": round(m["stamp_ns"] / 1e6 - t_inj * 1e3, 1)}
+                             if isinstance(m.get("stamp_ns"), int) else {}),
                           **{k: m[k] for k in ("event", "source", "reason", "mode") if k in m}}
                          for t, m in events if t_pre <= t <= t_window_end + 0.5
                          and m.get("event") != "setpoint_rejected"][:40]
