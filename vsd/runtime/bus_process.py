@@ -53,6 +53,7 @@ class BusChannels:
     status: str
     status_bytes: int
     status_wanted: str
+    stop: str  # ShmCounter: bumped by the daemon to stop this process
 
 
 @dataclass(frozen=True)
@@ -77,13 +78,14 @@ class BusSide:
         self.requests = RequestCounters(name=ch.requests)
         self.status = ShmBytesSlot(ch.status_bytes, name=ch.status)
         self.status_wanted = ShmCounter(name=ch.status_wanted)
+        self.stop = ShmCounter(name=ch.stop)
 
     def latest_state(self) -> dict:
         _, rec = self.state.read()
         return self.layout.decode(rec)
 
     def close(self) -> None:
-        for c in (self.state, self.events, self.commands, self.requests, self.status, self.status_wanted):
+        for c in (self.state, self.events, self.commands, self.requests, self.status, self.status_wanted, self.stop):
             c.close()
 
 
@@ -205,8 +207,10 @@ def _versions() -> dict:
 
 
 def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts: DaemonFacts,
-                     stop_event, ready_event, error_queue) -> None:
-    """Entry point of the spawned bus process."""
+                     ready_event, error_queue) -> None:
+    """Entry point of the spawned bus process.  It stops when the daemon bumps the ``stop``
+    counter (shared memory: a multiprocessing.Event deadlocks the daemon's set() when this
+    process dies while waiting on it) or when the daemon is gone."""
     from vsd.runtime.vision_worker import _die_with_parent
 
     _die_with_parent()
@@ -229,7 +233,7 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
         bus = TelemetryBus(cfg.zenoh, cfg.name, status_fn, SetpointHandler(BusControls(side, facts), limits))
         bus.open()
         ready_event.set()
-        _publish_loop(bus, side, facts, cfg.telemetry.state_rate_hz, stop_event)
+        _publish_loop(bus, side, facts, cfg.telemetry.state_rate_hz)
     except BaseException as exc:  # report to the parent, which decides
         from vsd.errors import ConfigError, VsdError
 
@@ -250,15 +254,15 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
         logs.close()
 
 
-def _publish_loop(bus, side: BusSide, facts: DaemonFacts, rate_hz: float, stop_event) -> None:
+def _publish_loop(bus, side: BusSide, facts: DaemonFacts, rate_hz: float) -> None:
     """State at ``rate_hz`` when the control thread wrote a new record; every event record;
-    until ``stop_event`` (then one last pass: events queued before the stop are published) or
-    the parent died."""
+    until the stop counter moves (then one last pass: events queued before the stop are
+    published) or the parent died."""
     period = 1.0 / rate_hz
     parent = os.getppid()
     nxt = time.monotonic()
     while True:
-        stopping = stop_event.is_set()
+        stopping = side.stop.changed()
         while (ev := side.events.pop()) is not None:
             bus.publish_event(ev)
         new, rec = side.state.read()
@@ -272,6 +276,6 @@ def _publish_loop(bus, side: BusSide, facts: DaemonFacts, rate_hz: float, stop_e
         nxt += period
         delay = nxt - time.monotonic()
         if delay > 0:
-            stop_event.wait(delay)
+            time.sleep(delay)
         else:
             nxt = time.monotonic()

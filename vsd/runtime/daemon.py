@@ -104,7 +104,6 @@ class Daemon:
         self.ch_status = self.ch_status_wanted = None
         self.state_layout: StateLayout | None = None
         self._bus_proc = None
-        self._bus_stop = None
         self._bus_errors = None
         self.bus_restarts = 0
         self.bus_last_failure: str | None = None
@@ -222,8 +221,9 @@ class Daemon:
         self.ch_requests = RequestCounters()
         self.ch_status = ShmBytesSlot(STATUS_RECORD_BYTES)
         self.ch_status_wanted = ShmCounter()
+        self.ch_bus_stop = ShmCounter()
         self._channels_open = [self.ch_state, self.ch_events, self.ch_commands, self.ch_requests,
-                               self.ch_status, self.ch_status_wanted]
+                               self.ch_status, self.ch_status_wanted, self.ch_bus_stop]
         # The first state record before the control thread runs (memory locking may delay its
         # first cycle by seconds): the bus process must not read a zeroed record as "servoing".
         StateWriter(self.ch_state, self.state_layout).write(self, 0.0, self.controller.status.mode, 0, 0)
@@ -233,7 +233,7 @@ class Daemon:
             commands=self.ch_commands.name, commands_capacity=COMMANDS_CAPACITY,
             commands_record=self.ch_commands.record_bytes, requests=self.ch_requests.name,
             status=self.ch_status.name, status_bytes=STATUS_RECORD_BYTES,
-            status_wanted=self.ch_status_wanted.name)
+            status_wanted=self.ch_status_wanted.name, stop=self.ch_bus_stop.name)
 
     def _bus_facts(self) -> DaemonFacts:
         cfg, ctl = self.cfg, self.controller
@@ -251,9 +251,9 @@ class Daemon:
 
         cfg = self.cfg
         ctx = mp.get_context("spawn")
-        stop, ready, errors = ctx.Event(), ctx.Event(), ctx.Queue()
+        ready, errors = ctx.Event(), ctx.Queue()
         proc = ctx.Process(target=bus_process_main, name="vsd-bus", daemon=True,
-                           args=(cfg.raw, cfg.source, self._bus_channels, self._bus_facts(), stop, ready, errors))
+                           args=(cfg.raw, cfg.source, self._bus_channels, self._bus_facts(), ready, errors))
         proc.start()
         t_end = time.monotonic() + 30.0
         while not ready.wait(timeout=0.05):
@@ -271,7 +271,7 @@ class Daemon:
             if detail is not None:
                 raise ConfigError(*detail)
             raise HardwareError(msg.removeprefix("bus process: "))
-        self._bus_proc, self._bus_stop, self._bus_errors = proc, stop, errors
+        self._bus_proc, self._bus_errors = proc, errors
 
     def _check_bus(self) -> None:
         """A dead bus process: disable the robot, report, restart (bounded) or end the run."""
@@ -307,7 +307,7 @@ class Daemon:
         proc, self._bus_proc = self._bus_proc, None
         if proc is None:
             return
-        self._bus_stop.set()  # it publishes the events still queued, then closes the session
+        self.ch_bus_stop.bump()  # it publishes the events still queued, then closes the session
         proc.join(timeout=5.0)
         if proc.is_alive():
             proc.kill()
