@@ -78,6 +78,7 @@ class PtyEmulator:
         self.clients: dict[socket.socket, bytearray] = {}
         #: replies still being encoded, per client, in request order (iterators of bytes)
         self.outbox: dict[socket.socket, collections.deque] = {}
+        self.unsent: dict[socket.socket, bytearray] = {}  # encoded, not yet taken by the client
         self.pending: list[tuple[float, bytes]] = []
         self.running = True
         self.motion_log: collections.deque = collections.deque(maxlen=10000)  # 20 s at STEP_S
@@ -130,12 +131,14 @@ class PtyEmulator:
     def serve(self, until_s: float | None = None) -> None:
         while self.running and (until_s is None or time.monotonic() < until_s):
             now = time.monotonic()
-            timeout = 0.0 if self.outbox else STEP_S
+            # a reply piece to encode: no wait; bytes a client has not taken yet: wake when it does
+            timeout = 0.0 if any(not self.unsent.get(c) for c in self.outbox) else STEP_S
+            wlist = [c for c, b in self.unsent.items() if b]
             if self.pending:
                 timeout = max(0.0, min(timeout, self.pending[0][0] - now))
             rlist = ([self.master] if self.master is not None else []) + ([self.ctl] if self.ctl else []) \
                 + list(self.clients)
-            ready, _, _ = select.select(rlist, [], [], timeout)
+            ready, _, _ = select.select(rlist, wlist, [], timeout)
             now = time.monotonic()
             for r in ready:
                 if r == self.master:
@@ -152,19 +155,28 @@ class PtyEmulator:
             self._send_some()
 
     def _send_some(self) -> None:
-        """One piece of each client's reply in progress (the bus is served between pieces)."""
+        """One piece of each client's reply in progress (the bus is served between pieces),
+        sent without blocking: a slow reader must not hold the bus either (unsent bytes wait)."""
         for conn in list(self.outbox):
             q = self.outbox[conn]
+            unsent = self.unsent.setdefault(conn, bytearray())
             try:
-                piece = next(q[0], None)
-                if piece is None:
-                    q.popleft()
-                else:
-                    conn.sendall(piece)
+                if not unsent and q:
+                    piece = next(q[0], None)
+                    if piece is None:
+                        q.popleft()
+                    else:
+                        unsent += piece
+                if unsent:
+                    del unsent[:conn.send(unsent, socket.MSG_DONTWAIT)]
+            except BlockingIOError:
+                pass
             except OSError:
                 q.clear()
-            if not q:
+                unsent.clear()
+            if not q and not unsent:
                 del self.outbox[conn]
+                self.unsent.pop(conn, None)
 
     def _on_bus(self, now: float) -> None:
         try:
@@ -205,6 +217,7 @@ class PtyEmulator:
         if not data:
             self.clients.pop(conn, None)
             self.outbox.pop(conn, None)
+            self.unsent.pop(conn, None)
             conn.close()
             return
         buf = self.clients[conn]
