@@ -124,7 +124,8 @@ def raise_threads(tids: set[int], priority: int) -> None:
     waits for the script's status that these threads deliver: at SCHED_OTHER on a loaded
     machine that wait took up to 198 ms (the watchdog tripped).  They poll the socket every
     0.1 ms: measured 25 % of a core for the connected driver at FIFO against 10 % at
-    SCHED_OTHER.  Without the right to do so: unchanged."""
+    SCHED_OTHER, and in the whole daemon on a loaded 2-core machine they starved its
+    SCHED_OTHER vision process (no convergence): off by default.  Without the right: unchanged."""
     if priority <= 0:
         return
     for tid in tids:

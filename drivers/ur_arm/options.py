@@ -76,11 +76,14 @@ def parse_settings(options: dict, section: str, max_acceleration: np.ndarray) ->
         reenable_timeout_s=s.float("reenable_timeout_s", 10.0, lo=0.1, hi=120.0),
         start_emulator=s.bool("start_emulator", False),
         emulator_args=tuple(s.str_list("emulator_args", [])),
-        # -1 (auto): ur-rtde's receive threads one below runtime.fifo_priority, the supervisor
-        # two below (the driver resolves them; 0, i.e. SCHED_OTHER, where the daemon runs without
-        # SCHED_FIFO).  Measured with benchmarks/ur_load.py: under load, SCHED_OTHER there starves
-        # the watchdog feed and the control thread (see README, "UR under load").
-        rtde_thread_priority=s.int("rtde_thread_priority", -1, lo=-1, hi=98),
+        # ur-rtde's receive threads: 0 (SCHED_OTHER) unless set.  FIFO there removed every
+        # watchdog trip of benchmarks/ur_load.py under load, but in the whole daemon on the
+        # loaded 2-core machine the polling RT threads starved its vision process (link.py,
+        # raise_threads): not a default.  -1: one below runtime.fifo_priority.
+        rtde_thread_priority=s.int("rtde_thread_priority", 0, lo=-1, hi=98),
+        # the supervisor (watchdog kicks of a halted arm, arming, halts from the control thread):
+        # -1 (auto) = two below runtime.fifo_priority, 0 = SCHED_OTHER.  Measured: at SCHED_OTHER
+        # under load its kicks were up to 198 ms apart (the 10 Hz watchdog tripped), at FIFO 20 ms.
         supervisor_priority=s.int("supervisor_priority", -1, lo=-1, hi=98),
         max_state_age_s=s.float("max_state_age_s", 0.1, lo=0.001, hi=2.0),
         tcp_nodelay=s.bool("tcp_nodelay", True),

@@ -37,7 +37,9 @@ class Pacer:
 
 def _arm(host: str, series: str, **options):
     cfg = load_config(None, {"robot": {"rate_hz": 500.0 if series == "e-series" else 125.0}})
-    opts = {"host": host, "series": series, "speedl_acceleration": 2.0, **options}
+    # ur-rtde's receive threads at SCHED_FIFO below the daemon's control thread (as tests/ur):
+    # at SCHED_OTHER on a loaded machine they starve for 100+ ms (benchmarks/ur_load.py)
+    opts = {"host": host, "series": series, "speedl_acceleration": 2.0, "rtde_thread_priority": -1, **options}
     ctx = DriverContext(section="robot.options", clock_ns=time.monotonic_ns, config=cfg)
     return robot_driver_class("ur").from_config(opts, ctx)
 

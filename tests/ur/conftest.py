@@ -47,8 +47,12 @@ def on_control_thread(fn, *args, priority: int = 80):
 
 def make_arm(address: str, series: str = "e-series", **options):
     cfg = load_config(None, {"robot": {"rate_hz": 500.0 if series == "e-series" else 125.0}})
+    # ur-rtde's receive threads at SCHED_FIFO (79, below the test's control thread): on this
+    # shared machine at SCHED_OTHER they starve for 100+ ms (benchmarks/ur_load.py); not the
+    # daemon's default (see drivers/ur_arm/options.py)
     opts = {"host": address, "series": series, "speedl_acceleration": 2.0, "watchdog_hz": 10.0,
-            "reconnect_backoff_s": [0.1, 0.5], "reenable_timeout_s": 8.0, **options}
+            "reconnect_backoff_s": [0.1, 0.5], "reenable_timeout_s": 8.0, "rtde_thread_priority": -1,
+            **options}
     ctx = DriverContext(section="robot.options", clock_ns=time.monotonic_ns, config=cfg)
     return robot_driver_class("ur").from_config(opts, ctx)
 
