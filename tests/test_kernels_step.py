@@ -106,8 +106,11 @@ def test_compiled_step_keeps_the_gil_next_to_a_busy_thread(law):
         sys.setswitchinterval(SWITCH_S)
         th.start()
         try:
-            # positive control: a call that releases the GIL pays about a switch interval each time
-            assert best_time(lambda: time.sleep(0), 3) > 0.5 * CALLS * SWITCH_S
+            # positive control: a call that releases the GIL pays about a switch interval each
+            # time -- unless the OS does not run the busy thread at all (a saturated machine):
+            # then nothing here can be measured
+            if best_time(lambda: time.sleep(0), 3) <= 0.5 * CALLS * SWITCH_S:
+                pytest.skip("the busy thread did not get a CPU: GIL hand-offs cannot be observed now")
             step()
             # best of 30: a forced switch (every 5 ms) or an OS preemption on a loaded machine
             # falls inside some of the ~1 ms windows, not inside all of them
@@ -148,7 +151,7 @@ def test_auto_loads_only_a_stamped_cache_and_otherwise_builds_in_the_background(
     assert builds == [1]
     prepare._write_stamp()  # what a finished build leaves
     assert prepare.stamp_is_fresh()
-    (tmp_path / prepare._STAMP).write_text("another build\n")
+    (prepare._stamp_dir() / prepare._STAMP).write_text("another build\n")
     assert not prepare.stamp_is_fresh()
     assert prepare.load_servo_command("numpy") is None
     with pytest.raises(ValueError):

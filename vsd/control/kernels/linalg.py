@@ -109,6 +109,11 @@ def jacobi_svd(A):
     m, n = A.shape
     U = A.copy()
     V = np.eye(n)
+    fro2 = 0.0  # ||A||_F^2, invariant under the rotations
+    for i in range(m):
+        for j in range(n):
+            fro2 += A[i, j] * A[i, j]
+    negligible = 1e-32 * fro2  # a column this small is a zero singular value already
     for _ in range(_SWEEPS):
         rotated = False
         for p in range(n - 1):
@@ -120,7 +125,8 @@ def jacobi_svd(A):
                     alpha += U[i, p] * U[i, p]
                     beta += U[i, q] * U[i, q]
                     gamma += U[i, p] * U[i, q]
-                if gamma == 0.0 or abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
+                if (gamma == 0.0 or abs(gamma) <= 1e-15 * math.sqrt(alpha * beta)
+                        or alpha <= negligible or beta <= negligible):
                     continue
                 rotated = True
                 zeta = (beta - alpha) / (2.0 * gamma)

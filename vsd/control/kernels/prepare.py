@@ -11,8 +11,9 @@
     uses the numpy path and the next start the compiled one.  Without numba: None.
 
 ``python -m vsd.control.kernels.prepare`` is that build (also usable after an install).
-The stamp lives beside numba's cache: ``NUMBA_CACHE_DIR`` when set, else the kernels'
-``__pycache__`` when writable, else ``~/.cache/vsd``.
+The stamp lives in the cache directory of exactly these sources (``vsd-kernels-<hash>``
+under ``NUMBA_CACHE_DIR`` when set, else the kernels' ``__pycache__`` when writable, else
+``~/.cache/vsd``; see :mod:`vsd.control.kernels._jit`).
 """
 
 from __future__ import annotations
@@ -27,34 +28,41 @@ import sys
 from importlib import metadata
 from pathlib import Path
 
-_HERE = Path(__file__).resolve().parent
-_SOURCES = ("_jit.py", "linalg.py", "geometry.py", "laws.py", "step.py")
 _STAMP = "vsd-kernels.stamp"
 
 
 def _stamp_dir() -> Path | None:
+    # beside the cache of exactly these sources (see vsd.control.kernels._jit); without
+    # importing numba, which a stale cache must not cost the start-up
+    base = None
     env = os.environ.get("NUMBA_CACHE_DIR")
-    candidates = [Path(env)] if env else []
-    candidates += [_HERE / "__pycache__", Path.home() / ".cache" / "vsd"]
-    for d in candidates:
+    here = Path(__file__).resolve().parent
+    for d in ([Path(env)] if env else []) + [here / "__pycache__", Path.home() / ".cache" / "vsd"]:
         try:
             d.mkdir(parents=True, exist_ok=True)
         except OSError:
             continue
         if os.access(d, os.W_OK):
-            return d
-    return None
+            base = d
+            break
+    if base is None:
+        return None
+    return base / f"vsd-kernels-{_sources_hash(here)}"
+
+
+def _sources_hash(here: Path) -> str:
+    # the same hash as vsd.control.kernels._jit.sources_hash, computed without numba
+    from vsd.control.kernels import _jit_sources  # noqa: PLC0415
+
+    h = hashlib.sha256()
+    for name in _jit_sources.SOURCES:
+        h.update((here / name).read_bytes())
+    h.update(metadata.version("numba").encode())
+    return h.hexdigest()[:16]
 
 
 def _fingerprint() -> str:
-    h = hashlib.sha256()
-    for name in _SOURCES + ("../pinv.py",):
-        path = _HERE / name
-        st = path.stat()  # numba's cache index is keyed on each source's mtime and size too
-        h.update(path.read_bytes())
-        h.update(f"{st.st_mtime_ns} {st.st_size}".encode())
-    h.update(f"{metadata.version('numba')} {sys.version} {platform.machine()}".encode())
-    return h.hexdigest()
+    return f"{_sources_hash(Path(__file__).resolve().parent)} {sys.version} {platform.machine()}"
 
 
 def stamp_is_fresh() -> bool:
@@ -70,6 +78,7 @@ def _write_stamp() -> None:
     d = _stamp_dir()
     if d is None:
         return
+    d.mkdir(parents=True, exist_ok=True)
     tmp = d / f"{_STAMP}.{os.getpid()}"
     try:
         tmp.write_text(_fingerprint() + "\n")
@@ -120,6 +129,8 @@ def load_servo_command(mode: str = "auto"):
 
 def _build() -> int:
     d = _stamp_dir()
+    if d is not None:
+        d.mkdir(parents=True, exist_ok=True)
     lock = open(d / f"{_STAMP}.lock", "w") if d is not None else None
     if lock is not None:
         try:
