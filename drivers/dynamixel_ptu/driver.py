@@ -16,8 +16,8 @@ Faults, and what ends them:
   * a servo that stops answering: lost replies are bridged with the last state for at most
     ``missed_reads`` reads and ``silent_after_ms`` since the first miss (no retry inside a cycle
     once one is missing), then a "servo_silent" event, goal 0 to both and a Timeout naming the
-    servo (the same line on every read while it stays silent; the daemon makes it a fault that
-    needs ``enable``).  The silent servo itself is stopped by that goal if it still hears, else
+    servo, then (while it stays silent) states in mode "fault" with the reason in ``faults``
+    and no commands taken; the daemon holds the fault until ``enable``.  The silent servo itself is stopped by that goal if it still hears, else
     by its armed Bus Watchdog;
   * the bus lost (any OS-level I/O error of the port): one "bus_lost" event; the call that met
     it raises :class:`~.link.BusLost` (a HardwareError, one line), then ``read_state`` reports
@@ -188,6 +188,8 @@ class DynamixelPTU:
         out += tuple(f"{self._joint(i)} (ID {i}): {r}" for i, r in sorted(self._held.items()))
         if self._relink:
             out += (f"{self._relink}; the bus is back: call reenable()",)
+        if self._silent_error:
+            out += (self._silent_error.removeprefix("dynamixel: "),)
         return out
 
     @property
@@ -199,7 +201,7 @@ class DynamixelPTU:
     def _mode(self) -> str:
         if not self._open or self._lost is not None:
             return "disconnected"
-        return "fault" if self._faults or self._held or self._relink else "running"
+        return "fault" if self._faults or self._held or self._relink or self._silent_error else "running"
 
     # ------------------------------------------------------------------ the bus lost and back
     def _new_bus(self, port: link.PortHandler) -> Bus:
@@ -471,6 +473,12 @@ class DynamixelPTU:
         finally:
             self._lock.release()
 
+    def _silent_state(self) -> RobotState:
+        """While a servo stays silent (after the one Timeout): the last pose, at rest, mode
+        "fault", the reason in ``faults`` (the daemon's loop keeps stepping and shows the mode)."""
+        return replace(self._last_state, stamp_ns=self._clock_ns(), dq=np.zeros(2), v_b=np.zeros(6),
+                       mode="fault", faults=self.faults)
+
     def _disconnected_state(self) -> RobotState:
         s = self._last_state
         if s is None:
@@ -496,7 +504,7 @@ class DynamixelPTU:
             self._missed += 1
             self.counters["missed_reads"] += 1
             if self._silent_error is not None:
-                raise Timeout(self._silent_error) from None  # the same line: one fault event
+                return self._silent_state()  # raised once; now a state the daemon shows as fault
             silent_ns = self._clock_ns() - self._first_miss_ns
             # a lost or damaged reply: the last state (with its own, older stamp) for up to
             # missed_reads cycles in a row and silent_after_ms, then a fault; the commands keep

@@ -60,10 +60,12 @@ def test_servo_that_stops_answering_is_a_fault_within_100_ms(emulator):
         assert ev[0]["silent_ms"] <= 1e3 * REACTION_S, ev
         detect_s = (ev[0]["stamp_ns"] - t_inj_ns) / 1e9
         assert detect_s <= 1.5 * REACTION_S, f"detected {detect_s * 1e3:.0f} ms after the injection"
-        # the same line while it stays silent (the daemon publishes one fault event)
-        with pytest.raises(Timeout) as again:
-            ptu.read_state(0.05)
-        assert str(again.value) == msg
+        # raised once (one fault event); while it stays silent: mode fault, at rest, no commands
+        s = ptu.read_state(0.05)
+        assert s.mode == "fault" and not s.can_move and np.all(s.dq == 0), s
+        assert any("tilt (ID 2) silent" in f for f in s.faults), s.faults
+        with pytest.raises(HardwareError, match="silent"):
+            ptu.write_command(jv(0.4, 0.3))
         # at rest: goal 0 reached both (the silent one hears); its watchdog stays armed (the
         # host sends nothing during this sleep, so it trips: the dead-man in force)
         time.sleep(0.3)
@@ -91,8 +93,8 @@ def test_silent_servo_reenable_fails_clearly_while_it_stays_silent(emulator):
         assert isinstance(err, Timeout) and "pan (ID 1) silent" in str(err)
         with pytest.raises(HardwareError, match="pan"):
             ptu.reenable()
-        with pytest.raises(Timeout, match="pan .ID 1. silent"):
-            ptu.read_state(0.05)
+        s = ptu.read_state(0.05)
+        assert s.mode == "fault" and any("pan (ID 1) silent" in f for f in s.faults), s.faults
     finally:
         ptu.close()
 
