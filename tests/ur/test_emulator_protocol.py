@@ -12,7 +12,7 @@ import pytest
 
 from vsd.interfaces import RobotCommand
 
-from .conftest import EmulatedUR, make_arm
+from .conftest import EmulatedUR, make_arm, on_control_thread
 
 EMULATOR = (None, [])  # a free loopback address
 pytestmark = pytest.mark.timeout(30)
@@ -194,13 +194,17 @@ def test_servol_mode_tracks_the_integrated_twist(emulator):
     try:
         arm.open()
         s0 = arm.read_state(0.1)
-        t0 = time.monotonic()
-        k = 0
-        while time.monotonic() - t0 < 0.5:
-            arm.write_command(RobotCommand("twist", np.array([0.04, 0.0, 0.0, 0.0, 0.0, 0.0])))
-            arm.read_state(0.1)
-            k += 1
-            time.sleep(max(0.0, t0 + k * 0.002 - time.monotonic()))
+
+        def servo_loop():  # on a SCHED_FIFO thread as the daemon's (servoL integrates per command)
+            t0 = time.monotonic()
+            k = 0
+            while time.monotonic() - t0 < 0.5:
+                arm.write_command(RobotCommand("twist", np.array([0.04, 0.0, 0.0, 0.0, 0.0, 0.0])))
+                arm.read_state(0.1)
+                k += 1
+                time.sleep(max(0.0, t0 + k * 0.002 - time.monotonic()))
+
+        on_control_thread(servo_loop)
         arm.halt()  # servoStop
         time.sleep(0.1)
         s1 = arm.read_state(0.1)
