@@ -6,8 +6,8 @@ its own process (vision_worker.py), zenoh in the bus process (bus_process.py).  
 only shared-memory structures the control thread never waits on (slots.py, channels.py).
 
 Start order (matters for realtime, DESIGN.md): open the robot (a bad device fails here, exit
-1), create the shared-memory slots and channels, spawn the vision process (import cv2 first)
-and the bus process, start the relay thread (events and status records out; it never touches
+1), create the shared-memory slots and channels, spawn the bus process and the vision process
+(import cv2 first; they start in parallel), wait for both, start the relay thread (events and status records out; it never touches
 the robot), then start the control thread, which raises only itself to SCHED_FIFO.
 ``gc.freeze()`` after start-up keeps full collections from scanning the start-up heap (86 ms
 pauses measured otherwise).
@@ -140,9 +140,10 @@ class Daemon:
         self.controller.command_time_s = self._command_time_source()
         self._publish_pose(state)
         self._open_channels()
+        launched = self._launch_bus() if cfg.telemetry.enabled else None
         self._start_vision()
-        if cfg.telemetry.enabled:
-            self._spawn_bus()
+        if launched is not None:
+            self._await_bus(launched)
         t = threading.Thread(target=self._relay_loop, name="vsd-relay", daemon=True)
         t.start()
         self._threads.append(t)
@@ -247,6 +248,10 @@ class Daemon:
     def _spawn_bus(self) -> None:
         """Start the bus process and wait until its zenoh session is open (raises
         ConfigError/HardwareError as the session would).  Call from a non-FIFO thread."""
+        self._await_bus(self._launch_bus())
+
+    def _launch_bus(self) -> tuple:
+        """Start the bus process (returns at once: it starts while the vision process does)."""
         import cv2  # noqa: F401  (import before spawning: it briefly rewrites sys.path)
 
         cfg = self.cfg
@@ -255,12 +260,17 @@ class Daemon:
         proc = ctx.Process(target=bus_process_main, name="vsd-bus", daemon=True,
                            args=(cfg.raw, cfg.source, self._bus_channels, self._bus_facts(), ready, errors))
         proc.start()
+        self._bus_proc, self._bus_errors = proc, errors  # stopped by shutdown() whatever happens
+        return proc, ready, errors
+
+    def _await_bus(self, launched: tuple) -> None:
+        proc, ready, errors = launched
         t_end = time.monotonic() + 30.0
         while not ready.wait(timeout=0.05):
             if not proc.is_alive():
+                self._bus_proc = None
                 raise HardwareError(f"bus process exited during start-up (code {proc.exitcode})")
             if time.monotonic() > t_end:
-                proc.kill()
                 raise HardwareError("bus process did not start within 30 s")
         try:  # a start-up failure was put on the queue before ready was set
             detail, msg = errors.get(timeout=0.05)
@@ -271,7 +281,6 @@ class Daemon:
             if detail is not None:
                 raise ConfigError(*detail)
             raise HardwareError(msg.removeprefix("bus process: "))
-        self._bus_proc, self._bus_errors = proc, errors
 
     def _check_bus(self) -> None:
         """A dead bus process: disable the robot, report, restart (bounded) or end the run."""
