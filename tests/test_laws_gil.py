@@ -17,14 +17,19 @@ SWITCH_S = 0.005
 CALLS = 20
 
 
-def best_time(fn, repeats):
-    best = float("inf")
+def times(fn, repeats):
+    """Seconds taken by CALLS calls of ``fn``, ``repeats`` times."""
+    out = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         for _ in range(CALLS):
             fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def best_time(fn, repeats):
+    return min(times(fn, repeats))
 
 
 @pytest.mark.timeout(60)
@@ -48,7 +53,9 @@ def test_no_law_releases_the_gil_next_to_a_busy_thread():
     t.start()
     try:
         # positive control: a call that releases the GIL pays about a switch interval each time
-        control = best_time(lambda: time.sleep(0), 3)
+        # the busy thread holds it.  The slowest repeat: on a loaded machine the busy thread is
+        # often off the CPU, and a release then costs nothing (best of 3 was 1.1 ms once)
+        control = max(times(lambda: time.sleep(0), 10))
         assert control > 0.5 * CALLS * SWITCH_S
         for name, fn in calls.items():
             fn()
