@@ -130,20 +130,24 @@ def test_fault_port_rejects_bad_requests_without_dying(emulator):
 
 @pytest.mark.timeout(40)
 def test_cb3_controller_streams_at_125_hz_and_speedl_moves():
-    emu = EmulatedUR(None, ["--controller-version", "3.15"])
+    emu = EmulatedUR(None, ["--controller-version", "3.15", "--rt-priority", "70"])
     arm = make_arm(emu.address, series="cb3")
     try:
         assert arm.info.control_rate_hz == 125.0
         arm.open()
         s0 = arm.read_state(0.1)
         stamps = set()
-        t0 = time.monotonic()
-        k = 0
-        while time.monotonic() - t0 < 0.5:
-            arm.write_command(RobotCommand("twist", np.array([0.0, 0.0, 0.04, 0.0, 0.0, 0.0])))
-            stamps.add(arm.read_state(0.1).stamp_ns)
-            k += 1
-            time.sleep(max(0.0, t0 + k * 0.008 - time.monotonic()))
+
+        def loop():  # on a SCHED_FIFO thread as the daemon's
+            t0 = time.monotonic()
+            k = 0
+            while time.monotonic() - t0 < 0.5:
+                arm.write_command(RobotCommand("twist", np.array([0.0, 0.0, 0.04, 0.0, 0.0, 0.0])))
+                stamps.add(arm.read_state(0.1).stamp_ns)
+                k += 1
+                time.sleep(max(0.0, t0 + k * 0.008 - time.monotonic()))
+
+        on_control_thread(loop)
         arm.halt()
         dz = arm.read_state(0.1).b_T_e[2, 3] - s0.b_T_e[2, 3]
         assert dz == pytest.approx(0.04 * 0.5, rel=0.15)
