@@ -246,3 +246,42 @@ class ShmCounter(_Shm):
     def close(self) -> None:
         self._w = None  # type: ignore[assignment]
         self._release()
+
+
+class ShmFlag(_Shm):
+    """A stop flag shared by processes, with ``threading.Event``'s ``is_set``/``set``/``wait``.
+
+    A ``multiprocessing.Event`` takes a cross-process lock in ``set()``: a process that dies
+    while holding it (killed inside ``wait()``) leaves every later ``set()`` waiting forever (a
+    daemon was seen hung in shutdown that way).  This flag is one word in shared memory: setting
+    it never waits, and ``wait`` polls (``poll_s``, default 20 ms), which is fine for a stop.
+    """
+
+    def __init__(self, name: str | None = None, poll_s: float = 0.02):
+        super().__init__(8, name)
+        self._w = np.ndarray((1,), dtype=np.uint64, buffer=self._shm.buf)
+        if self._owner:
+            self._w[0] = 0
+        self.poll_s = poll_s
+
+    def is_set(self) -> bool:
+        w = self._w
+        return w is None or bool(w[0])  # a closed flag reads as set: stop
+
+    def set(self) -> None:
+        if self._w is not None:
+            self._w[0] = 1
+
+    def wait(self, timeout: float | None = None) -> bool:
+        import time
+
+        end = None if timeout is None else time.monotonic() + timeout
+        while not self.is_set():
+            if end is not None and time.monotonic() >= end:
+                return False
+            time.sleep(self.poll_s if end is None else max(0.0, min(self.poll_s, end - time.monotonic())))
+        return True
+
+    def close(self) -> None:
+        self._w = None  # type: ignore[assignment]
+        self._release()

@@ -127,6 +127,8 @@ def control_loop(d) -> None:
                 if req == "enable" and d.needs_reenable():
                     d.reenable_wanted = True  # the driver's reenable() runs off this thread
                 else:
+                    if req == "enable" and not hasattr(robot, "reenable"):
+                        d.fault = None  # nothing to re-arm: the explicit enable clears the fault
                     ctl.submit(req)
             try:
                 if now_ns < fault_backoff_until:
@@ -181,6 +183,10 @@ def control_loop(d) -> None:
                 ctl.limiter.reset()
                 fault_backoff_until = now_ns + FAULT_BACKOFF_NS
             mode = ctl.status.mode
+            if d.fault is not None and not ctl.enabled and mode != "stopped":
+                # A fault holds until an explicit enable clears it: published at once (not after
+                # the backoff's next step) and not as "disabled" once the robot can move again.
+                mode = ctl.status.mode = "fault"
             changed = mode != last_mode
             if changed:
                 d.event({"event": "mode", "mode": mode, "previous": last_mode})

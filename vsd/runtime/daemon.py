@@ -39,7 +39,7 @@ from vsd.errors import ConfigError, HardwareError, VsdError
 from vsd.ops.journal import format_event
 from vsd.registry import DriverContext, robot_driver_class
 from vsd.runtime.bus_process import BusChannels, DaemonFacts, bus_process_main
-from vsd.runtime.channels import RequestCounters, ShmBytesSlot, ShmCounter, ShmRing
+from vsd.runtime.channels import RequestCounters, ShmBytesSlot, ShmCounter, ShmFlag, ShmRing
 from vsd.runtime.clock import MonotonicClock
 from vsd.runtime.control_loop import StateWriter, control_loop
 from vsd.runtime.controller import ServoController
@@ -112,6 +112,19 @@ class Daemon:
 
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> None:
+        """Open the robot, start the vision and bus processes and the control thread.  A
+        failure part way releases everything started so far (no process or shared memory
+        outlives a failed start, whether or not the caller calls :meth:`shutdown`)."""
+        try:
+            self._start()
+        except BaseException:
+            try:
+                self.shutdown()
+            except Exception:
+                log.exception("cleaning up after a failed start failed")
+            raise
+
+    def _start(self) -> None:
         cfg = self.cfg
         n_points = cfg.target.points.shape[0]
         self._meas_slot = SharedArraySlot(record_size(n_points))
@@ -176,13 +189,13 @@ class Daemon:
             import cv2  # noqa: F401  (import before spawning: it briefly rewrites sys.path)
 
             ctx = mp.get_context("spawn")
-            self._mp_stop = ctx.Event()
+            self._mp_stop = ShmFlag()  # never an mp.Event: a dying child can leave its lock held
             ready = ctx.Event()
             self._errors = ctx.Queue()
             self._vision_proc = ctx.Process(
                 target=vision_process_main, name="vsd-vision", daemon=True,
                 args=(cfg.raw, cfg.source, self.t0_ns, self._meas_slot.name, self._meas_slot.n,
-                      self._pose_slot.name, self._mp_stop, ready, self._errors))
+                      self._pose_slot.name, self._mp_stop.name, ready, self._errors))
             self._vision_proc.start()
             t_end = time.monotonic() + 30.0
             while not ready.wait(timeout=0.1):
@@ -460,6 +473,9 @@ class Daemon:
                 self._vision_proc.kill()
                 self._vision_proc.join(timeout=2.0)
             self._vision_proc = None
+        if isinstance(getattr(self, "_mp_stop", None), ShmFlag):
+            self._mp_stop.close()
+            self._mp_stop = None
         phase("vision")
         self._relay_stop.set()  # last events forwarded before the bus process stops
         for t in self._threads:

@@ -141,16 +141,20 @@ def _die_with_parent() -> None:
 
 
 def vision_process_main(raw_config: dict, source: str, t0_ns: int, meas_name: str, meas_n: int,
-                        pose_name: str, stop_event, ready_event, error_queue) -> None:
-    """Entry point of the spawned vision process."""
+                        pose_name: str, stop_name: str, ready_event, error_queue) -> None:
+    """Entry point of the spawned vision process.  ``stop_name``: the daemon's stop flag
+    (:class:`vsd.runtime.channels.ShmFlag`, shared memory: setting it never waits on a lock)."""
     _die_with_parent()
     import cv2
 
     cv2.setNumThreads(1)  # OpenCV's pool only slows small images next to a FIFO control loop
     from vsd.config import parse_config
 
-    meas = pose = None
+    from vsd.runtime.channels import ShmFlag
+
+    meas = pose = stop_event = None
     try:
+        stop_event = ShmFlag(name=stop_name)
         cfg = parse_config(raw_config, source)
         meas = SharedArraySlot(meas_n, name=meas_name)
         pose = SharedArraySlot(POSE_RECORD, name=pose_name)
@@ -173,6 +177,6 @@ def vision_process_main(raw_config: dict, source: str, t0_ns: int, meas_name: st
             pass
         ready_event.set()
     finally:
-        for slot in (meas, pose):
+        for slot in (meas, pose, stop_event):
             if slot is not None:
                 slot.close()
