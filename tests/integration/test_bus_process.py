@@ -231,3 +231,42 @@ def test_sigkilled_daemon_takes_the_bus_process_with_it(tmp_path):
         if s is not None:
             s.close()
         dp.stop()
+
+
+def _children() -> set[int]:
+    import glob
+
+    me = str(os.getpid())
+    out = set()
+    for stat in glob.glob("/proc/[0-9]*/stat"):
+        try:
+            with open(stat) as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[1] == me and fields[0] != "Z":
+            out.add(int(stat.split("/")[2]))
+    return out
+
+
+def test_a_failed_start_leaves_no_process_behind_without_shutdown():
+    """A start that fails after the vision and bus processes were spawned (here: zenoh cannot
+    listen on a port that is taken) releases them itself: a caller that never calls shutdown()
+    (as a test expecting the error) must not leave a vision process running."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        before = _children()
+        d = _daemon({}, port)
+        with pytest.raises(Exception):
+            d.start()
+        t_end = time.monotonic() + 10.0
+        while _children() - before and time.monotonic() < t_end:
+            time.sleep(0.05)
+        # the resource tracker of multiprocessing may stay (it is one per interpreter)
+        left = {p for p in _children() - before
+                if "resource_tracker" not in open(f"/proc/{p}/cmdline").read().replace("\0", " ")}
+        assert not left, [open(f"/proc/{p}/cmdline").read().replace("\0", " ") for p in left]
