@@ -233,7 +233,7 @@ def test_sigkilled_daemon_takes_the_bus_process_with_it(tmp_path):
         dp.stop()
 
 
-def _children() -> set[int]:
+def _my_children() -> set[int]:
     import glob
 
     me = str(os.getpid())
@@ -259,14 +259,14 @@ def test_a_failed_start_leaves_no_process_behind_without_shutdown():
         taken.bind(("127.0.0.1", 0))
         taken.listen(1)
         port = taken.getsockname()[1]
-        before = _children()
+        before = _my_children()
         d = _daemon({}, port)
         with pytest.raises(Exception):
             d.start()
         t_end = time.monotonic() + 10.0
-        while _children() - before and time.monotonic() < t_end:
+        while _my_children() - before and time.monotonic() < t_end:
             time.sleep(0.05)
         # the resource tracker of multiprocessing may stay (it is one per interpreter)
-        left = {p for p in _children() - before
+        left = {p for p in _my_children() - before
                 if "resource_tracker" not in open(f"/proc/{p}/cmdline").read().replace("\0", " ")}
         assert not left, [open(f"/proc/{p}/cmdline").read().replace("\0", " ") for p in left]

@@ -182,24 +182,14 @@ class ServoController:
         self._kernel_loader: threading.Thread | None = None
         self._loaded: list = []
         if load_in_background:
-            self._kernel_loader = threading.Thread(target=lambda: self._loaded.append(self._load(kernels)),
+            # The thread holds only the result list, not the controller: a start that fails
+            # while it loads must be able to free the controller (and its ruckig objects) at once.
+            loaded = self._loaded
+            self._kernel_loader = threading.Thread(target=lambda: loaded.append(_load_kernels(kernels)),
                                                    name="vsd-kernel-load", daemon=True)
             self._kernel_loader.start()
         else:
-            self._use(self._load(kernels))
-
-    def _load(self, kernels: str):
-        """(servo_command, kstep, LAW_IDS) or None; an error is returned to be raised by the
-        caller's thread."""
-        try:
-            kernel = load_servo_command(kernels)
-            if kernel is None:
-                return None
-            from vsd.control.kernels import step as kstep  # noqa: PLC0415 (numba)
-            from vsd.control.kernels.laws import LAW_IDS  # noqa: PLC0415
-            return kernel, kstep, LAW_IDS
-        except Exception as exc:  # noqa: BLE001 (re-raised in finish_loading)
-            return exc
+            self._use(_load_kernels(kernels))
 
     def _use(self, loaded) -> None:
         if isinstance(loaded, Exception):
@@ -498,3 +488,17 @@ class ServoController:
 
 _NO_POSE = np.full((4, 4), np.nan)
 _NO_JACOBIAN = np.zeros((6, 0))
+
+
+def _load_kernels(kernels: str):
+    """(servo_command, kstep, LAW_IDS) or None; an error is returned to be raised by the
+    caller's thread (ServoController.finish_loading)."""
+    try:
+        kernel = load_servo_command(kernels)
+        if kernel is None:
+            return None
+        from vsd.control.kernels import step as kstep  # noqa: PLC0415 (numba)
+        from vsd.control.kernels.laws import LAW_IDS  # noqa: PLC0415
+        return kernel, kstep, LAW_IDS
+    except Exception as exc:  # noqa: BLE001 (re-raised in finish_loading)
+        return exc
