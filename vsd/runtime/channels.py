@@ -20,39 +20,16 @@ after the copy, so a reader never takes a half-written record for a whole one.
 
 from __future__ import annotations
 
-from multiprocessing import shared_memory
 
 import numpy as np
+
+from vsd.runtime.slots import SharedBlock
 
 _HEADER = 4  # uint64 words: write index, read index, dropped (producer-owned), spare
 _REC_HEADER = 16  # per record: seq (uint64), length (uint64)
 
 
-class _Shm:
-    """A named shared-memory block created here (owner) or attached to by name."""
-
-    def __init__(self, size: int, name: str | None):
-        if name is None:
-            self._shm = shared_memory.SharedMemory(create=True, size=size)
-            self._owner = True
-        else:
-            self._shm = shared_memory.SharedMemory(name=name)
-            self._owner = False
-
-    @property
-    def name(self) -> str:
-        return self._shm.name
-
-    def _release(self) -> None:
-        try:
-            self._shm.close()
-        except BufferError:
-            pass
-        if self._owner:
-            try:
-                self._shm.unlink()
-            except FileNotFoundError:
-                pass
+_Shm = SharedBlock  # the one create/attach/release of a named block (vsd.runtime.slots)
 
 
 class ShmRing(_Shm):

@@ -55,7 +55,37 @@ class LatestSlot(Generic[T]):
         return self._value
 
 
-class SharedArraySlot:
+class SharedBlock:
+    """A named shared-memory block created here (owner) or attached to by name; the base of
+    every shared-memory hand-off (here and in :mod:`vsd.runtime.channels`).  ``_release()``
+    closes the mapping (after the subclass dropped its numpy views) and, in the owner, unlinks
+    the name."""
+
+    def __init__(self, size: int, name: str | None):
+        if name is None:
+            self._shm = shared_memory.SharedMemory(create=True, size=size)
+            self._owner = True
+        else:
+            self._shm = shared_memory.SharedMemory(name=name)
+            self._owner = False
+
+    @property
+    def name(self) -> str:
+        return self._shm.name
+
+    def _release(self) -> None:
+        try:
+            self._shm.close()
+        except BufferError:
+            pass
+        if self._owner:
+            try:
+                self._shm.unlink()
+            except FileNotFoundError:
+                pass
+
+
+class SharedArraySlot(SharedBlock):
     """A seqlock-protected float64 record of ``n`` values in a named shared-memory block.
 
     Layout: ``[seq, v0 .. v{n-1}]``; seq is odd while a write is in progress.  One writer.
@@ -64,13 +94,7 @@ class SharedArraySlot:
 
     def __init__(self, n: int, name: str | None = None):
         self.n = n
-        size = 8 * (n + 1)
-        if name is None:
-            self._shm = shared_memory.SharedMemory(create=True, size=size)
-            self._owner = True
-        else:
-            self._shm = shared_memory.SharedMemory(name=name)
-            self._owner = False
+        super().__init__(8 * (n + 1), name)
         self._buf = np.ndarray((n + 1,), dtype=np.float64, buffer=self._shm.buf)
         if self._owner:
             self._buf[:] = 0.0
@@ -78,10 +102,6 @@ class SharedArraySlot:
         self._scratch = np.zeros(n)
         self._last_seq = 0.0
         self.torn_reads = 0
-
-    @property
-    def name(self) -> str:
-        return self._shm.name
 
     def write(self, values: np.ndarray) -> None:
         buf = self._buf
@@ -110,15 +130,7 @@ class SharedArraySlot:
     def close(self) -> None:
         # Drop our numpy views before closing the mapping.
         self._buf = None  # type: ignore[assignment]
-        try:
-            self._shm.close()
-        except BufferError:
-            pass
-        if self._owner:
-            try:
-                self._shm.unlink()
-            except FileNotFoundError:
-                pass
+        self._release()
 
 
 class Ring(Generic[T]):
