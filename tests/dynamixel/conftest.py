@@ -2,8 +2,10 @@ import shutil
 import tempfile
 import time
 
+import numpy as np
 import pytest
 
+from vsd.interfaces import RobotCommand
 from vsd.registry import DriverContext
 from vsd.sim_drivers.dynamixel_emulator.launcher import EmulatorProcess
 
@@ -41,3 +43,21 @@ def make_ptu(port, **options):
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "emulator_args(*args): extra command-line arguments of the emulator")
+
+
+def jv(pan, tilt):
+    """A joint-velocity command (rad/s) for the pan and tilt servos."""
+    return RobotCommand("joint_velocity", np.array([pan, tilt], float))
+
+
+def drive(ptu, v, seconds, period_s=0.01):
+    """Command ``v`` (or nothing, with None) at 1/period_s for ``seconds``, like the daemon's
+    read-then-write cycle; returns the last state."""
+    end = time.monotonic() + seconds
+    state = ptu.read_state(0.05)
+    while time.monotonic() < end:
+        state = ptu.read_state(0.05)
+        if v is not None:
+            ptu.write_command(jv(*v))
+        time.sleep(period_s)
+    return state

@@ -12,25 +12,9 @@ from vsd.errors import ConfigError, HardwareError, Timeout
 from vsd.geometry import ptu as kin
 from vsd.interfaces import RobotCommand
 
-from .conftest import make_ptu
+from .conftest import drive, jv, make_ptu
 
 pytestmark = pytest.mark.timeout(30)
-
-
-def jv(pan, tilt):
-    return RobotCommand("joint_velocity", np.array([pan, tilt], float))
-
-
-def drive(ptu, v, seconds, period_s=0.01):
-    """Command ``v`` at 100 Hz for ``seconds``, like the daemon; returns the last state."""
-    end = time.monotonic() + seconds
-    state = ptu.read_state(0.05)
-    while time.monotonic() < end:
-        state = ptu.read_state(0.05)
-        if v is not None:
-            ptu.write_command(jv(*v))
-        time.sleep(period_s)
-    return state
 
 
 def test_open_configures_servos_from_factory_defaults(emulator):

@@ -8,26 +8,11 @@ import numpy as np
 import pytest
 
 from vsd.errors import HardwareError
-from vsd.interfaces import RobotCommand
 from vsd.sim_drivers.dynamixel_emulator.launcher import EmulatorProcess
 
-from .conftest import make_ptu
+from .conftest import drive, jv, make_ptu
 
 pytestmark = pytest.mark.timeout(60)
-
-
-def jv(pan, tilt):
-    return RobotCommand("joint_velocity", np.array([pan, tilt], float))
-
-
-def drive(ptu, v, seconds, period_s=0.01):
-    end = time.monotonic() + seconds
-    state = ptu.read_state(0.05)
-    while time.monotonic() < end:
-        state = ptu.read_state(0.05)
-        ptu.write_command(jv(*v))
-        time.sleep(period_s)
-    return state
 
 
 def wait_for(pred, timeout_s, period_s=0.02):

@@ -9,19 +9,14 @@ import numpy as np
 import pytest
 
 from vsd.errors import HardwareError, Timeout
-from vsd.interfaces import RobotCommand
 
-from .conftest import make_ptu
+from .conftest import jv, make_ptu
 
 pytestmark = pytest.mark.timeout(60)
 
 INST_SYNC_READ = 0x82
 #: the issue's bound: fault -> event and mode
 REACTION_S = 0.100
-
-
-def jv(pan, tilt):
-    return RobotCommand("joint_velocity", np.array([pan, tilt], float))
 
 
 def cycle_until_raised(ptu, v, limit_s=3.0, period_s=0.005):
