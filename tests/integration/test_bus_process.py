@@ -85,9 +85,9 @@ def test_stop_survives_a_flood_sent_while_the_control_thread_is_stuck():
         d.shutdown()
 
 
-def test_wildcard_queries_are_answered_on_concrete_keys_and_never_taken_as_setpoints():
+def test_wildcard_queries_are_answered_on_concrete_keys_and_never_taken_as_setpoints(tmp_path):
     port = free_port()
-    dp = DaemonProcess(_tmpdir(), [f"zenoh.listen=['tcp/127.0.0.1:{port}']"],
+    dp = DaemonProcess(str(tmp_path), [f"zenoh.listen=['tcp/127.0.0.1:{port}']"],
                        duration_s=60).start()
     s = None
     try:
@@ -117,12 +117,6 @@ def test_wildcard_queries_are_answered_on_concrete_keys_and_never_taken_as_setpo
         if s is not None:
             s.close()
         assert dp.stop() == 0, dp.stderr()[-2000:]
-
-
-def _tmpdir():
-    import tempfile
-
-    return tempfile.mkdtemp(prefix="vsd-bus-")
 
 
 def test_killed_bus_process_rests_the_robot_reports_and_restarts(caplog):

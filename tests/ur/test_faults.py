@@ -203,7 +203,10 @@ def test_a_killed_controller_says_so_and_a_restarted_one_is_reconnected():
         for mode, faults in states:
             assert mode == "running" or (mode == "disconnected" and "RTDE stream lost" in faults[0]), (mode, faults)
         s = arm.read_state(0.1)
-        assert s.mode == "disconnected" and "controller gone" in s.faults[0] and "refused" in s.faults[0], s.faults
+        # The loss probe races the dying process: its port either refuses, or still accepted
+        # (the kernel's backlog) and then closed during the handshake.  Both say "gone".
+        assert s.mode == "disconnected" and "controller gone" in s.faults[0], s.faults
+        assert "refused" in s.faults[0] or "during the handshake" in s.faults[0], s.faults
         evs = events(arm)
         lost = [e for e in evs if e["event"] == "disconnected"]
         assert len(lost) == 1 and "controller gone" in lost[0]["reason"], evs
