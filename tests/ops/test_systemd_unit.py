@@ -72,3 +72,11 @@ def test_unit_asks_for_what_the_daemon_relies_on():
     # serial adapters, cameras and /dev/cpu_dma_latency must stay reachable: no device
     # allow-list, explicit or implied (ProtectClock= implies DeviceAllow=char-rtc)
     assert not {"DeviceAllow", "DevicePolicy", "PrivateDevices", "ProtectClock"} & set(s)
+
+
+def test_the_compiled_kernels_have_a_writable_cache_under_the_sandbox():
+    """ProtectSystem=strict and ProtectHome=yes leave the install and home read-only: the numba
+    cache must be a directory systemd creates for the service, else every start compiles."""
+    s = settings(UNIT.read_text())
+    assert s["CacheDirectory"] == ["vsd"]
+    assert "NUMBA_CACHE_DIR=/var/cache/vsd" in s["Environment"]
