@@ -1,0 +1,136 @@
+"""The control thread's side of the per-cycle record (vsd.record.schema.CycleLayout).
+
+The control loop calls these methods at the points of a cycle where the step's inputs are known;
+:meth:`CycleWriter.end` pushes the record into a shared-memory ring the bus process drains.  A
+full ring drops the record and counts it (``ShmRing.count_drop``): the control thread never
+waits.  Nothing is written while no consumer wants records (``wanted`` word in shared memory,
+set by the bus process while a recorder or a live view is active): then each call is one
+attribute test.
+
+Cost when active: a handful of numpy slice assignments and one ~2 KB copy per cycle (a few us).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vsd.interfaces import ROBOT_MODES
+from vsd.modes import SERVO_MODES
+from vsd.record import schema as sc
+
+_NAN = float("nan")
+
+
+class CycleWriter:
+    """Fills one preallocated record per cycle.  ``ring``: a ShmRing of ``layout.nbytes``
+    records; ``wanted``: a ShmFlag-like object (``is_set()``) the consumer sets."""
+
+    def __init__(self, layout: sc.CycleLayout, ring, wanted, t0_ns: int):
+        self.lay = layout
+        self.t0_ns = int(t0_ns)
+        self.ring = ring
+        self.wanted = wanted
+        self.rec = np.zeros(layout.size)
+        self.active = False
+        self.flags = 0
+        self.n_req = 0
+        self.n_sp = 0
+        self._mode_index = {m: i for i, m in enumerate(SERVO_MODES)}
+        self._robot_mode_index = {m: i for i, m in enumerate(ROBOT_MODES)}
+        self.written = 0
+
+    # -- the command-time source the controller calls inside step() ------------------------------
+    def wrap_time_source(self, source):
+        """A command_time_s callable that also records what it returned (None stays None)."""
+        if source is None:
+            return None
+        rec, i = self.rec, self.lay.idx["command_time_s"]
+
+        def timed():
+            t = source()
+            rec[i] = t
+            return t
+
+        return timed
+
+    # -- one cycle ----------------------------------------------------------------------------------
+    def begin(self, cycle: int, now_s: float, resting: bool) -> None:
+        self.active = self.wanted.is_set()
+        if not self.active:
+            return
+        r, i = self.rec, self.lay.idx
+        r[i["cycle"]] = cycle
+        r[i["now_s"]] = now_s
+        r[i["command_time_s"]] = _NAN
+        r[i["took_effect_s"]] = _NAN
+        self.flags = sc.F_RESTING if resting else 0
+        self.n_req = self.n_sp = 0
+
+    def request(self, kind: str) -> None:
+        if self.active and self.n_req < sc.MAX_REQUESTS:
+            self.rec[self.lay.requests + self.n_req] = sc.REQUEST_CODES.get(kind, 0)
+            self.n_req += 1
+
+    def state(self, s) -> None:
+        if not self.active:
+            return
+        r, lay = self.rec, self.lay
+        r[lay.idx["state_stamp_s"]] = (s.stamp_ns - self.t0_ns) * 1e-9
+        r[lay.idx["state_mode"]] = self._robot_mode_index.get(s.mode, -1)
+        n = lay.n_joints
+        q, dq = s.q, s.dq
+        if q is not None and len(q) == n:
+            r[lay.q:lay.q + n] = q
+        if dq is not None and len(dq) == n:
+            r[lay.dq:lay.dq + n] = dq
+        r[lay.b_T_e:lay.b_T_e + 16] = s.b_T_e.reshape(-1)
+        r[lay.v_b:lay.v_b + 6] = s.v_b
+        self.flags |= sc.F_HAS_STATE
+
+    def measurement(self, rec: np.ndarray | None, new: bool) -> None:
+        """The measurement record the step will read (``rec``: its encoded float64 record)."""
+        if not self.active or rec is None:
+            return
+        lay = self.lay
+        self.rec[lay.meas:lay.meas + lay.meas_n] = rec[:lay.meas_n]
+        self.flags |= sc.F_HAS_MEAS | (sc.F_NEW_MEAS if new else 0)
+
+    def setpoint(self, data: bytes) -> None:
+        if not self.active or self.n_sp >= sc.MAX_SETPOINTS:
+            return
+        lay = self.lay
+        a = np.frombuffer(data, dtype=np.float64)
+        n = min(a.size, lay.setpoint_n)
+        o = lay.setpoints + self.n_sp * lay.setpoint_stride
+        self.rec[o] = n
+        self.rec[o + 1:o + 1 + n] = a[:n]
+        self.rec[o + 1 + n:o + lay.setpoint_stride] = 0.0
+        self.n_sp += 1
+
+    def flag(self, bit: int) -> None:
+        if self.active:
+            self.flags |= bit
+
+    def took_effect(self, t_s: float) -> None:
+        if self.active:
+            self.rec[self.lay.idx["took_effect_s"]] = t_s
+            self.flags |= sc.F_WROTE
+
+    def end(self, mode: str, lateness_ns: int, compute_ns: int, missed: int, command: np.ndarray,
+            goal_px: np.ndarray) -> None:
+        if not self.active:
+            return
+        r, lay, i = self.rec, self.lay, self.lay.idx
+        r[i["flags"]] = self.flags
+        r[i["mode"]] = self._mode_index.get(mode, -1)
+        r[i["lateness_us"]] = lateness_ns / 1000.0
+        r[i["compute_us"]] = compute_ns / 1000.0
+        r[i["missed"]] = missed
+        r[i["n_requests"]] = self.n_req
+        r[i["n_setpoints"]] = self.n_sp
+        r[lay.goal_px:lay.goal_px + 2 * lay.n_points] = goal_px.reshape(-1)
+        r[lay.command:lay.command + lay.n_axes] = command
+        if self.ring.push(r.tobytes()):
+            self.written += 1
+        else:
+            self.ring.count_drop()  # the bus process fell behind: count, never wait
