@@ -54,7 +54,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="with --render: the dot target and the dot tracker (default), or a textured "
                         "target tracked by ESM, LK or KLT")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON ('-' = stdout)")
-    p.add_argument("--plot", metavar="FILE", help="write the three-panel plot (PNG/SVG/PDF)")
+    p.add_argument("--plot", metavar="FILE",
+                   help="write the plot (PNG/SVG/PDF): 3-D path, image trajectories, error and camera "
+                        "velocity versus time; with --render also rendered frames with the features")
     p.set_defaults(func=run)
     return p
 
@@ -112,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
             return _usage(f"--render is not available: {exc}")
         measurer_factory = rendered_measurer
 
-    results = []
+    results, measurers = [], []
     for law in laws:
         try:
             measurer = measurer_factory(case, args.tracker) if measurer_factory else None
@@ -122,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
                      delay_iterations=args.delay, rcond=args.rcond or RCOND,
                      tolerance_px=args.tolerance_px, measurer=measurer)
         results.append(r)
+        measurers.append(measurer)
         print(f"{r.law:12s} {r.case}: {r.stop_reason:21s} iterations {r.iterations:5d}  "
               f"final error {r.final_feature_error_px:9.3g} px  max distance "
               f"{r.max_camera_distance_m:8.3g} m  min depth {r.min_point_depth_m:7.3g} m"
@@ -141,5 +144,6 @@ def run(args: argparse.Namespace) -> int:
         if args.compare:
             plot_compare(results, args.plot, case.name)
         else:
-            plot_run(results[0], args.plot)
+            kept = getattr(measurers[0], "frames", None)  # --render: the rendered frames
+            plot_run(results[0], args.plot, frames=kept.selection() if kept is not None else ())
     return 0

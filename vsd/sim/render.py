@@ -17,6 +17,8 @@ projection, as in the ideal loop.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from vsd.geometry.camera import pixels_to_normalized
@@ -28,6 +30,48 @@ from vsd.vision.blobs import detect_dots, order_dots, polygon_winding
 from vsd.vision.pose import point_depths, pose_from_points
 
 TEXTURE_SIZE_PX = 1600
+KEPT_FRAMES = 16  # rendered frames a run keeps for its plot (plus always the newest)
+
+
+@dataclass(frozen=True)
+class KeptFrame:
+    """A rendered frame: ``image`` (H,W) uint8, the ``iteration`` it was rendered at and the
+    tracked points ``uv`` (N,2) [px] in target order (None: the tracker lost the target)."""
+
+    iteration: int
+    image: np.ndarray
+    uv: np.ndarray | None
+
+
+class FrameKeeper:
+    """Keeps a bounded, evenly spaced selection of a run's frames whose length is not known
+    ahead: every ``stride``-th iteration, the stride doubling when ``capacity`` is exceeded,
+    and always the newest frame (the end of the run)."""
+
+    def __init__(self, capacity: int = KEPT_FRAMES):
+        self.capacity = capacity
+        self.stride = 1
+        self.kept: dict[int, KeptFrame] = {}
+        self.newest: KeptFrame | None = None
+
+    def add(self, frame: KeptFrame) -> None:
+        self.newest = frame
+        if frame.iteration % self.stride:
+            return
+        self.kept[frame.iteration] = frame
+        if len(self.kept) > self.capacity:
+            self.stride *= 2
+            self.kept = {k: f for k, f in self.kept.items() if k % self.stride == 0}
+
+    def selection(self, n: int = 4) -> list[KeptFrame]:
+        """Up to ``n`` frames in iteration order: the first, the newest, evenly between."""
+        frames = sorted(self.kept.values(), key=lambda f: f.iteration)
+        if self.newest is not None and (not frames or frames[-1].iteration != self.newest.iteration):
+            frames.append(self.newest)
+        if len(frames) <= n:
+            return frames
+        idx = np.unique(np.round(np.linspace(0, len(frames) - 1, n)).astype(int))
+        return [frames[i] for i in idx]
 
 
 def target_frame(points_w: np.ndarray) -> np.ndarray:
@@ -59,6 +103,7 @@ class RenderedCamera:
         self.winding = polygon_winding(case.desired_uv)
         self.seed = seed
         self.last_image: np.ndarray | None = None
+        self.frames = FrameKeeper()
 
     def measure(self, w_T_c: np.ndarray, iteration: int) -> Measurement | None:
         c_T_o = inv(w_T_c) @ self.w_T_o
@@ -67,6 +112,7 @@ class RenderedCamera:
         self.last_image = img
         cents, areas = detect_dots(img)
         uv = order_dots(cents, areas, self.points_o.shape[0], self.winding)
+        self.frames.add(KeptFrame(iteration, img, None if uv is None else np.asarray(uv, float).copy()))
         if uv is None:
             return None
         pose = pose_from_points(self.points_o, uv, self.case.K)
@@ -121,6 +167,7 @@ class TrackedCamera:
         self.seed = seed
         self.max_point_error_px = 0.0
         self.lost = 0
+        self.frames = FrameKeeper()
         self._project = project
         self._transform = transform_points
 
@@ -131,7 +178,9 @@ class TrackedCamera:
         img = render_planar(self.texture, self.case.K, c_T_o, self.case.width, self.case.height,
                             self.opts, np.random.default_rng(self.seed + iteration))
         r = self.tracker.process(Frame(img, iteration, 0))
-        if r is None or r.lost:
+        lost = r is None or r.lost
+        self.frames.add(KeptFrame(iteration, img, None if lost else np.asarray(r.points_px, float).copy()))
+        if lost:
             self.lost += 1
             return None
         truth = self._project(self.case.K, self._transform(c_T_o, self.points_o))
