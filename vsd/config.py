@@ -152,6 +152,33 @@ class RuntimeConfig:
 
 
 @dataclass(frozen=True)
+class RecordConfig:
+    """``[record]``: MCAP recording in the bus process (vsd/record/recorder.py)."""
+
+    enabled: bool = False  # record from the start (``vsd run --record FILE`` sets it)
+    path: str = ""  # the first file; rotation adds .1, .2 ... before .mcap
+    dir: str = ""  # where the ``record`` setpoint starts a file ("": the directory of path, else .)
+    images: str = "jpeg"  # jpeg | raw (lossless, for replay) | none
+    jpeg_quality: int = 85
+    rotate_mb: float = 0.0  # start a new file past this size (0: never)
+    rotate_s: float = 0.0  # start a new file after this long (0: never)
+    flush_s: float = 1.0  # chunks end at least this often: a SIGKILL loses at most about this much
+    chunk_kb: int = 1024  # target uncompressed chunk size
+
+
+@dataclass(frozen=True)
+class ViewConfig:
+    """``[view]``: the Foxglove WebSocket live view in the bus process (vsd/record/view.py)."""
+
+    enabled: bool = False
+    host: str = "127.0.0.1"
+    port: int = 8765
+    image_rate_hz: float = 15.0  # images at most this often
+    image_scale: float = 1.0  # downscale of the viewed images, (0, 1]
+    cycle_rate_hz: float = 50.0  # per-cycle topics (command, timing, cycle) at most this often
+
+
+@dataclass(frozen=True)
 class Config:
     name: str
     robot: RobotConfig
@@ -166,6 +193,8 @@ class Config:
     runtime: RuntimeConfig
     source: str = "<embedded default>"
     raw: dict = field(default_factory=dict, repr=False)
+    record: RecordConfig = field(default_factory=RecordConfig)
+    view: ViewConfig = field(default_factory=ViewConfig)
 
 
 def _limits(s: Section, n: int) -> Limits:
@@ -335,11 +364,62 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
         progress=rt.str("progress", "auto", choices=("auto", "always", "never")),
     )
     rt.finish()
+    record, view = _record_view(root)
     root.finish()
 
     return Config(name=name, robot=robot, camera=camera, target=target, goal=goal,
                   control=control, vision=vision, sim=sim, zenoh=zenoh, telemetry=telemetry,
-                  runtime=runtime, source=source, raw=data)
+                  runtime=runtime, source=source, raw=data, record=record, view=view)
+
+
+def _record_view(root: Section) -> tuple[RecordConfig, ViewConfig]:
+    """``[record]`` and ``[view]`` (issue 12); paths are checked here, not when the file opens."""
+    import ipaddress
+    import os
+
+    d = RecordConfig()
+    s = root.sub("record")
+    record = RecordConfig(
+        enabled=s.bool("enabled", d.enabled), path=s.str("path", d.path), dir=s.str("dir", d.dir),
+        images=s.str("images", d.images, choices=("jpeg", "raw", "none")),
+        jpeg_quality=s.int("jpeg_quality", d.jpeg_quality, lo=1, hi=100),
+        rotate_mb=s.float("rotate_mb", d.rotate_mb, lo=0.0, hi=1e6),
+        rotate_s=s.float("rotate_s", d.rotate_s, lo=0.0, hi=1e7),
+        flush_s=s.float("flush_s", d.flush_s, lo=0.05, hi=60.0),
+        chunk_kb=s.int("chunk_kb", d.chunk_kb, lo=16, hi=1 << 20),
+    )
+    s.finish()
+    if record.rotate_mb and record.rotate_mb < 0.1:
+        raise ConfigError("record.rotate_mb", f"must be 0 (never) or >= 0.1, got {record.rotate_mb:g}")
+    if record.rotate_s and record.rotate_s < 1.0:
+        raise ConfigError("record.rotate_s", f"must be 0 (never) or >= 1, got {record.rotate_s:g}")
+    if record.enabled and not record.path:
+        raise ConfigError("record.path", "is required when record.enabled is true")
+    if record.path:
+        if not record.path.endswith(".mcap"):
+            raise ConfigError("record.path", f"must end in .mcap, got {record.path!r}")
+        parent = os.path.dirname(os.path.abspath(record.path))
+        if not os.path.isdir(parent):
+            raise ConfigError("record.path", f"directory {parent} does not exist")
+    if record.dir and not os.path.isdir(record.dir):
+        raise ConfigError("record.dir", f"{record.dir!r} is not a directory")
+
+    dv = ViewConfig()
+    v = root.sub("view")
+    view = ViewConfig(
+        enabled=v.bool("enabled", dv.enabled), host=v.str("host", dv.host),
+        port=v.int("port", dv.port, lo=0, hi=65535),
+        image_rate_hz=v.float("image_rate_hz", dv.image_rate_hz, lo=0.0, lo_open=True, hi=1000.0),
+        image_scale=v.float("image_scale", dv.image_scale, lo=0.0, lo_open=True, hi=1.0),
+        cycle_rate_hz=v.float("cycle_rate_hz", dv.cycle_rate_hz, lo=0.0, lo_open=True, hi=2000.0),
+    )
+    v.finish()
+    try:
+        ipaddress.ip_address(view.host)
+    except ValueError:
+        if view.host != "localhost":
+            raise ConfigError("view.host", f"must be an IP address or localhost, got {view.host!r}") from None
+    return record, view
 
 
 def _check_zenoh(z: ZenohConfig) -> None:

@@ -18,7 +18,51 @@ def add_parser(sub) -> None:
     p.add_argument("--summary-json", metavar="FILE", help="write the summary as JSON")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value (TOML syntax), e.g. --set control.law=\"'pbvs'\"")
+    p.add_argument("--record", metavar="FILE.mcap",
+                   help="record the run to an MCAP file (see [record]: images, rotation; never overwrites)")
+    p.add_argument("--view", nargs="?", const="", default=None, metavar="HOST:PORT",
+                   help="serve a Foxglove live view (WebSocket; default 127.0.0.1:8765, "
+                        "another address only when given here or in [view])")
     p.set_defaults(func=run)
+
+
+def parse_view(text: str) -> dict:
+    """``--view`` value -> [view] overrides: "" (defaults), "HOST", "HOST:PORT", ":PORT", "[v6]:PORT"."""
+    out: dict = {"enabled": True}
+    if not text:
+        return out
+    host, port = text, None
+    if text.startswith("["):
+        host, sep, rest = text[1:].partition("]")
+        if not sep or (rest and not rest.startswith(":")):
+            raise ConfigError("--view", f"expected HOST:PORT, got {text!r}")
+        port = rest[1:] if rest else None
+    elif text.count(":") == 1:
+        host, port = text.split(":")
+    if port is not None:
+        if not port.isdigit() or not 0 < int(port) < 65536:
+            raise ConfigError("--view", f"port must be 1-65535, got {port!r}")
+        out["port"] = int(port)
+    if host:
+        out["host"] = host
+    return out
+
+
+def record_view_overrides(args) -> dict:
+    """The [record]/[view] overrides of --record and --view (ConfigError on a bad value)."""
+    import os
+
+    out: dict = {}
+    if getattr(args, "record", None) is not None:
+        path = args.record
+        if not path.endswith(".mcap"):
+            raise ConfigError("--record", f"must name a .mcap file, got {path!r}")
+        if os.path.exists(path):
+            raise ConfigError("--record", f"{path} exists (never overwritten)")
+        out["record"] = {"enabled": True, "path": path}
+    if getattr(args, "view", None) is not None:
+        out["view"] = parse_view(args.view)
+    return out
 
 
 def parse_overrides(items: list[str]) -> dict:
@@ -106,7 +150,14 @@ def run(args) -> int:
 
 def _run(args, load_config, Daemon, notifier, WatchdogPinger) -> int:
     try:
-        cfg = load_config(args.config, parse_overrides(args.set))
+        from vsd.config import merge
+
+        cfg = load_config(args.config, merge(parse_overrides(args.set), record_view_overrides(args)))
+        if cfg.record.enabled and not args.record:
+            import os
+
+            if os.path.exists(cfg.record.path):
+                raise ConfigError("record.path", f"{cfg.record.path} exists (never overwritten)")
     except ConfigError as exc:
         print(f"vsd: {exc}", file=sys.stderr)
         return 2

@@ -54,12 +54,11 @@ class CycleWriter:
         return timed
 
     # -- one cycle ----------------------------------------------------------------------------------
-    def begin(self, cycle: int, now_s: float, resting: bool) -> None:
+    def begin(self, now_s: float, resting: bool) -> None:
         self.active = self.wanted.is_set()
         if not self.active:
             return
         r, i = self.rec, self.lay.idx
-        r[i["cycle"]] = cycle
         r[i["now_s"]] = now_s
         r[i["command_time_s"]] = _NAN
         r[i["took_effect_s"]] = _NAN
@@ -107,6 +106,13 @@ class CycleWriter:
         self.rec[o + 1 + n:o + lay.setpoint_stride] = 0.0
         self.n_sp += 1
 
+    def stepped(self, command: np.ndarray) -> None:
+        """The step ran and returned ``command`` (n_axes)."""
+        if self.active:
+            lay = self.lay
+            self.rec[lay.command:lay.command + lay.n_axes] = command
+            self.flags |= sc.F_STEPPED
+
     def flag(self, bit: int) -> None:
         if self.active:
             self.flags |= bit
@@ -116,11 +122,14 @@ class CycleWriter:
             self.rec[self.lay.idx["took_effect_s"]] = t_s
             self.flags |= sc.F_WROTE
 
-    def end(self, mode: str, lateness_ns: int, compute_ns: int, missed: int, command: np.ndarray,
-            goal_px: np.ndarray) -> None:
+    def end(self, cycle: int, mode: str, lateness_ns: int, compute_ns: int, missed: int,
+            held_command: np.ndarray, goal_px: np.ndarray) -> None:
+        """Close the cycle's record and push it.  ``held_command``: the limiter's velocity,
+        recorded as the command of a cycle whose step did not run."""
         if not self.active:
             return
         r, lay, i = self.rec, self.lay, self.lay.idx
+        r[i["cycle"]] = cycle
         r[i["flags"]] = self.flags
         r[i["mode"]] = self._mode_index.get(mode, -1)
         r[i["lateness_us"]] = lateness_ns / 1000.0
@@ -129,7 +138,8 @@ class CycleWriter:
         r[i["n_requests"]] = self.n_req
         r[i["n_setpoints"]] = self.n_sp
         r[lay.goal_px:lay.goal_px + 2 * lay.n_points] = goal_px.reshape(-1)
-        r[lay.command:lay.command + lay.n_axes] = command
+        if not self.flags & sc.F_STEPPED:
+            r[lay.command:lay.command + lay.n_axes] = held_command
         if self.ring.push(r.tobytes()):
             self.written += 1
         else:

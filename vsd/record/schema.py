@@ -172,9 +172,10 @@ class CycleLayout:
         return {"n_axes": self.n_axes, "n_joints": self.n_joints, "n_points": self.n_points,
                 "meas_n": self.meas_n, "setpoint_n": self.setpoint_n}
 
-    def decode(self, rec: np.ndarray) -> dict:
+    def decode(self, rec: np.ndarray, cache: dict | None = None) -> dict:
         """One record (float64 array of ``size``, or its first ``size`` values) as the JSON-ready
-        per-cycle message (see record-schema notes; floats exact, NaN -> None)."""
+        per-cycle message (see record-schema notes; floats exact, NaN -> None).  ``cache``: a
+        dict the caller keeps between calls, so an unchanged measurement is decoded once."""
         from vsd.vision.measurement import decode as decode_meas
 
         i = self.idx
@@ -214,8 +215,14 @@ class CycleLayout:
                 "v_b": rec[self.v_b:self.meas].tolist(),
             }
         if flags & F_HAS_MEAS:
-            m = decode_meas(rec[self.meas:self.meas + self.meas_n])
-            out["measurement"] = measurement_dict(m)
+            raw = rec[self.meas:self.meas + self.meas_n].tobytes()
+            if cache is not None and cache.get("raw") == raw:
+                out["measurement"] = cache["dict"]
+            else:
+                m = decode_meas(rec[self.meas:self.meas + self.meas_n])
+                out["measurement"] = measurement_dict(m)
+                if cache is not None:
+                    cache["raw"], cache["dict"] = raw, out["measurement"]
         return out
 
 
@@ -275,10 +282,10 @@ def timing_message(cycle: dict) -> dict:
 
 def setpoint_message(t_s: float, key: str, request, reply: dict) -> dict:
     """One setpoint as it reached the bus process: ``key`` (zenoh key expression), the request
-    as parsed (or its raw text when it was not JSON) and the reply: ``{"ok": true, ...}``
-    applied, ``{"ok": false, "error": ...}`` rejected with the reason."""
+    (``{"payload": text, "via": "query"|"put"}``) and the handler's reply
+    (``{"applied": bool, "reason": str, "field": str, "value": ...}``: a rejection says why)."""
     return clean({"t_s": t_s, "key": key, "request": request, "reply": reply,
-                  "applied": bool(reply.get("ok", False))})
+                  "applied": bool(reply.get("applied", False))})
 
 
 # -- foxglove messages ----------------------------------------------------------------------------

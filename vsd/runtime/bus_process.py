@@ -29,6 +29,7 @@ from vsd.runtime.channels import RequestCounters, ShmBytesSlot, ShmCounter, ShmR
 from vsd.runtime.records import (CMD_ADAPTIVE, CMD_GAIN, CMD_GOAL, CMD_LAW, CMD_LIMITS, CMD_TEACH,
                                  CMD_TIMEOUT, LAW_NAMES, StateLayout, encode_command, state_message)
 from vsd.runtime.slots import SharedArraySlot
+from vsd.errors import HardwareError
 from vsd.telemetry.setpoints import Busy
 
 log = logging.getLogger("vsd.bus")
@@ -54,6 +55,16 @@ class BusChannels:
     status_bytes: int
     status_wanted: str
     stop: str  # ShmCounter: bumped by the daemon to stop this process
+    # recording / live view (issue 12, vsd/record/): "" when the daemon made none
+    cycles: str = ""
+    cycles_capacity: int = 0
+    cycles_record: int = 0
+    cycle_layout: dict | None = None  # vsd.record.schema.CycleLayout sizes
+    frames: str = ""
+    frames_capacity: int = 0
+    frames_record: int = 0
+    record_wanted: str = ""  # vsd.record.switch.ShmSwitch: on while a recorder or view wants data
+    epoch_t0_ns: int = 0  # wall-clock ns of the daemon's t0
 
 
 @dataclass(frozen=True)
@@ -170,6 +181,7 @@ class StatusSource:
         self._last_seq = 0
         self._last_t = -1e9
         self._last: dict = {}
+        self.record = None  # vsd.record.service.RecordService, when this process records/views
 
     def __call__(self) -> dict:
         side = self._side
@@ -190,6 +202,11 @@ class StatusSource:
         st.update(mode=mode, feature_error_px=s["feature_error_px"], measurement_age_s=s["measurement_age_s"])
         st.update(self._static)
         st["bus"] = dict(st.get("bus", {}), pid=os.getpid(), events_dropped=side.events.dropped)
+        if self.record is not None:
+            try:
+                st["record"] = self.record.status()
+            except Exception as exc:
+                st["record"] = {"error": f"{type(exc).__name__}: {exc}"}
         return st
 
 
@@ -218,7 +235,13 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
     from vsd.ops.journal import setup_logging
 
     logs = setup_logging("info")
-    side = bus = None
+    side = bus = record = None
+    term = {}
+
+    def on_term(signum, frame):  # close the recording cleanly: the publish loop decides when
+        term.setdefault("t", time.monotonic())
+
+    signal.signal(signal.SIGTERM, on_term)
     try:
         from vsd.config import parse_config
         from vsd.telemetry.bus import TelemetryBus
@@ -230,10 +253,23 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
         status_fn = StatusSource(side, static)
 
         limits = dict(zip(("velocity", "acceleration", "jerk"), facts.limits))
-        bus = TelemetryBus(cfg.zenoh, cfg.name, status_fn, SetpointHandler(BusControls(side, facts), limits))
+        handler = SetpointHandler(BusControls(side, facts), limits)
+        if channels.cycles:
+            from vsd.record.service import RecordService
+            from vsd.telemetry.record_setpoint import RecordingSetpoints
+
+            try:
+                record = RecordService(cfg, channels, facts)
+            except OSError as exc:  # e.g. the live view's port is taken
+                raise HardwareError(f"live view: cannot listen on {cfg.view.host}:{cfg.view.port}: {exc}") from None
+            status_fn.record = record
+            handler = RecordingSetpoints(handler, record)
+        bus = TelemetryBus(cfg.zenoh, cfg.name, status_fn, handler)
         bus.open()
+        if record is not None:
+            record.start()  # the [record] file opens here: a bad path fails the start
         ready_event.set()
-        _publish_loop(bus, side, facts, cfg.telemetry.state_rate_hz)
+        _publish_loop(bus, side, facts, cfg.telemetry.state_rate_hz, record, term)
     except BaseException as exc:  # report to the parent, which decides
         from vsd.errors import ConfigError, VsdError
 
@@ -247,6 +283,11 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
             pass
         ready_event.set()
     finally:
+        if record is not None:
+            try:
+                record.close()  # the last cycles and frames, then the file's summary and footer
+            except Exception:
+                log.exception("closing the recorder failed")
         if bus is not None:
             bus.close()
         if side is not None:
@@ -254,10 +295,17 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
         logs.close()
 
 
-def _publish_loop(bus, side: BusSide, facts: DaemonFacts, rate_hz: float) -> None:
+TERM_GRACE_S = 10.0  # after a SIGTERM, how long the daemon has to stop this process itself
+
+
+def _publish_loop(bus, side: BusSide, facts: DaemonFacts, rate_hz: float, record=None, term=None) -> None:
     """State at ``rate_hz`` when the control thread wrote a new record; every event record;
     until the stop counter moves (then one last pass: events queued before the stop are
-    published) or the parent died."""
+    published), the parent died, or TERM_GRACE_S after a SIGTERM (a SIGTERM to the whole
+    service, as systemd sends, leaves the daemon to stop this process in order; one after the
+    daemon's death, PR_SET_PDEATHSIG, ends it at once).  ``record``: the RecordService fed
+    with the same state messages and events."""
+    term = {} if term is None else term
     period = 1.0 / rate_hz
     parent = os.getppid()
     nxt = time.monotonic()
@@ -265,13 +313,20 @@ def _publish_loop(bus, side: BusSide, facts: DaemonFacts, rate_hz: float) -> Non
         stopping = side.stop.changed()
         while (ev := side.events.pop()) is not None:
             bus.publish_event(ev)
+            if record is not None:
+                record.on_event(ev)
         new, rec = side.state.read()
         if new:
             try:
-                bus.publish_state(state_message(side.layout.decode(rec), facts.command_space))
+                msg = state_message(side.layout.decode(rec), facts.command_space)
+                bus.publish_state(msg)
+                if record is not None:
+                    record.on_state(msg)
             except Exception:
                 log.exception("state publish failed")
         if stopping or os.getppid() != parent:
+            break
+        if "t" in term and time.monotonic() - term["t"] > TERM_GRACE_S:
             break
         nxt += period
         delay = nxt - time.monotonic()

@@ -23,6 +23,7 @@ from vsd.interfaces import RobotCommand
 from vsd.modes import SERVO_MODES
 from vsd.runtime.loop import FixedPeriodScheduler
 from vsd.runtime.realtime import make_current_thread_realtime
+from vsd.record.schema import F_BACKOFF, F_HW_ERROR, F_ROBOT_FAULT
 from vsd.runtime.records import LAW_NAMES, S, apply_command
 from vsd.vision.measurement import decode
 
@@ -108,6 +109,9 @@ def control_loop(d) -> None:
     read_timeout_s = max(0.002, 2.0 / cfg.robot.rate_hz)
     fault_backoff_until = 0
     effect_ns = getattr(robot, "command_effect_ns", None)  # see Daemon._command_time_source
+    cyc = d.cycle_writer  # the per-cycle record for the recorder (vsd/record/cycle_writer.py), or None
+    if cyc is not None:
+        ctl.command_time_s = cyc.wrap_time_source(ctl.command_time_s)
     ctl.limiter.ticks = effect_ns is not None
     sched.start()
     d.control_start_s = (d.clock.now_ns() - d.t0_ns) * 1e-9
@@ -123,17 +127,27 @@ def control_loop(d) -> None:
             if d.stop_event.is_set() and rest_deadline is None:
                 ctl.resting = True
                 rest_deadline = now_ns + REST_TIMEOUT_NS
+            if cyc is not None:
+                cyc.begin(now_s, ctl.resting)
             for req in requests.new_requests():  # stop/disable/enable: never behind a flood
                 if req == "enable" and d.needs_reenable():
                     d.reenable_wanted = True  # the driver's reenable() runs off this thread
+                    if cyc is not None:
+                        cyc.request("reenable")
                 else:
+                    if cyc is not None:
+                        cyc.request(req)
                     if req == "enable" and not hasattr(robot, "reenable"):
                         d.fault = None  # nothing to re-arm: the explicit enable clears the fault
                     ctl.submit(req)
             try:
                 if now_ns < fault_backoff_until:
+                    if cyc is not None:
+                        cyc.flag(F_BACKOFF)
                     raise _Backoff()
                 state = robot.read_state(read_timeout_s)
+                if cyc is not None:
+                    cyc.state(state)
                 d.last_state = state
                 d._publish_pose(state)
                 new, rec = d._meas_slot.read()
@@ -146,13 +160,21 @@ def control_loop(d) -> None:
                     if data is None:
                         break
                     apply_command(ctl, data, n_points, n_axes)
+                    if cyc is not None:
+                        cyc.setpoint(data)
+                if cyc is not None and meas is not None:
+                    cyc.measurement(rec, new)
                 cmd = ctl.step(now_s, state, meas)
+                if cyc is not None:
+                    cyc.stepped(cmd)
                 if not state.can_move:
                     if d.fault is None:
                         d.fault = f"robot mode {state.mode}"
                         d.event({"event": "fault", "source": "robot", "reason": d.fault,
                                  "faults": list(state.faults)})
                         ctl.enabled = False  # motion again only after an explicit enable
+                        if cyc is not None:
+                            cyc.flag(F_ROBOT_FAULT)
                         robot.halt()
                         if is_terminal(None, robot):
                             d.end_run(f"robot {cfg.robot.driver}: {d.fault}")
@@ -163,6 +185,8 @@ def control_loop(d) -> None:
                     if effect_ns is not None:  # a tick robot: the latest tick it can be applied on
                         done_ns = effect_ns(done_ns)
                     ctl.limiter.took_effect((done_ns - d.t0_ns) * 1e-9)
+                    if cyc is not None:
+                        cyc.took_effect((done_ns - d.t0_ns) * 1e-9)
                     if d.command_log is not None:
                         row = d.command_log[d.commands_logged % d.command_log.shape[0]]
                         row[0] = now_s
@@ -172,6 +196,8 @@ def control_loop(d) -> None:
                 pass
             except (HardwareError, SafetyStop) as exc:
                 ctl.enabled = False  # motion again only after an explicit enable
+                if cyc is not None:
+                    cyc.flag(F_HW_ERROR)
                 terminal = is_terminal(exc, robot)
                 if d.fault != str(exc):
                     d.fault = str(exc)
@@ -193,6 +219,9 @@ def control_loop(d) -> None:
                 last_mode = mode
             compute_ns = sched.done()
             d.last_cycle_end_ns = d.clock.now_ns()
+            if cyc is not None:
+                cyc.end(d.stats.cycles, mode, sched.last_lateness_ns, compute_ns, d.stats.missed,
+                        ctl.limiter.velocity, ctl.goal_px)
             if changed or d.stats.cycles % decim == 0:
                 writer.write(d, now_s, mode, sched.last_lateness_ns, compute_ns)
             if rest_deadline is not None:

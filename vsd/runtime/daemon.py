@@ -56,6 +56,7 @@ log = logging.getLogger("vsd")
 EVENTS_CAPACITY, EVENT_RECORD_BYTES = 512, 2048
 COMMANDS_CAPACITY = 64  # validated setpoints waiting for the control thread ("busy" beyond)
 STATUS_RECORD_BYTES = 1 << 16
+CYCLES_CAPACITY = 4096  # per-cycle records (~8 s at 500 Hz) the recorder may fall behind by
 RELAY_PERIOD_S = 0.02
 STATUS_MIN_INTERVAL_S = 0.05  # status records at most 20 per second, whatever the query rate
 _EVENT_LEVELS = {"fault": logging.ERROR, "warning": logging.WARNING, "reenable_failed": logging.WARNING,
@@ -109,6 +110,9 @@ class Daemon:
         self.bus_last_failure: str | None = None
         self._relay_stop = threading.Event()
         self._last_status_t = 0.0
+        # recording / live view (issue 12): per-cycle records and frames to the bus process
+        self.cycle_writer = None
+        self.ch_cycles = self.ch_frames = self.ch_record_wanted = None
 
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> None:
@@ -192,10 +196,12 @@ class Daemon:
             self._mp_stop = ShmFlag()  # never an mp.Event: a dying child can leave its lock held
             ready = ctx.Event()
             self._errors = ctx.Queue()
+            frames = None if self.ch_frames is None else (
+                self.ch_frames.name, self.ch_frames.capacity, self.ch_frames.record_bytes, self.ch_record_wanted.name)
             self._vision_proc = ctx.Process(
                 target=vision_process_main, name="vsd-vision", daemon=True,
                 args=(cfg.raw, cfg.source, self.t0_ns, self._meas_slot.name, self._meas_slot.n,
-                      self._pose_slot.name, self._mp_stop.name, ready, self._errors))
+                      self._pose_slot.name, self._mp_stop.name, ready, self._errors, frames))
             self._vision_proc.start()
             t_end = time.monotonic() + 30.0
             while not ready.wait(timeout=0.1):
@@ -213,7 +219,11 @@ class Daemon:
                 raise HardwareError(msg)
         else:
             self._mp_stop = threading.Event()
-            pipeline = VisionPipeline(cfg, self.t0_ns, self._meas_slot, self._pose_slot, self._mp_stop)
+            from vsd.record.frames import FrameOffer
+
+            frames_out = None if self.ch_frames is None else FrameOffer(self.ch_frames, self.ch_record_wanted)
+            pipeline = VisionPipeline(cfg, self.t0_ns, self._meas_slot, self._pose_slot, self._mp_stop,
+                                      frames_out=frames_out)
             try:
                 pipeline.open()
             except VsdError:
@@ -238,6 +248,7 @@ class Daemon:
         self.ch_bus_stop = ShmCounter()
         self._channels_open = [self.ch_state, self.ch_events, self.ch_commands, self.ch_requests,
                                self.ch_status, self.ch_status_wanted, self.ch_bus_stop]
+        record_channels = self._open_record_channels() if cfg.telemetry.enabled else {}
         # The first state record before the control thread runs (memory locking may delay its
         # first cycle by seconds): the bus process must not read a zeroed record as "servoing".
         StateWriter(self.ch_state, self.state_layout).write(self, 0.0, self.controller.status.mode, 0, 0)
@@ -247,7 +258,31 @@ class Daemon:
             commands=self.ch_commands.name, commands_capacity=COMMANDS_CAPACITY,
             commands_record=self.ch_commands.record_bytes, requests=self.ch_requests.name,
             status=self.ch_status.name, status_bytes=STATUS_RECORD_BYTES,
-            status_wanted=self.ch_status_wanted.name, stop=self.ch_bus_stop.name)
+            status_wanted=self.ch_status_wanted.name, stop=self.ch_bus_stop.name, **record_channels)
+
+    def _open_record_channels(self) -> dict:
+        """The per-cycle ring, the frame ring and their on/off switch (vsd/record/): the bus
+        process's recorder and live view drain them; nothing is written while it wants nothing."""
+        from vsd.record.cycle_writer import CycleWriter
+        from vsd.record.frames import FRAMES_CAPACITY, frame_record_bytes
+        from vsd.record.schema import CycleLayout
+        from vsd.record.switch import ShmSwitch
+
+        cfg, n_axes = self.cfg, self.controller.n_axes
+        n_points = cfg.target.points.shape[0]
+        layout = CycleLayout(n_axes, len(self.robot.info.joint_names), n_points, record_size(n_points),
+                             self.ch_commands.record_bytes // 8)
+        self.ch_record_wanted = ShmSwitch()
+        self.ch_cycles = ShmRing(CYCLES_CAPACITY, layout.nbytes)
+        self.ch_frames = ShmRing(FRAMES_CAPACITY, frame_record_bytes(cfg.camera.width, cfg.camera.height,
+                                                                     record_size(n_points)))
+        self._channels_open += [self.ch_record_wanted, self.ch_cycles, self.ch_frames]
+        self.cycle_writer = CycleWriter(layout, self.ch_cycles, self.ch_record_wanted, self.t0_ns)
+        return {"cycles": self.ch_cycles.name, "cycles_capacity": CYCLES_CAPACITY,
+                "cycles_record": layout.nbytes, "cycle_layout": layout.as_dict(),
+                "frames": self.ch_frames.name, "frames_capacity": FRAMES_CAPACITY,
+                "frames_record": self.ch_frames.record_bytes, "record_wanted": self.ch_record_wanted.name,
+                "epoch_t0_ns": time.time_ns() - (self.clock.now_ns() - self.t0_ns)}
 
     def _bus_facts(self) -> DaemonFacts:
         cfg, ctl = self.cfg, self.controller

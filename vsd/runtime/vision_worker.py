@@ -53,7 +53,8 @@ class VisionPipeline:
     """Runs until ``stop_event`` is set.  ``status`` (dict) is updated for diagnostics."""
 
     def __init__(self, cfg, t0_ns: int, meas_slot: SharedArraySlot, pose_slot: SharedArraySlot,
-                 stop_event, error_slot=None):
+                 stop_event, error_slot=None, frames_out=None):
+        """``frames_out``: a vsd.record.frames.FrameOffer (recording/live view), or None."""
         from vsd.registry import DriverContext, camera_driver_class
         from vsd.vision.processing import Processor
 
@@ -73,6 +74,7 @@ class VisionPipeline:
         self.read_failures = 0
         self.watch_parent = False  # set in the vision process
         self._record = np.zeros(record_size(self.n_points))
+        self.frames_out = frames_out
 
     def _acquire(self) -> None:
         period = 1.0 / self.cfg.camera.fps
@@ -119,6 +121,8 @@ class VisionPipeline:
                 produced = frame.seq - first_seq + 1
                 m = self.processor.process(frame, frames=produced, dropped=produced - processed)
                 self.meas_slot.write(encode(m, self.n_points, self._record))
+                if self.frames_out is not None:  # to the recorder: dropped when it is behind
+                    self.frames_out.offer(frame.image, frame.seq, m.capture_s, self._record)
         finally:
             self.stop_event.set()
             acq.join(timeout=2.0)
@@ -141,9 +145,11 @@ def _die_with_parent() -> None:
 
 
 def vision_process_main(raw_config: dict, source: str, t0_ns: int, meas_name: str, meas_n: int,
-                        pose_name: str, stop_name: str, ready_event, error_queue) -> None:
+                        pose_name: str, stop_name: str, ready_event, error_queue, frames=None) -> None:
     """Entry point of the spawned vision process.  ``stop_name``: the daemon's stop flag
-    (:class:`vsd.runtime.channels.ShmFlag`, shared memory: setting it never waits on a lock)."""
+    (:class:`vsd.runtime.channels.ShmFlag`, shared memory: setting it never waits on a lock).
+    ``frames``: (ring name, capacity, record bytes, wanted-flag name) of the frame ring to the
+    recorder (vsd/record/frames.py), or None."""
     _die_with_parent()
     import cv2
 
@@ -152,13 +158,22 @@ def vision_process_main(raw_config: dict, source: str, t0_ns: int, meas_name: st
 
     from vsd.runtime.channels import ShmFlag
 
-    meas = pose = stop_event = None
+    meas = pose = stop_event = frames_ring = frames_wanted = None
     try:
         stop_event = ShmFlag(name=stop_name)
         cfg = parse_config(raw_config, source)
         meas = SharedArraySlot(meas_n, name=meas_name)
         pose = SharedArraySlot(POSE_RECORD, name=pose_name)
-        pipeline = VisionPipeline(cfg, t0_ns, meas, pose, stop_event)
+        frames_out = None
+        if frames is not None:
+            from vsd.record.frames import FrameOffer
+            from vsd.record.switch import ShmSwitch
+            from vsd.runtime.channels import ShmRing
+
+            frames_ring = ShmRing(frames[1], frames[2], name=frames[0])
+            frames_wanted = ShmSwitch(name=frames[3])
+            frames_out = FrameOffer(frames_ring, frames_wanted)
+        pipeline = VisionPipeline(cfg, t0_ns, meas, pose, stop_event, frames_out=frames_out)
         pipeline.watch_parent = True
         pipeline.open()
         ready_event.set()
@@ -177,6 +192,6 @@ def vision_process_main(raw_config: dict, source: str, t0_ns: int, meas_name: st
             pass
         ready_event.set()
     finally:
-        for slot in (meas, pose, stop_event):
+        for slot in (meas, pose, stop_event, frames_ring, frames_wanted):
             if slot is not None:
                 slot.close()

@@ -1,0 +1,361 @@
+"""Recording and live view in the bus process (issue 12; DESIGN.md "Where the processes are
+going").
+
+A thread of the bus process drains the per-cycle ring (control thread) and the frame ring
+(vision process), turns the records into the messages of vsd.record.schema and logs them to
+the MCAP recorder and/or the live view.  It may fall behind: then the producers' rings fill
+and they drop and count (never wait).  The zenoh side hands it the state messages, events and
+setpoint replies.  While neither the recorder nor a view subscriber wants anything, the
+shared-memory switch is off and the producers write nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+import time
+
+import numpy as np
+
+from vsd.record import schema as sc
+
+log = logging.getLogger("vsd.record")
+
+STATS_PERIOD_S = 1.0
+CALIBRATION_PERIOD_S = 1.0
+MAX_CYCLES_PER_PASS = 256  # then frames get their turn
+IDLE_SLEEP_S = 0.005
+
+
+def dumps(obj) -> bytes:
+    """Compact JSON with exact floats (repr); non-finite floats become null."""
+    try:
+        return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
+    except ValueError:
+        return json.dumps(sc.clean(obj), separators=(",", ":")).encode()
+
+
+def metadata_records(cfg, ch, facts) -> dict[str, dict[str, str]]:
+    """The ``vsd`` and ``config`` MCAP metadata records (strings only)."""
+    lay = ch.cycle_layout or {}
+    vsd_md = {"schema_version": str(sc.SCHEMA_VERSION), "epoch_t0_ns": str(ch.epoch_t0_ns),
+              "command_space": facts.command_space, "rate_hz": repr(cfg.robot.rate_hz),
+              "images": cfg.record.images, "name": cfg.name}
+    vsd_md.update({k: str(v) for k, v in lay.items()})
+    try:
+        import vsd
+
+        vsd_md["vsd_version"] = vsd.__version__
+    except Exception:
+        pass
+    return {sc.METADATA_VSD: vsd_md,
+            sc.METADATA_CONFIG: {"raw_json": json.dumps(cfg.raw, default=str), "source": str(cfg.source)}}
+
+
+class RecordService:
+    """``RecordService(cfg, channels, facts)``; ``start()``; ``close()`` (drains, closes the file)."""
+
+    def __init__(self, cfg, ch, facts):
+        from vsd.record.frames import decode_frame  # noqa: F401 (import early: not on first frame)
+        from vsd.record.recorder import Recorder
+        from vsd.record.switch import ShmSwitch
+        from vsd.runtime.channels import ShmRing
+
+        self.cfg = cfg
+        self.facts = facts
+        self.epoch = int(ch.epoch_t0_ns)
+        self.layout = sc.CycleLayout(**ch.cycle_layout)
+        self.cycles = ShmRing(ch.cycles_capacity, ch.cycles_record, name=ch.cycles)
+        self.frames = ShmRing(ch.frames_capacity, ch.frames_record, name=ch.frames)
+        self.wanted = ShmSwitch(name=ch.record_wanted)
+        self.recorder = Recorder(cfg.record, metadata_records(cfg, ch, facts))
+        self.view = None
+        if cfg.view.enabled:
+            from vsd.record.view import LiveView
+
+            self.view = LiveView(cfg.view, cfg.name)
+        self.lock = threading.RLock()  # recorder start/stop/tick (zenoh threads and this one)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.goal_px: list | None = None
+        self.c_T_o: np.ndarray | None = None
+        self.n_cycles = self.n_frames = 0
+        self.n_meas = 0
+        self._last_stats = 0.0
+        self._last_calib_t = -1e9
+        self._e_T_c = cfg.robot.e_T_c
+        self._cd_T_o = cfg.goal.cd_T_o
+        self._drops0 = (self.cycles.dropped, self.frames.dropped)
+        self._meas_cache: dict = {}
+
+    # -- control (any thread) ---------------------------------------------------------------------
+    def start(self) -> None:
+        if self.cfg.record.enabled:
+            self.start_recording(None)
+        self._thread = threading.Thread(target=self._run, name="vsd-record", daemon=True)
+        self._thread.start()
+
+    def default_path(self, name: str | None) -> str:
+        """Where a recording started now goes: ``name`` (a bare file name) in record.dir, else
+        record.path (or the next free stem.N.mcap), else vsd-<name>-<UTC time>.mcap in record.dir."""
+        from vsd.record.recorder import numbered
+
+        r = self.cfg.record
+        folder = r.dir or (os.path.dirname(r.path) if r.path else "") or "."
+        if name is not None:
+            return os.path.join(folder, name)
+        if r.path:
+            k, p = 0, r.path
+            while os.path.exists(p):
+                k += 1
+                p = numbered(r.path, k)
+            return p
+        return os.path.join(folder, time.strftime(f"vsd-{self.cfg.name}-%Y%m%d-%H%M%S.mcap", time.gmtime()))
+
+    def start_recording(self, name: str | None) -> str:
+        with self.lock:
+            path = self.recorder.start(self.default_path(name))
+            self.wanted.set(True)
+        log.info("recording to %s", path)
+        return path
+
+    def stop_recording(self) -> list[str]:
+        with self.lock:
+            if not self.recorder.active:
+                raise RuntimeError("not recording")
+            self._drain(final=True)
+            files = self.recorder.stop()
+        log.info("recording stopped (%s)", files[-1] if files else "")
+        return files
+
+    def status(self) -> dict:
+        st = self.recorder.status()
+        st.update(cycles=self.n_cycles, frames=self.n_frames,
+                  cycles_dropped=self.cycles.dropped - self._drops0[0],
+                  frames_dropped=self.frames.dropped - self._drops0[1])
+        if self.view is not None:
+            st["view"] = {"port": self.view.port, "host": self.cfg.view.host,
+                          "subscribed_topics": sorted(self.view.subs.topics),
+                          "images_throttled": self.view.images_throttled}
+        return st
+
+    # -- inputs from the bus side -------------------------------------------------------------
+    def now_s(self) -> float:
+        return (time.time_ns() - self.epoch) * 1e-9
+
+    def on_state(self, msg: dict) -> None:
+        rec, view = self.recorder, self.view
+        want_view = view is not None and (view.wants(sc.TOPIC_STATE) or view.wants(sc.TOPIC_TF))
+        if not rec.active and not want_view:
+            return
+        t = float(msg.get("t_s", 0.0))
+        ts = sc.wall_ns(t, self.epoch)
+        text = dumps(msg)
+        b_T_e = np.asarray(msg["b_T_e"], float).reshape(4, 4) if msg.get("b_T_e") else None
+        tf = sc.frame_transforms(t, self.epoch, b_T_e, self._e_T_c, self.c_T_o, self._cd_T_o)
+        for chs in self._sinks(sc.TOPIC_STATE):
+            chs.log_json(sc.TOPIC_STATE, text, ts)
+            chs.tf.log(tf, log_time=ts)
+
+    def on_event(self, ev) -> None:
+        if isinstance(ev, (bytes, str)):
+            try:
+                ev = json.loads(ev)
+            except ValueError:
+                return
+        if not isinstance(ev, dict):
+            return
+        sinks = self._sinks(sc.TOPIC_EVENTS)
+        if not sinks:
+            return
+        t = float(ev.get("t_s", self.now_s()) or 0.0)
+        ts, text, line = sc.wall_ns(t, self.epoch), dumps(ev), sc.log_message(ev, self.epoch, self.cfg.name)
+        for chs in sinks:
+            chs.log_json(sc.TOPIC_EVENTS, text, ts)
+            chs.log.log(line, log_time=ts)
+
+    def on_setpoint(self, field: str, payload: bytes, via: str, reply: dict) -> None:
+        sinks = self._sinks(sc.TOPIC_SETPOINTS)
+        if not sinks:
+            return
+        t = self.now_s()
+        text = payload.decode("utf-8", "replace")[:2048] if isinstance(payload, (bytes, bytearray)) else str(payload)
+        msg = sc.setpoint_message(t, field, {"payload": text, "via": via}, reply)
+        data, ts = dumps(msg), sc.wall_ns(t, self.epoch)
+        for chs in sinks:
+            chs.log_json(sc.TOPIC_SETPOINTS, data, ts)
+
+    def _sinks(self, topic: str) -> list:
+        out = []
+        if self.recorder.active:
+            out.append(self.recorder.channels)
+        if self.view is not None and self.view.wants(topic):
+            out.append(self.view.channels)
+        return out
+
+    # -- the thread -------------------------------------------------------------------------------
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                busy = self._drain()
+                self._housekeeping()
+            except Exception:
+                log.exception("recorder pass failed")
+                busy = False
+            if not busy:
+                self._stop.wait(IDLE_SLEEP_S)
+
+    def _housekeeping(self) -> None:
+        want = self.recorder.active or (self.view is not None and self.view.watched)
+        if want != self.wanted.is_set():
+            self.wanted.set(want)
+        with self.lock:
+            try:
+                self.recorder.tick()
+            except Exception as exc:  # e.g. the disk is full: stop recording, keep the daemon
+                log.error("recording stopped: %s: %s", type(exc).__name__, exc)
+                try:
+                    self.recorder.stop()
+                except Exception:
+                    pass
+        now = time.monotonic()
+        if now - self._last_stats >= STATS_PERIOD_S:
+            self._last_stats = now
+            sinks = self._sinks(sc.TOPIC_RECORDER)
+            if sinks:
+                t = self.now_s()
+                st = self.status()
+                st["t_s"] = t
+                data = dumps(st)
+                for chs in sinks:
+                    chs.log_json(sc.TOPIC_RECORDER, data, sc.wall_ns(t, self.epoch))
+
+    def _drain(self, final: bool = False) -> bool:
+        """One pass over both rings; True when there was something to do."""
+        busy = False
+        for _ in range(MAX_CYCLES_PER_PASS if not final else self.cycles.capacity):
+            data = self.cycles.pop()
+            if data is None:
+                break
+            busy = True
+            self._cycle(np.frombuffer(data, dtype=np.float64))
+        for _ in range(2 if not final else self.frames.capacity):
+            data = self.frames.pop()
+            if data is None:
+                break
+            busy = True
+            self._frame(data)
+        return busy
+
+    def _cycle(self, rec: np.ndarray) -> None:
+        self.n_cycles += 1
+        d = self.layout.decode(rec, self._meas_cache)
+        self.goal_px = d["goal_px"]
+        m = d["measurement"]
+        if m is not None and d["new_measurement"]:
+            self.c_T_o = None if m["c_T_o"] is None or not m["valid"] else np.asarray(m["c_T_o"])
+        rec_on, view = self.recorder.active, self.view
+        view_due = view is not None and view.watched and view.cycle_due(d["now_s"])
+        if not rec_on and not view_due and not (view is not None and m is not None and d["new_measurement"]):
+            return
+        t = d["now_s"]
+        ts = sc.wall_ns(t, self.epoch)
+        out = []
+        if rec_on:
+            out.append((self.recorder.channels, True))
+        if view is not None and view.watched:
+            out.append((view.channels, view_due))
+        cyc = cmd = timing = meas = None
+        for chs, due in out:
+            is_view = chs is not self.recorder.channels
+            if due:
+                if not is_view or view.wants(sc.TOPIC_CYCLE):
+                    cyc = cyc or dumps(d)
+                    chs.log_json(sc.TOPIC_CYCLE, cyc, ts)
+                if not is_view or view.wants(sc.TOPIC_COMMAND):
+                    cmd = cmd or dumps(sc.command_message(d, self.facts.command_space))
+                    chs.log_json(sc.TOPIC_COMMAND, cmd, ts)
+                if not is_view or view.wants(sc.TOPIC_TIMING):
+                    timing = timing or dumps(sc.timing_message(d))
+                    chs.log_json(sc.TOPIC_TIMING, timing, ts)
+            if m is not None and d["new_measurement"] and (not is_view or view.wants(sc.TOPIC_MEASUREMENT)):
+                meas = meas or dumps(dict(m, t_s=t, cycle=d["cycle"]))
+                chs.log_json(sc.TOPIC_MEASUREMENT, meas, sc.wall_ns(m["capture_s"], self.epoch))
+
+    def _frame(self, data: bytes) -> None:
+        from vsd.record.frames import decode_frame
+        from vsd.vision.measurement import decode
+
+        f = decode_frame(data)
+        self.n_frames += 1
+        rec_on, view = self.recorder.active, self.view
+        view_on = (view is not None and (view.wants(sc.TOPIC_IMAGE) or view.wants(sc.TOPIC_ANNOTATIONS))
+                   and view.image_due(f.capture_s))
+        if not rec_on and not view_on:
+            return
+        m = decode(f.meas) if f.meas.size else None
+        pts = m.points_px if m is not None and m.valid else None
+        goal = np.asarray(self.goal_px, float) if self.goal_px is not None else None
+        t = f.capture_s
+        ts = sc.wall_ns(t, self.epoch)
+        label = f"frame {f.seq}" + ("" if pts is not None else "  (target not found)")
+        h, w = f.image.shape[:2]
+        K = self.cfg.camera.K
+        jpeg = None
+        if rec_on:
+            rc, r = self.recorder.channels, self.cfg.record
+            if self.recorder.new_file or t - self._last_calib_t >= CALIBRATION_PERIOD_S:
+                self.recorder.new_file = False
+                self._last_calib_t = t
+                rc.calibration.log(sc.camera_calibration(K, w, h, t, self.epoch), log_time=ts)
+            if r.images == "jpeg":
+                jpeg = _jpeg(f.image, r.jpeg_quality)
+                rc.image.log(sc.compressed_image(jpeg, t, self.epoch), log_time=ts)
+            elif r.images == "raw":
+                rc.image_raw.log(sc.raw_image(f.image, t, self.epoch), log_time=ts)
+            rc.annotations.log(sc.image_annotations(pts, goal, t, self.epoch, label=label), log_time=ts)
+        if view_on:
+            vc, scale = view.channels, self.cfg.view.image_scale
+            img = f.image
+            if scale < 1.0:
+                import cv2
+
+                img = cv2.resize(img, (max(1, int(round(w * scale))), max(1, int(round(h * scale)))),
+                                 interpolation=cv2.INTER_AREA)
+                jpeg = None
+            if jpeg is None:
+                jpeg = _jpeg(img, self.cfg.record.jpeg_quality)
+            vh, vw = img.shape[:2]
+            vc.calibration.log(sc.camera_calibration(K, vw, vh, t, self.epoch, scale=vw / w), log_time=ts)
+            vc.image.log(sc.compressed_image(jpeg, t, self.epoch), log_time=ts)
+            vc.annotations.log(sc.image_annotations(pts, goal, t, self.epoch, scale=vw / w, label=label),
+                               log_time=ts)
+
+    def close(self) -> None:
+        """Stop the thread, record what is still queued, close the file and the server."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self.wanted.set(False)
+        with self.lock:
+            try:
+                if self.recorder.active:
+                    self._drain(final=True)
+            except Exception:
+                log.exception("draining the recorder at close failed")
+            self.recorder.close()
+        if self.view is not None:
+            self.view.close()
+        for c in (self.cycles, self.frames, self.wanted):
+            c.close()
+
+
+def _jpeg(image: np.ndarray, quality: int) -> bytes:
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", image, [int(cv2.IMWRITE_JPEG_QUALITY), int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()
