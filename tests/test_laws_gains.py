@@ -136,6 +136,25 @@ def test_startup_blend_is_continuous_and_joins_the_law():
         StartupBlend(-1.0)
 
 
+@pytest.mark.parametrize("tau", [0.1, 0.0])
+def test_startup_blend_on_floats_is_the_array_blend_bit_for_bit(tau):
+    """apply_values (the control step's list path) gives exactly what apply gives, through
+    start, restart from a previous command, and a never-started blend."""
+    rng = np.random.default_rng(5)
+    a, b = StartupBlend(tau), StartupBlend(tau)
+    ts = np.cumsum(rng.uniform(0.0, 0.004, 400))
+    for k, t in enumerate(ts):
+        if k in (50, 200):
+            prev = rng.normal(size=6)
+            a.start(prev)
+            b.start(prev)
+        v = rng.normal(size=6) * 10.0 ** rng.integers(-12, 2)
+        ref = a.apply(v, t)
+        got = b.apply_values(v.tolist(), t)
+        assert type(got) is list and np.array_equal(np.array(got), ref)
+        assert [math.copysign(1.0, x) for x in got] == [math.copysign(1.0, x) for x in ref]
+
+
 def test_startup_command_is_continuous_in_closed_loop():
     case = builtin_case("general")
     raw = simulate(case, "ibvs", gain=2.0, dt=0.01, max_iterations=400)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vsd.control.limiter import VelocityLimiter, clamp_preserving_direction
+from vsd.control.limiter import VelocityLimiter, clamp_preserving_direction, clamp_values
 
 DT = 0.002
 VMAX = np.array([0.25, 0.25, 0.25, 1.0, 1.0, 1.0])
@@ -31,6 +31,35 @@ def test_clamp_preserves_direction():
     assert clamped
     assert np.all(np.abs(v) <= VMAX + 1e-12)
     np.testing.assert_allclose(v / np.linalg.norm(v), np.array([1.0, 0.5, 0, 0, 0, 2.0]) / np.linalg.norm([1, 0.5, 2]))
+
+
+def test_clamp_on_floats_is_the_array_clamp_bit_for_bit():
+    """clamp_values (the per-cycle list path) returns what clamp_preserving_direction returns,
+    including NaN and inf targets and a zero limit (zeros, clamped)."""
+    rng = np.random.default_rng(11)
+    cases = [rng.uniform(-2, 2, 6) for _ in range(300)] + [rng.uniform(-0.2, 0.2, 6) for _ in range(50)]
+    cases += [np.array([np.nan, 0, 0, 0, 0, 0.1]), np.array([0, np.inf, 0, 0, 0, 0]),
+              np.array([-np.inf, 0.1, 0, 0, 0, 0]), np.zeros(6), np.array([0.25, -0.25, 0, 0, 0, 1.0])]
+    for v in cases:
+        ref, ref_hit = clamp_preserving_direction(v, VMAX)
+        got, hit = clamp_values(v.tolist(), VMAX.tolist())
+        assert hit == ref_hit and np.array_equal(np.array(got), ref)
+    vmax0 = VMAX.copy()
+    vmax0[2] = 0.0
+    for v in (np.full(6, 0.1), np.zeros(6)):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ref, ref_hit = clamp_preserving_direction(v, vmax0)
+        got, hit = clamp_values(v.tolist(), vmax0.tolist())
+        assert hit and ref_hit and np.array_equal(np.array(got), ref)
+
+
+def test_update_refuses_a_target_of_the_wrong_size():
+    lim = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    with pytest.raises(ValueError, match="5 axes"):
+        lim.update(np.zeros(5))
+    with pytest.raises(ValueError, match="7 axes"):
+        lim.update([0.0] * 7)
+    assert lim.at_rest
 
 
 def test_reaches_clamped_target_within_all_limits_and_stops_to_rest():

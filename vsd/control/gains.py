@@ -122,6 +122,7 @@ class StartupBlend:
             raise ValueError(f"startup time constant must be >= 0 s, got {time_constant_s}")
         self.time_constant_s = float(time_constant_s)
         self._offset = np.zeros(size)
+        self._offset_values = [0.0] * size  # _offset as floats (apply_values)
         self._prev = np.zeros(size)
         self._out = np.zeros(size)
         self._t0: float | None = None
@@ -144,11 +145,30 @@ class StartupBlend:
         if self._armed:
             self._t0 = t_s
             np.subtract(v_law, self._prev, out=self._offset)
+            self._offset_values = self._offset.tolist()
             self._armed = False
         if self._t0 is None:  # never started: behave as started now from rest
             self._t0 = t_s
             self._offset[:] = v_law
+            self._offset_values = self._offset.tolist()
         decay = math.exp(-(t_s - self._t0) / self.time_constant_s)
         np.multiply(self._offset, -decay, out=self._out)
         self._out += v_law
         return self._out
+
+    def apply_values(self, v_law: list, t_s: float) -> list:
+        """:meth:`apply` on a list of floats, returning a new list (the control step's
+        per-cycle path: no numpy call on 6 numbers).  The same arithmetic bit for bit."""
+        if self.time_constant_s <= 0.0:
+            return list(v_law)
+        if self._armed:
+            self._t0 = t_s
+            self._offset[:] = [v - p for v, p in zip(v_law, self._prev.tolist())]
+            self._offset_values = self._offset.tolist()
+            self._armed = False
+        if self._t0 is None:  # never started: behave as started now from rest
+            self._t0 = t_s
+            self._offset[:] = v_law
+            self._offset_values = self._offset.tolist()
+        nd = -math.exp(-(t_s - self._t0) / self.time_constant_s)
+        return [o * nd + v for o, v in zip(self._offset_values, v_law)]

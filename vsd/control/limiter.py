@@ -85,6 +85,35 @@ def clamp_preserving_direction(v: np.ndarray, v_max: np.ndarray) -> tuple[np.nda
     return v, False
 
 
+def clamp_values(v: list, v_max: list) -> tuple[list, bool]:
+    """:func:`clamp_preserving_direction` on lists of floats (the per-cycle path: a handful of
+    numpy calls on 6 numbers cost ~10 us, this ~1 us).  The same divisions, comparisons and
+    results bit for bit: a non-finite ratio (NaN or inf in ``v``, a zero limit) gives zeros."""
+    ratio = 0.0
+    try:
+        for x, m in zip(v, v_max):
+            r = abs(x) / m
+            if r > ratio:
+                ratio = r
+            elif r != r:  # NaN
+                return [0.0] * len(v), True
+    except ZeroDivisionError:  # numpy: x/0 is inf, 0/0 NaN, both non-finite
+        return [0.0] * len(v), True
+    if ratio == math.inf:
+        return [0.0] * len(v), True
+    if ratio > 1.0:
+        return [x / ratio for x in v], True
+    return v, False
+
+
+def _same(a: list, b: list) -> bool:
+    """Element-wise equality as ``np.array_equal`` (NaN never equal, even to itself)."""
+    for x, y in zip(a, b):
+        if not x == y:
+            return False
+    return True
+
+
 class VelocityLimiter:
     """ruckig-limited velocity tracking for ``n`` axes, nominally ``dt_s`` per update.
 
@@ -95,6 +124,9 @@ class VelocityLimiter:
     followed a stall, ``repeats`` those that repeated the previous command.  A ruckig error
     never propagates: the limiter then brakes with the maximum allowed deceleration
     (status "error").
+
+    The state is kept as lists of floats (what ruckig's binding takes and gives: no numpy
+    round trip per cycle); ``velocity`` is its numpy mirror, updated in place.
     """
 
     def __init__(self, n: int, dt_s: float, max_velocity: np.ndarray, max_acceleration: np.ndarray,
@@ -111,8 +143,10 @@ class VelocityLimiter:
         self._inp.current_velocity = [0.0] * n
         self._inp.current_acceleration = [0.0] * n
         self._inp.target_acceleration = [0.0] * n
+        self._delta_time_s = dt_s  # what ruckig's delta_time is set to
         self.velocity = np.zeros(n)
-        self.acceleration = np.zeros(n)
+        self._v = [0.0] * n  # the velocity (list; never mutated in place: replaced)
+        self._a = [0.0] * n  # the acceleration
         self.limits_hit = False
         self.errors = 0
         self.stalls = 0
@@ -120,16 +154,22 @@ class VelocityLimiter:
         self.last_dt_s = dt_s
         self._t_prev_s: float | None = None  # when the last command takes effect
         self.ticks = False  # the robot applies commands on its own tick (set by the owner)
-        self._v_held = np.zeros(n)  # tick mode: what the robot holds until the last command applies
-        self._v_prev_cmd = np.zeros(n)  # tick mode: the command before the last one
+        self._v_held = [0.0] * n  # tick mode: what the robot holds until the last command applies
+        self._v_prev_cmd = [0.0] * n  # tick mode: the command before the last one
         self._zeros = [0.0] * n
         self.set_limits(max_velocity, max_acceleration, max_jerk)
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        """The acceleration (n,) that goes with ``velocity`` (a new array)."""
+        return np.array(self._a, dtype=float)
 
     def set_limits(self, max_velocity, max_acceleration, max_jerk) -> None:
         self.max_velocity = np.asarray(max_velocity, dtype=float).copy()
         self.max_acceleration = np.asarray(max_acceleration, dtype=float).copy()
         self.max_jerk = np.asarray(max_jerk, dtype=float).copy()
-        self._inp.max_velocity = self.max_velocity.tolist()
+        self._v_max = self.max_velocity.tolist()
+        self._inp.max_velocity = self._v_max
         self._inp.max_acceleration = self.max_acceleration.tolist()
         self._inp.max_jerk = self.max_jerk.tolist()
 
@@ -140,9 +180,10 @@ class VelocityLimiter:
         self._inp.current_velocity = v.tolist()
         self._inp.current_acceleration = a.tolist()
         self.velocity[:] = v
-        self.acceleration[:] = a
-        self._v_held[:] = v  # what the robot has now
-        self._v_prev_cmd[:] = v
+        self._v = self.velocity.tolist()
+        self._a = np.broadcast_to(a, (self.n,)).tolist()
+        self._v_held = self._v  # what the robot has now
+        self._v_prev_cmd = self._v
 
     def took_effect(self, t_s: float) -> None:
         """The last command took effect at ``t_s`` (s, control clock) at the latest: the time
@@ -153,7 +194,7 @@ class VelocityLimiter:
             # It missed the tick assumed: the robot holds the command before it until t_s.
             self._t_prev_s = t_s
             if self.ticks:
-                self._v_held[:] = self._v_prev_cmd
+                self._v_held = self._v_prev_cmd
 
     def _step_s(self, t_s: float | None) -> float:
         """The ruckig step (s) for a command taking effect at ``t_s``; 0 means repeat."""
@@ -163,45 +204,52 @@ class VelocityLimiter:
         prev = self._t_prev_s
         if prev is None or not math.isfinite(t_s):
             self._t_prev_s = t_s if math.isfinite(t_s) else None
-            self._v_held[:] = self.velocity
+            self._v_held = self._v
             return self.dt_s
         elapsed = t_s - prev
         if not elapsed > 0.0:
-            if self.ticks and np.array_equal(self.velocity, self._v_held):
+            if self.ticks and _same(self._v, self._v_held):
                 return self.dt_s  # the pending command changed nothing: one step from both
             return 0.0
         self._t_prev_s = t_s
         if self.ticks:
-            self._v_held[:] = self.velocity  # the last command is in effect before t_s
+            self._v_held = self._v  # the last command is in effect before t_s
         if elapsed >= self.stall_s:
             # The robot held the last command: continue from it at zero acceleration.
             self.stalls += 1
             self._inp.current_acceleration = self._zeros
-            self.acceleration[:] = 0.0
+            self._a = self._zeros
             return self.dt_s
         return self.dt_s if self.ticks else elapsed
 
-    def update(self, target_velocity: np.ndarray, t_s: float | None = None) -> np.ndarray:
-        """The velocity (n,) to command for the moment ``t_s`` (s, control clock)."""
-        target, self.limits_hit = clamp_preserving_direction(np.asarray(target_velocity, float),
-                                                            self.max_velocity)
+    def update(self, target_velocity, t_s: float | None = None) -> np.ndarray:
+        """The velocity (n,) to command for the moment ``t_s`` (s, control clock).
+        ``target_velocity``: (n,) array-like, or a list of n floats (taken as is)."""
+        target = target_velocity if type(target_velocity) is list else \
+            np.asarray(target_velocity, float).tolist()
+        if len(target) != self.n:
+            raise ValueError(f"target velocity has {len(target)} axes, the limiter {self.n}")
+        target, self.limits_hit = clamp_values(target, self._v_max)
         dt = self._step_s(t_s)
         if self.ticks:
-            self._v_prev_cmd[:] = self.velocity
+            self._v_prev_cmd = self._v
         if dt == 0.0:
             self.repeats += 1
             return self.velocity
         self.last_dt_s = dt
-        self._inp.target_velocity = target.tolist()
+        inp, out = self._inp, self._out
+        inp.target_velocity = target
         try:
-            self._otg.delta_time = dt
-            result = self._otg.update(self._inp, self._out)
+            if dt != self._delta_time_s:
+                self._otg.delta_time = self._delta_time_s = dt
+            result = self._otg.update(inp, out)
         except RuckigError:
             result = Result.Error
-        if result in (Result.Working, Result.Finished):
-            self._out.pass_to_input(self._inp)
-            self.velocity[:] = self._out.new_velocity
-            self.acceleration[:] = self._out.new_acceleration
+        if result == _WORKING or result == _FINISHED:
+            out.pass_to_input(inp)
+            self._v = v = out.new_velocity
+            self._a = out.new_acceleration
+            self.velocity[:] = v
         else:
             self.errors += 1
             self._brake(dt)
@@ -211,9 +259,10 @@ class VelocityLimiter:
         # Fallback that respects the acceleration limit (jerk not guaranteed; ruckig failed).
         dv = np.clip(-self.velocity, -self.max_acceleration * dt, self.max_acceleration * dt)
         self.velocity += dv
-        self._inp.current_velocity = self.velocity.tolist()
+        self._v = self.velocity.tolist()
+        self._inp.current_velocity = self._v
         self._inp.current_acceleration = self._zeros
-        self.acceleration[:] = 0.0
+        self._a = self._zeros
 
     def release(self) -> None:
         """Drop the ruckig objects (after the last update).  nanobind reports ruckig objects
@@ -222,4 +271,13 @@ class VelocityLimiter:
 
     @property
     def at_rest(self) -> bool:
-        return bool(np.all(np.abs(self.velocity) < 1e-9) and np.all(np.abs(self.acceleration) < 1e-9))
+        for x in self._v:
+            if not abs(x) < 1e-9:
+                return False
+        for x in self._a:
+            if not abs(x) < 1e-9:
+                return False
+        return True
+
+
+_WORKING, _FINISHED = Result.Working, Result.Finished

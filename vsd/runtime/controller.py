@@ -168,7 +168,8 @@ class ServoController:
         self._delay_s = 0.0  # filtered effective feedback delay (s), for the gain bound
         self._error_x = 0.0  # ||e||_inf of the previous cycle's law error (adaptive gain)
         self._last_meas: Measurement | None = None
-        self.last_target = np.zeros(n)
+        self._target = [0.0] * n  # the limiter's input this cycle (floats)
+        self._rest = [0.0] * n
         self.estimate_target = cfg.control.target_motion == "estimate"
         self.target_filter_s = cfg.control.target_velocity_filter_s
         self.v_target_b = np.zeros(3)  # estimated target velocity, base frame (m/s)
@@ -177,6 +178,7 @@ class ServoController:
         self._gain_key = None  # (requested gain, delay in periods) of the cached decision
         self._gain_decision = None
         self._servo_kernel = None
+        self._goal_packed = (None, None, None)  # (goal, rcond, pack) of _goal_pack
         self.kernels = "numpy"
         self._command = np.zeros(n)  # the compiled step's output buffer (reused)
         self._kernel_loader: threading.Thread | None = None
@@ -282,6 +284,12 @@ class ServoController:
         elif name == "timeout":
             self.timeout_s = args[0]
 
+    @property
+    def last_target(self) -> np.ndarray:
+        """The limiter's input of the last step (n,): the law's command after the start-up
+        blend, before the limits (zero when not servoing)."""
+        return np.array(self._target, dtype=float)
+
     # -- the step -----------------------------------------------------------------------------
     def current_gain(self, error_x: float) -> float:
         """The gain for this cycle: fixed or adaptive in ``error_x`` (= ||e||_inf), clamped to
@@ -318,8 +326,7 @@ class ServoController:
                 st.feature_error_px = float("nan")  # target not seen: no error to report
         fresh = meas is not None and meas.valid and (now_s - meas.capture_s) <= self.timeout_s
         st.measurement_age_s = (now_s - meas.capture_s) if meas is not None else float("nan")
-        target = self.last_target
-        target[:] = 0.0
+        target = self._rest
         if self.resting:
             st.mode = "stopped"
         elif self.stopped:
@@ -338,10 +345,12 @@ class ServoController:
                 if not self._servoing:  # (re)start: join the law from the current command
                     self.blend.start(self.limiter.velocity)
                     self._servoing = True
-                target += self.blend.apply(v_cmd, now_s)
+                # 0.0 + x: the sum into a zeroed target the numpy path did (-0.0 becomes 0.0)
+                target = [0.0 + x for x in self.blend.apply_values(v_cmd.tolist(), now_s)]
                 st.mode = "servoing"
         if st.mode != "servoing":
             self._servoing = False
+        self._target = target
         out = self.limiter.update(target, now_s if self.command_time_s is None else self.command_time_s())
         st.limits_hit = self.limiter.limits_hit
         self._track_convergence(now_s, fresh)
@@ -476,13 +485,18 @@ class ServoController:
         return self._command if status == STEP_COMMAND else None
 
     def _goal_pack(self) -> np.ndarray:
-        """The goal's terms for the compiled step, computed once per goal (cached on it)."""
+        """The goal's terms for the compiled step, computed once per goal (cached on it, and
+        the last one here: no dict look-up per cycle)."""
+        goal, rcond, pack = self._goal_packed
+        if goal is self.goal and rcond == self.rcond:
+            return pack
         cache = self.goal.derived
         key = ("compiled_pack", self.rcond)
         pack = cache.get(key)
         if pack is None:
             from vsd.control.kernels.laws import goal_arrays  # noqa: PLC0415 (numba)
             pack = cache[key] = self._kstep.pack_goal(*goal_arrays(self.goal, self.rcond))
+        self._goal_packed = (self.goal, self.rcond, pack)
         return pack
 
 
