@@ -13,6 +13,7 @@ import sys
 COMMAND_MODULES = [
     ("vsd.cli.run", "add_parser"),
     ("vsd.cli.sim", "add_parser"),
+    ("vsd.cli.replay", "add_parser"),
     ("vsd.cli.bench", "add_parser"),
     ("vsd.cli.emulate", "add_parser"),
     ("vsd.cli.calibrate", "add_parser"),

@@ -1,0 +1,361 @@
+"""The replay: the recorded cycles fed again to a ServoController built from the recorded
+config (plus overrides).  Nothing moves: no driver is opened, the robot states are the
+recorded ones, and each replayed command is compared with the recorded one.
+
+Per cycle, in the control loop's order (vsd/runtime/control_loop.py; the record's fields are
+described in vsd.record.schema.CycleLayout):
+
+1. ``resting`` -> ``controller.resting``; the stop/disable/enable requests -> ``submit`` (an
+   enable served by the driver's ``reenable`` is not submitted, as in the loop);
+2. a cycle in the fault backoff, or one whose state read failed, runs no step;
+3. the setpoint records -> ``records.apply_command``; the measurement: a new Measurement
+   object when the record says a new one was read (the step tells "new" by identity), re-made
+   from the raw frame by the configured tracker when frames were recorded raw, else the
+   recorded one;
+4. ``step(now_s, state, measurement)`` with ``command_time_s()`` returning the recorded value,
+   then ``limiter.took_effect`` with the recorded write time; a new robot fault or a hardware
+   error disables the controller (and the error resets the limiter), as the loop did.
+
+Reproduction: with the recorded config the replayed commands equal the recorded ones to
+``tol`` (1e-9) -- the step is deterministic in these inputs; the first cycle where they do not
+is reported (:class:`vsd.replay.compare.Divergence`), and so is the first re-made measurement
+that differs from the recorded one.  With overrides (another law, gain, tracker...) the
+commands are what the robot would have been commanded at the recorded states (open loop: the
+recorded robot did not move the way the replayed commands would have moved it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vsd.record import schema as sc
+from vsd.replay.compare import Divergence, field_name, first_difference, max_abs_difference
+from vsd.replay.recording import FrameSource, Recording, RecordingError
+
+TOLERANCE = 1e-9
+
+
+@dataclass
+class ReplayOptions:
+    """``overrides``: config overrides (nested dict, as ``--set``); ``kernels``: the step's
+    implementation ("numpy", the reference; "compiled"; "auto"); ``use_frames``: re-run the
+    tracker on raw frames when recorded ("auto": yes when there are raw frames); ``tol``:
+    reproduction tolerance; ``max_cycles``: stop after this many cycles (None: all)."""
+
+    overrides: dict = field(default_factory=dict)
+    kernels: str = "numpy"
+    use_frames: str = "auto"  # "auto" | "always" | "never"
+    tol: float = TOLERANCE
+    max_cycles: int | None = None
+
+
+@dataclass
+class ReplayResult:
+    """Per replayed cycle: ``cycle`` numbers, ``t_s`` (now_s), ``recorded`` and ``replayed``
+    commands (k, n_axes), ``recorded_mode`` / ``replayed_mode``; the summary fields."""
+
+    path: str
+    command_space: str
+    law: str
+    gain: float
+    tracker: str
+    overrides: dict
+    kernels: str
+    measurements: str  # "frames" (re-made by the tracker) or "recorded"
+    cycles: list = field(default_factory=list)
+    t_s: list = field(default_factory=list)
+    recorded: list = field(default_factory=list)
+    replayed: list = field(default_factory=list)
+    recorded_mode: list = field(default_factory=list)
+    replayed_mode: list = field(default_factory=list)
+    first_divergence: Divergence | None = None
+    first_measurement_divergence: Divergence | None = None
+    frames_processed: int = 0
+    frames_missing: int = 0
+    starts_at_cycle: int = 0
+    cycle_gaps: int = 0  # records the recorder dropped (cycle numbers skipped)
+    truncated: bool = False
+    notes: list = field(default_factory=list)
+
+    @property
+    def reproduced(self) -> bool:
+        return (self.first_divergence is None and self.first_measurement_divergence is None
+                and bool(self.cycles))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = len(self.recorded[0]) if self.recorded else 0
+        return (np.asarray(self.t_s, float), np.asarray(self.recorded, float).reshape(-1, n),
+                np.asarray(self.replayed, float).reshape(-1, n))
+
+    def summary(self) -> dict:
+        _t, rec, rep = self.arrays()
+        return {
+            "file": self.path, "cycles": len(self.cycles), "command_space": self.command_space,
+            "law": self.law, "gain": self.gain, "tracker": self.tracker, "overrides": self.overrides,
+            "kernels": self.kernels, "measurements": self.measurements,
+            "reproduced": self.reproduced,
+            "max_abs_command_difference": max_abs_difference(rec, rep),
+            "first_divergence": None if self.first_divergence is None else self.first_divergence.to_json(),
+            "first_measurement_divergence": (None if self.first_measurement_divergence is None
+                                             else self.first_measurement_divergence.to_json()),
+            "frames_processed": self.frames_processed, "frames_missing": self.frames_missing,
+            "starts_at_cycle": self.starts_at_cycle, "cycle_gaps": self.cycle_gaps,
+            "truncated": self.truncated, "notes": self.notes,
+        }
+
+    def to_json(self) -> dict:
+        """The summary and the per-cycle series (non-finite numbers as null)."""
+        out = self.summary()
+        out.update({"cycle": self.cycles, "t_s": self.t_s, "recorded_command": self.recorded,
+                    "replayed_command": self.replayed, "recorded_mode": self.recorded_mode,
+                    "replayed_mode": self.replayed_mode})
+        return sc.clean(out)
+
+
+def flat_overrides(d: dict, prefix: str = ""):
+    """("control.gain", 3.0), ... of a nested override dict."""
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from flat_overrides(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+def build_config(rec: Recording, overrides: dict):
+    """The recorded config with ``overrides`` merged in (ConfigError naming a bad key)."""
+    from vsd.config import merge, parse_config
+
+    return parse_config(merge(rec.config_raw, overrides) if overrides else rec.config_raw,
+                        rec.config_source)
+
+
+def robot_facts(rec: Recording, cfg):
+    """(RobotInfo, ticks): the info the recorded controller was built with and whether the
+    limiter ran in tick mode (the driver applies commands on its own tick).  From the
+    ``robot_info`` / ``limiter_ticks`` metadata; where absent, from the driver built from the
+    config (before open: nothing is opened, its info is the un-narrowed one)."""
+    from vsd.interfaces import RobotInfo
+
+    d = rec.meta_json("robot_info")
+    ticks = rec.vsd.get("limiter_ticks")
+    info = None
+    if d is not None:
+        try:
+            info = RobotInfo(name=str(d["name"]), kind=d["kind"], command_space=d["command_space"],
+                             joint_names=tuple(d.get("joint_names", ())),
+                             control_rate_hz=float(d["control_rate_hz"]),
+                             max_velocity=np.asarray(d["max_velocity"], float),
+                             max_acceleration=np.asarray(d["max_acceleration"], float),
+                             max_jerk=np.asarray(d["max_jerk"], float),
+                             twist_frame=d.get("twist_frame", "base"))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RecordingError(f"{rec.path}: metadata vsd.robot_info malformed ({exc})") from None
+    if info is not None and ticks is not None:
+        return info, ticks in ("1", "true", "True")
+    from vsd.registry import DriverContext, robot_driver_class
+
+    ctx = DriverContext(section="robot.options", clock_ns=lambda: 0, config=cfg,
+                        extras={"clock": None, "t0_ns": 0})
+    robot = robot_driver_class(cfg.robot.driver).from_config(cfg.robot.options, ctx)
+    if ticks is None:
+        ticks = "1" if getattr(robot, "command_effect_ns", None) is not None else "0"
+    return (info if info is not None else robot.info), ticks in ("1", "true", "True")
+
+
+def camera_info(rec: Recording, cfg):
+    """The camera's info the recorded processing used (``camera_info`` metadata), else the
+    config's."""
+    from vsd.interfaces import CameraInfo
+
+    d = rec.meta_json("camera_info")
+    if d is not None:
+        try:
+            return CameraInfo(int(d["width"]), int(d["height"]), float(d["fps"]),
+                              np.asarray(d["K"], float).reshape(3, 3),
+                              np.asarray(d.get("dist", [0.0] * 5), float))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RecordingError(f"{rec.path}: metadata vsd.camera_info malformed ({exc})") from None
+    c = cfg.camera
+    return CameraInfo(c.width, c.height, c.fps, c.K, c.dist)
+
+
+class _Remeasure:
+    """Measurements re-made from the raw frames by the configured tracker (Processor)."""
+
+    def __init__(self, rec: Recording, cfg):
+        from vsd.vision.processing import Processor
+
+        self.frames = FrameSource(rec)
+        self.epoch_t0_ns = rec.epoch_t0_ns
+        # stamps relative to t0 = 0: capture_s = (stamp_ns - 0) * 1e-9, the recorded value
+        self.processor = Processor(cfg, camera_info(rec, cfg), 0)
+        self.processed = 0
+        self.missing = 0
+
+    def measure(self, m_rec):
+        """A Measurement like ``m_rec`` (the recorded one) with the tracker's points, depths and
+        pose; None when the recording has no frame for it."""
+        from vsd.interfaces import Frame
+        from vsd.vision.measurement import Measurement
+
+        stamp_ns = int(round(m_rec.capture_s * 1e9))
+        img = self.frames.get(sc.wall_ns(m_rec.capture_s, self.epoch_t0_ns))
+        if img is None:
+            self.missing += 1
+            return None
+        m = self.processor.process(Frame(img, m_rec.seq, stamp_ns))
+        self.processed += 1
+        # the step reads validity, points, depths, pose and the capture stamp
+        return Measurement(valid=m.valid, seq=m_rec.seq, capture_s=m_rec.capture_s, done_s=m_rec.done_s,
+                           points_px=m.points_px, Z=m.Z, c_T_o=m.c_T_o, quality=m.quality,
+                           processing_s=m.processing_s, frames=m_rec.frames,
+                           frames_dropped=m_rec.frames_dropped, frames_processed=m_rec.frames_processed,
+                           iterations=m.iterations)
+
+
+def _measurement_divergence(m_rec, m_new, tol: float):
+    """(field, recorded, replayed) of the first difference between two measurements, or None."""
+    if m_rec.valid != m_new.valid:
+        return "measurement.valid", float(m_rec.valid), float(m_new.valid)
+    if not m_rec.valid:
+        return None
+    for name, a, b in (("points_px", m_rec.points_px, m_new.points_px), ("Z", m_rec.Z, m_new.Z)):
+        idx = first_difference(a, b, tol)
+        if idx is not None:
+            if idx == (-1,):
+                return f"measurement.{name}.shape", float("nan"), float("nan")
+            return field_name(f"measurement.{name}", idx), float(np.asarray(a)[idx]), float(np.asarray(b)[idx])
+    if (m_rec.c_T_o is None) != (m_new.c_T_o is None):
+        return "measurement.c_T_o", float(m_rec.c_T_o is not None), float(m_new.c_T_o is not None)
+    if m_rec.c_T_o is not None:
+        idx = first_difference(m_rec.c_T_o, m_new.c_T_o, tol)
+        if idx is not None:
+            return field_name("measurement.c_T_o", idx), float(m_rec.c_T_o[idx]), float(m_new.c_T_o[idx])
+    return None
+
+
+def replay(rec: Recording, options: ReplayOptions | None = None) -> ReplayResult:
+    """Run the recorded cycles through a controller built from the recorded config + overrides.
+    Raises ConfigError (bad override), RecordingError (a record the replay cannot use)."""
+    from vsd.config import check_against_robot
+    from vsd.runtime.controller import ServoController
+    from vsd.runtime.records import apply_command
+
+    opts = options or ReplayOptions()
+    cfg = build_config(rec, opts.overrides)
+    info, ticks = robot_facts(rec, cfg)
+    check_against_robot(cfg, info)
+    if info.command_space != "twist":
+        raise RecordingError(f"{rec.path}: a {info.command_space} robot: replay needs the robot Jacobian of each "
+                             f"cycle, which this recording does not carry (twist robots only)")
+    ctl = ServoController(cfg, info, None, kernels=opts.kernels)
+    ctl.limiter.ticks = ticks
+    clock = [None]  # the recorded command_time_s of the cycle being replayed
+    ctl.command_time_s = lambda: clock[0]
+    n_points, n_axes = cfg.target.points.shape[0], ctl.n_axes
+
+    use_frames = opts.use_frames == "always" or (opts.use_frames == "auto" and rec.has_raw_frames)
+    if use_frames and not rec.has_raw_frames:
+        raise RecordingError(f"{rec.path}: no raw frames ({sc.TOPIC_IMAGE_RAW}): images recorded as "
+                             f"{rec.images!r}; the tracker cannot be run again")
+    remeasure = _Remeasure(rec, cfg) if use_frames else None
+    res = ReplayResult(path=rec.path, command_space=info.command_space, law=cfg.control.law,
+                       gain=cfg.control.gain, tracker=cfg.vision.tracker, overrides=opts.overrides,
+                       kernels=ctl.kernels, measurements="frames" if use_frames else "recorded",
+                       truncated=rec.truncated)
+    if ctl.kernels != rec.vsd.get("kernels", ctl.kernels):
+        res.notes.append(f"the recorded step ran on {rec.vsd['kernels']} kernels, the replay on {ctl.kernels} "
+                         f"(they agree to rounding)")
+    meas = None  # the Measurement object the step holds (identity tells it "new")
+    last_seq = None
+    prev_cycle = None
+    for c in rec.cycles():
+        if opts.max_cycles is not None and len(res.cycles) >= opts.max_cycles:
+            break
+        try:
+            cycle = int(c["cycle"])
+            now_s = float(c["now_s"])
+        except (KeyError, TypeError, ValueError):
+            raise RecordingError(f"{rec.path}: a {sc.TOPIC_CYCLE} record without cycle/now_s") from None
+        if prev_cycle is None:
+            res.starts_at_cycle = cycle
+            if cycle > 1:
+                res.notes.append(f"the recording starts at cycle {cycle}: the controller's state before it is "
+                                 f"not recorded, so the first commands need not reproduce")
+        elif cycle != prev_cycle + 1:
+            res.cycle_gaps += 1
+        prev_cycle = cycle
+        try:
+            meas, last_seq = _replay_cycle(ctl, c, remeasure, res, opts, n_points, n_axes, clock,
+                                           apply_command, meas, last_seq)
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise RecordingError(f"{rec.path}: cycle {cycle}: malformed record ({type(exc).__name__}: {exc})") from None
+        rec_cmd = np.asarray(c["command"], float)
+        rep_cmd = ctl.limiter.velocity.copy()
+        res.cycles.append(cycle)
+        res.t_s.append(now_s)
+        res.recorded.append(rec_cmd.tolist())
+        res.replayed.append(rep_cmd.tolist())
+        res.recorded_mode.append(c.get("mode"))
+        res.replayed_mode.append(ctl.status.mode)
+        if res.first_divergence is None:
+            idx = first_difference(rec_cmd, rep_cmd, opts.tol)
+            if idx is not None:
+                name = "command.shape" if idx == (-1,) else field_name("command", idx)
+                a = float("nan") if idx == (-1,) else float(rec_cmd[idx])
+                b = float("nan") if idx == (-1,) else float(rep_cmd[idx])
+                res.first_divergence = Divergence(cycle, now_s, name, a, b)
+    if remeasure is not None:
+        res.frames_processed, res.frames_missing = remeasure.processed, remeasure.missing
+        if remeasure.missing:
+            res.notes.append(f"{remeasure.missing} measurement(s) had no recorded frame (dropped by the "
+                             f"recorder): the recorded measurement was used for those")
+    if not res.cycles:
+        raise RecordingError(f"{rec.path}: no {sc.TOPIC_CYCLE} records: nothing to replay")
+    return res
+
+
+def _replay_cycle(ctl, c: dict, remeasure, res: ReplayResult, opts: ReplayOptions, n_points: int,
+                  n_axes: int, clock: list, apply_command, meas, last_seq):
+    """One recorded cycle into ``ctl``; returns the (measurement object, its seq) the step holds."""
+    if c.get("resting"):
+        ctl.resting = True
+    for req in c.get("requests") or ():
+        if req in ("stop", "disable", "enable"):
+            ctl.submit(req)
+    if c.get("stepped"):
+        for sp in c.get("setpoints") or ():
+            apply_command(ctl, np.asarray(sp, dtype=np.float64).tobytes(), n_points, n_axes)
+        m_d = c.get("measurement")
+        if m_d is None:
+            meas = None
+        elif meas is None or c.get("new_measurement") or int(m_d["seq"]) != last_seq:
+            m_rec = sc.measurement_from_dict(m_d)
+            meas = m_rec
+            if remeasure is not None:
+                m_new = remeasure.measure(m_rec)
+                if m_new is not None:
+                    meas = m_new
+                    if res.first_measurement_divergence is None:
+                        d = _measurement_divergence(m_rec, m_new, opts.tol)
+                        if d is not None:
+                            res.first_measurement_divergence = Divergence(int(c["cycle"]), float(c["now_s"]), *d)
+            last_seq = m_rec.seq
+        st = c.get("state")
+        if st is None:
+            raise ValueError("a stepped cycle without its robot state")
+        state = sc.state_from_dict(st)
+        t = c.get("command_time_s")
+        clock[0] = float(t) if t is not None else math.nan
+        ctl.step(float(c["now_s"]), state, meas)
+        if c.get("robot_fault"):
+            ctl.enabled = False
+        if c.get("wrote") and c.get("took_effect_s") is not None:
+            ctl.limiter.took_effect(float(c["took_effect_s"]))
+    if c.get("hw_error"):
+        ctl.enabled = False
+        ctl.limiter.reset()
+    return meas, last_seq

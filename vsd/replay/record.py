@@ -1,0 +1,60 @@
+"""``vsd replay --record OUT.mcap``: the replayed commands as an MCAP file (foxglove-sdk's
+writer), to open beside the recording in Foxglove.
+
+Contents: the ``vsd`` metadata of the recording plus ``replay_of`` (its path) and
+``overrides`` (JSON), the ``config`` metadata of the replayed config; ``/vsd/command`` with
+the replayed commands (same message as a recording's), and ``/vsd/replay`` with, per cycle,
+the recorded and replayed command and their largest difference.  Log times are the recorded
+cycles' (wall clock of the original run).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from vsd.record import schema as sc
+
+TOPIC_REPLAY = "/vsd/replay"  # JSON: {t_s, cycle, recorded, replayed, max_abs_difference}
+
+
+def _replay_schema() -> dict:
+    num = {"type": ["number", "null"]}
+    arr = {"type": "array", "items": num}
+    return {"type": "object", "title": "vsd.replay",
+            "properties": {"t_s": num, "cycle": {"type": "integer"}, "recorded": arr, "replayed": arr,
+                           "max_abs_difference": num}}
+
+
+def write_replay(rec, res, path: str) -> None:
+    """Write ``res`` (vsd.replay.engine.ReplayResult of recording ``rec``) to ``path`` (must not
+    exist: OSError)."""
+    import foxglove
+    from vsd.config import merge
+
+    if os.path.exists(path):
+        raise FileExistsError(f"{path} exists")
+    ctx = foxglove.Context()
+    cmd_ch = foxglove.Channel(sc.TOPIC_COMMAND, schema=sc.json_schema(sc.TOPIC_COMMAND), context=ctx)
+    rep_ch = foxglove.Channel(TOPIC_REPLAY, schema=_replay_schema(), context=ctx)
+    w = foxglove.open_mcap(path, context=ctx)
+    try:
+        md = dict(rec.vsd, replay_of=os.path.abspath(rec.path), overrides=json.dumps(res.overrides))
+        w.write_metadata(sc.METADATA_VSD, {k: str(v) for k, v in md.items()})
+        raw = merge(rec.config_raw, res.overrides) if res.overrides else rec.config_raw
+        w.write_metadata(sc.METADATA_CONFIG, {"raw_json": json.dumps(raw), "source": rec.config_source})
+        for k, (cycle, t_s) in enumerate(zip(res.cycles, res.t_s)):
+            log_ns = sc.wall_ns(t_s, rec.epoch_t0_ns)
+            rep, recd = res.replayed[k], res.recorded[k]
+            cmd_ch.log(json.dumps(sc.clean({"t_s": t_s, "cycle": cycle, "space": res.command_space,
+                                            "values": rep, "mode": res.replayed_mode[k]})).encode(),
+                       log_time=log_ns)
+            diff = float(np.max(np.abs(np.asarray(rep) - np.asarray(recd)))) if rep else 0.0
+            rep_ch.log(json.dumps(sc.clean({"t_s": t_s, "cycle": cycle, "recorded": recd, "replayed": rep,
+                                            "max_abs_difference": diff})).encode(), log_time=log_ns)
+    finally:
+        w.close()
+        cmd_ch.close()
+        rep_ch.close()
