@@ -118,6 +118,10 @@ def format_summary(s: dict) -> str:
         "lateness p50/p99/max:   {p50} / {p99} / {max} us".format(**s["lateness_us"]),
         f"frames dropped:         {s['frames_dropped']} of {s['frames']}",
     ]
+    rec = s.get("recording")
+    if rec and (rec["cycles_sent"] or rec["cycles_dropped"] or rec["frames_sent"] or rec["frames_dropped"]):
+        lines.append(f"recorded:               {rec['cycles_sent']} cycles ({rec['cycles_dropped']} dropped), "
+                     f"{rec['frames_sent']} frames ({rec['frames_dropped']} dropped)")
     if s.get("ended_by_fault"):
         lines.append(f"ended by a fault:       {s['ended_by_fault']}")
     return "\n".join(lines)

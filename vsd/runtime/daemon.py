@@ -522,9 +522,11 @@ class Daemon:
         total = sum(dt for _, dt in phases)
         if total > 5.0:  # say where a slow stop spent its time (TimeoutStopSec budgets)
             log.warning("stopping took %.1f s (%s)", total, ", ".join(f"{n} {dt:.1f} s" for n, dt in phases))
+        self._record_counts_at_close = self._record_counts()
         for ch in self._channels_open:
             ch.close()
         self._channels_open = []
+        self.ch_cycles = self.ch_frames = self.ch_record_wanted = None
         for slot in (self._meas_slot, self._pose_slot):
             if slot is not None:
                 slot.close()
@@ -585,7 +587,16 @@ class Daemon:
                          "cpu_dma_latency": self.realtime.dma_latency_held},
             "ended_by_fault": self.terminal,
             "bus_restarts": self.bus_restarts,
+            "recording": self._record_counts(),
         }
+
+    def _record_counts(self) -> dict | None:
+        """Per-cycle records and frames handed to the recorder / live view, and those dropped
+        because it was behind (None: no recording channels)."""
+        if self.ch_cycles is None:
+            return getattr(self, "_record_counts_at_close", None)
+        return {"cycles_sent": int(self.ch_cycles.pushed), "cycles_dropped": int(self.ch_cycles.dropped),
+                "frames_sent": int(self.ch_frames.pushed), "frames_dropped": int(self.ch_frames.dropped)}
 
     def status_record(self) -> dict:
         """The status the control process knows (the bus process adds config and versions)."""
