@@ -8,7 +8,9 @@ prefixes" in pyproject.toml alone, hence this file.
 
 from setuptools import find_packages, setup
 
-ROOTS = {"vsd": "vsd", "vsd.drivers": "drivers", "vsd.sim_drivers": "sim_drivers"}
+# configs/ (example configs, cases, zenoh files, the systemd unit) ships as data: vsd.shipped
+# finds them by name from any install.
+ROOTS = {"vsd": "vsd", "vsd.drivers": "drivers", "vsd.sim_drivers": "sim_drivers", "vsd.configs": "configs"}
 
 packages = []
 package_dir = {}
@@ -21,6 +23,7 @@ for import_name, folder in ROOTS.items():
 setup(
     packages=packages,
     package_dir=package_dir,
-    package_data={"": ["*.toml", "*.json", "*.png", "*.json5"]},
+    package_data={"": ["*.toml", "*.json", "*.png", "*.json5"],
+                  "vsd.configs": ["*.service", "cases/*.toml", "zenoh/*.json5", "zenoh/*.txt", "zenoh/*.md"]},
     include_package_data=True,
 )

@@ -22,7 +22,8 @@ class EmulatorProcess:
     def __init__(self, link: str, ids=(1, 2), extra_args=(), ready_timeout_s: float = 10.0):
         self.link = link
         self.control_path = link + ".ctl"
-        cmd = [sys.executable, "-m", "vsd.sim_drivers.dynamixel_emulator", "--link", link,
+        # -P: a vsd/ folder in the working directory must not shadow the installed package
+        cmd = [sys.executable, "-P", "-m", "vsd.sim_drivers.dynamixel_emulator", "--link", link,
                "--ids", ",".join(str(i) for i in ids), *extra_args]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         line = ""

@@ -43,7 +43,8 @@ class EmulatorProcess:
     def __init__(self, address: str, args: list[str] | None = None, ready_timeout_s: float = 15.0,
                  stderr=None):
         self.address = address
-        cmd = [sys.executable, "-m", "vsd.sim_drivers.ur_emulator", "--address", address,
+        # -P: a vsd/ folder in the working directory must not shadow the installed package
+        cmd = [sys.executable, "-P", "-m", "vsd.sim_drivers.ur_emulator", "--address", address,
                "--parent-pid", str(os.getpid()), *(args or [])]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr, stdin=subprocess.DEVNULL)
         deadline = time.monotonic() + ready_timeout_s

@@ -123,7 +123,7 @@ def run_variant(variant: str, duration_s: float, rate_hz: float, pythonpath: str
     endpoint = f"tcp/127.0.0.1:{port}"
     work = Path(tempfile.mkdtemp(prefix="vsd-flood-"))
     summary_path = work / "summary.json"
-    argv = [sys.executable, "-m", "vsd.cli.main", "run", "--summary-json", str(summary_path),
+    argv = [sys.executable, "-P", "-m", "vsd.cli.main", "run", "--summary-json", str(summary_path),
             "--set", f"zenoh.listen=['{endpoint}']", "--set", "runtime.progress='never'"]
     if config:
         argv += ["--config", config]

@@ -210,7 +210,7 @@ _IMPORT_AND_LOAD = ("import time; t = time.perf_counter(); import vsd.runtime.co
 def _timed_python(code: str, env: dict | None = None, timeout_s: float = 900.0) -> tuple[float, float]:
     """(wall s the code measured itself, CPU s of the whole child: user + system)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+    out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, env=env,
                          timeout=timeout_s, check=True)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)

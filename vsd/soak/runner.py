@@ -143,7 +143,7 @@ class Soak:
 
     # -- daemon lifecycle ---------------------------------------------------------------------
     def _argv(self) -> list[str]:
-        argv = [sys.executable, "-m", "vsd.cli.main", "run", "--duration", str(self.duration_s + 600.0)]
+        argv = [sys.executable, "-P", "-m", "vsd.cli.main", "run", "--duration", str(self.duration_s + 600.0)]
         if self.config_path:
             argv += ["--config", self.config_path]
         sets = [f'zenoh.listen=["tcp/127.0.0.1:{self.zenoh_port}"]',

@@ -103,7 +103,7 @@ def import_servo_command():
 def start_background_build() -> subprocess.Popen | None:
     """One niced build process filling the cache (None if it could not start)."""
     try:
-        return subprocess.Popen([sys.executable, "-m", "vsd.control.kernels.prepare"],
+        return subprocess.Popen([sys.executable, "-P", "-m", "vsd.control.kernels.prepare"],
                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, start_new_session=True,
                                 preexec_fn=lambda: os.nice(19))
