@@ -107,7 +107,7 @@ def start_load(kind: str, endpoint: str, name: str, rate_hz: float, timeout_s: f
     """The load generator in its own process (see :func:`_load_main`), returned once it says
     it is loading (its first stdout line); it reports one JSON line when its stdin closes."""
     code = "import sys; from vsd.bench.loop import _load_main; sys.exit(_load_main(sys.argv[1:]))"
-    proc = subprocess.Popen([sys.executable, "-c", code, kind, endpoint, name, str(rate_hz)],
+    proc = subprocess.Popen([sys.executable, "-P", "-c", code, kind, endpoint, name, str(rate_hz)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
     line = proc.stdout.readline() if ready else ""
