@@ -22,7 +22,6 @@ import socket
 import struct
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -277,13 +276,20 @@ def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="vsd bench ur", description=__doc__.splitlines()[0])
     p.add_argument("--samples", type=int, default=2000, help="speedL commands per round-trip variant")
     p.add_argument("--duration", type=float, default=15.0, help="daemon seconds measured per variant")
-    default_config = Path(__file__).resolve().parents[2] / "configs" / "ur-emulated.toml"
-    p.add_argument("--config", default=str(default_config), help="the emulated-UR daemon config "
-                   "(default: the repository's configs/ur-emulated.toml)")
+    p.add_argument("--config", default="ur-emulated", help="the emulated-UR daemon config: a file or "
+                   "a shipped config's name (default: the shipped ur-emulated)")
     p.add_argument("--rt-priority", type=int, default=70, help="emulator SCHED_FIFO priority (0: normal)")
     p.add_argument("--skip-daemon", action="store_true", help="only the round trip")
     p.add_argument("--json", help="write the results to this file")
     args = p.parse_args(argv)
+    from vsd.errors import ConfigError
+    from vsd.shipped import resolve_config
+
+    try:
+        args.config = resolve_config(args.config)
+    except ConfigError as exc:
+        print(f"vsd bench ur: {exc}", file=sys.stderr)
+        return 2
     results = {"round_trip": bench_round_trip(args.samples, args.rt_priority)}
     print(json.dumps({"round_trip": results["round_trip"]}, indent=2), flush=True)
     if not args.skip_daemon:

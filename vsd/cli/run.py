@@ -12,7 +12,8 @@ from vsd.errors import ConfigError, DriverNotFound, HardwareError
 
 def add_parser(sub) -> None:
     p = sub.add_parser("run", help="run the daemon (default: the embedded simulated arm, camera and target)")
-    p.add_argument("--config", help="TOML config file (default: the embedded simulated default)")
+    p.add_argument("--config", help="TOML config file, or the name of a shipped one (ur-emulated, "
+                                    "ptu-emulated, ...; default: the embedded simulated default)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--until-converged", action="store_true", help="stop once the goal is reached")
     p.add_argument("--summary-json", metavar="FILE", help="write the summary as JSON")
@@ -156,7 +157,9 @@ def _run(args, load_config, Daemon, notifier, WatchdogPinger) -> int:
     try:
         from vsd.config import merge
 
-        cfg = load_config(args.config, merge(parse_overrides(args.set), record_view_overrides(args)))
+        from vsd.shipped import resolve_config
+
+        cfg = load_config(resolve_config(args.config), merge(parse_overrides(args.set), record_view_overrides(args)))
         if cfg.record.enabled and not args.record:
             import os
 

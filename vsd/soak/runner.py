@@ -42,15 +42,11 @@ def _free_port(kind=socket.SOCK_STREAM) -> int:
 
 
 def find_config(robot: str) -> str | None:
-    """The example config of ``robot``: from the working directory, else the source tree."""
+    """The example config of ``robot``: the shipped one (vsd.shipped), from any directory."""
+    from vsd.shipped import resolve_config
+
     rel = CONFIGS[robot]
-    if rel is None:
-        return None
-    for base in (Path.cwd(), Path(__file__).resolve().parents[2]):
-        p = base / rel
-        if p.exists():
-            return str(p)
-    raise FileNotFoundError(f"{rel} not found (run from the vsd source tree or pass --config)")
+    return None if rel is None else resolve_config(rel)
 
 
 class DaemonRun:
@@ -121,6 +117,10 @@ class Soak:
         self.seed = seed
         self.light = light
         self.workdir = Path(workdir)
+        if config is not None:
+            from vsd.shipped import resolve_config
+
+            config = resolve_config(config)
         self.config_path = config if config is not None else find_config(robot)
         self.cfg = load_config(self.config_path)
         self.faults = catalogue(robot, self.cfg)
