@@ -1,0 +1,207 @@
+"""`vsd replay` on a committed recording (tests/replay/data, made by make_fixture.py: ~3 s of
+`vsd run` on the simulated default with raw frames, a gain setpoint, a disable/enable, SIGTERM)."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from vsd.cli.main import main as vsd_main
+from vsd.record import schema as sc
+from vsd.replay.engine import ReplayOptions, replay
+from vsd.replay.recording import open_recording
+from tests.replay import FIXTURE
+
+
+def recorded_cycles(path):
+    """The /vsd/cycle records, read independently of vsd.replay."""
+    with open(path, "rb") as f:
+        return [json.loads(m.data) for _s, _c, m in make_reader(f).iter_messages(topics=[sc.TOPIC_CYCLE])]
+
+
+@pytest.fixture(scope="module")
+def cycles():
+    return recorded_cycles(FIXTURE)
+
+
+@pytest.fixture(scope="module")
+def replayed():
+    return replay(open_recording(str(FIXTURE)))
+
+
+def run(argv, capsys):
+    code = vsd_main(["replay", *argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_the_fixture_exercises_setpoints_requests_and_rest(cycles):
+    """What makes the reproduction test meaningful: a mid-run gain setpoint, a disable and an
+    enable, measurements coming and going, the rest after SIGTERM."""
+    assert any(c["setpoints"] for c in cycles)
+    reqs = [r for c in cycles for r in c["requests"]]
+    assert "disable" in reqs and "enable" in reqs
+    assert any(c["resting"] for c in cycles)
+    assert sum(c["new_measurement"] for c in cycles) > 30
+    assert {"servoing", "disabled"} <= {c["mode"] for c in cycles}
+    assert max(abs(v) for c in cycles for v in c["command"]) > 0.01  # it moved
+
+
+def test_replay_reproduces_every_recorded_command(replayed, cycles):
+    res = replayed
+    assert res.measurements == "frames" and res.tracker == "dots"
+    assert res.frames_processed > 30 and res.frames_missing == 0
+    assert res.cycles == [c["cycle"] for c in cycles]
+    _t, rec, rep = res.arrays()
+    assert np.array_equal(rec, np.array([c["command"] for c in cycles]))
+    assert np.abs(rep - rec).max() <= 1e-9
+    assert res.first_divergence is None and res.first_measurement_divergence is None
+    assert res.reproduced
+    assert res.replayed_mode == [c["mode"] for c in cycles]
+
+
+def test_replay_on_the_recorded_measurements_reproduces_too():
+    res = replay(open_recording(str(FIXTURE)), ReplayOptions(use_frames="never"))
+    assert res.measurements == "recorded" and res.frames_processed == 0
+    assert res.reproduced
+
+
+def test_cli_reproduces_and_writes_json_plot_and_record(tmp_path, capsys, cycles):
+    j, png, out = tmp_path / "r.json", tmp_path / "r.png", tmp_path / "r.mcap"
+    code, stdout, err = run([str(FIXTURE), "--json", str(j), "--plot", str(png), "--record", str(out)], capsys)
+    assert code == 0, err
+    assert "reproduced every recorded command" in stdout
+    doc = json.loads(j.read_text())
+    assert doc["reproduced"] is True and doc["max_abs_command_difference"] <= 1e-9
+    assert doc["first_divergence"] is None and doc["cycles"] == len(cycles)
+    assert len(doc["replayed_command"]) == len(cycles) and len(doc["replayed_command"][0]) == 6
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with open(out, "rb") as f:
+        r = make_reader(f)
+        cmds = [json.loads(m.data) for _s, _c, m in r.iter_messages(topics=[sc.TOPIC_COMMAND])]
+        meta = {m.name: m.metadata for m in r.iter_metadata()}
+    assert [c["cycle"] for c in cmds] == doc["cycle"]
+    assert np.allclose([c["values"] for c in cmds], doc["replayed_command"], atol=0, rtol=0)
+    assert meta["vsd"]["replay_of"].endswith(FIXTURE.name)
+
+
+def test_a_changed_gain_changes_the_commands(tmp_path, capsys, replayed):
+    j = tmp_path / "g.json"
+    code, stdout, err = run([str(FIXTURE), "--gain", "3.0", "--json", str(j)], capsys)
+    assert code == 0, err  # an override: what would have been commanded, not a failure
+    doc = json.loads(j.read_text())
+    assert doc["gain"] == 3.0 and doc["overrides"] == {"control": {"gain": 3.0}}
+    assert doc["reproduced"] is False and doc["first_divergence"] is not None
+    rec = np.array(doc["recorded_command"])
+    rep = np.array(doc["replayed_command"])
+    assert doc["max_abs_command_difference"] > 1e-3
+    # the first cycles are the limiter's ramp from rest, the same whatever the gain; then a
+    # doubled gain commands more, in the direction of the recorded command
+    k = doc["cycle"].index(doc["first_divergence"]["cycle"])
+    assert k > 0 and np.abs(rep[:k] - rec[:k]).max() <= 1e-9
+    assert "with control.gain=3.0" in stdout
+    _t, rec0, rep0 = replayed.arrays()
+    assert np.abs(rep - rep0).max() > 1e-3
+
+
+def test_another_law_changes_the_commands(capsys, tmp_path):
+    j = tmp_path / "l.json"
+    code, _out, err = run([str(FIXTURE), "--law", "pbvs", "--json", str(j)], capsys)
+    assert code == 0, err
+    doc = json.loads(j.read_text())
+    assert doc["law"] == "pbvs" and doc["max_abs_command_difference"] > 1e-3
+
+
+class _Edited:
+    """A Recording whose cycle records pass through ``edit(index, record)``."""
+
+    def __init__(self, rec, edit):
+        self._rec, self._edit = rec, edit
+
+    def __getattr__(self, name):
+        return getattr(self._rec, name)
+
+    def cycles(self):
+        for k, c in enumerate(self._rec.cycles()):
+            yield self._edit(k, c)
+
+
+def test_a_command_that_does_not_reproduce_is_the_first_divergence(cycles):
+    k0 = next(k for k, c in enumerate(cycles) if c["mode"] == "servoing" and abs(c["command"][2]) > 1e-3) + 40
+
+    def edit(k, c):
+        if k >= k0:
+            c["command"][2] += 1e-6
+        return c
+
+    res = replay(_Edited(open_recording(str(FIXTURE)), edit))
+    d = res.first_divergence
+    assert d is not None and d.cycle == cycles[k0]["cycle"] and d.field == "command[2]"
+    assert d.recorded == cycles[k0]["command"][2] + 1e-6
+    assert abs(d.replayed - cycles[k0]["command"][2]) <= 1e-9
+    assert not res.reproduced
+
+
+def test_a_remade_measurement_that_differs_is_reported(cycles):
+    k0 = next(k for k, c in enumerate(cycles) if c["new_measurement"] and k > 200)
+
+    def edit(k, c):
+        if k == k0:
+            c["measurement"]["points_px"][1][0] += 0.01
+        return c
+
+    res = replay(_Edited(open_recording(str(FIXTURE)), edit))
+    d = res.first_measurement_divergence
+    assert d is not None and d.cycle == cycles[k0]["cycle"] and d.field == "measurement.points_px[1][0]"
+    # the tracker's own measurement drove the step: the commands still reproduce
+    assert res.first_divergence is None and not res.reproduced
+
+
+@pytest.mark.parametrize("cut", [0.6])
+def test_a_truncated_file_is_exit_2_with_one_line(tmp_path, capsys, cut):
+    data = FIXTURE.read_bytes()
+    p = tmp_path / "cut.mcap"
+    p.write_bytes(data[:int(len(data) * cut)])
+    code, _out, err = run([str(p)], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "truncated" in err
+    # the readable part still replays on request, and reproduces
+    code, out, err = run([str(p), "--allow-truncated"], capsys)
+    assert code == 0, err
+    assert "reproduced every recorded command" in out
+
+
+def test_a_corrupted_file_is_exit_2_with_one_line(tmp_path, capsys):
+    data = bytearray(FIXTURE.read_bytes())
+    mid = len(data) // 3
+    data[mid:mid + 4000] = bytes(b ^ 0x5A for b in data[mid:mid + 4000])
+    p = tmp_path / "bad.mcap"
+    p.write_bytes(bytes(data))
+    code, _out, err = run([str(p)], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and str(p) in err
+
+
+@pytest.mark.parametrize("content, words", [(b"not an mcap file\n", "not an MCAP file"), (b"", "not an MCAP file")])
+def test_not_an_mcap_file_is_exit_2(tmp_path, capsys, content, words):
+    p = tmp_path / "x.mcap"
+    p.write_bytes(content)
+    code, _out, err = run([str(p)], capsys)
+    assert code == 2 and words in err and len(err.strip().splitlines()) == 1
+
+
+def test_missing_file_and_unknown_key_are_exit_2(tmp_path, capsys):
+    code, _out, err = run([str(tmp_path / "none.mcap")], capsys)
+    assert code == 2 and "no such file" in err
+    code, _out, err = run([str(FIXTURE), "--set", "control.nope=1"], capsys)
+    assert code == 2 and "control.nope" in err and len(err.strip().splitlines()) == 1
+    code, _out, err = run([str(FIXTURE), "--set", "control.law=\"nope\""], capsys)
+    assert code == 2 and "control.law" in err
+
+
+def test_replay_refuses_to_overwrite_the_recording(tmp_path, capsys):
+    p = tmp_path / "copy.mcap"
+    shutil.copy(FIXTURE, p)
+    code, _out, err = run([str(p), "--record", str(p)], capsys)
+    assert code == 2 and "overwrite" in err
+    assert p.read_bytes() == FIXTURE.read_bytes()
