@@ -157,6 +157,7 @@ class RecordService:
         tf = sc.frame_transforms(t, self.epoch, b_T_e, self._e_T_c, self.c_T_o, self._cd_T_o)
         for chs in self._sinks(sc.TOPIC_STATE):
             chs.log_json(sc.TOPIC_STATE, text, ts)
+        for chs in self._sinks(sc.TOPIC_TF):
             chs.tf.log(tf, log_time=ts)
 
     def on_event(self, ev) -> None:
@@ -167,14 +168,19 @@ class RecordService:
                 return
         if not isinstance(ev, dict):
             return
-        sinks = self._sinks(sc.TOPIC_EVENTS)
-        if not sinks:
+        sinks, log_sinks = self._sinks(sc.TOPIC_EVENTS), self._sinks(sc.TOPIC_LOG)
+        if not sinks and not log_sinks:
             return
         t = float(ev.get("t_s", self.now_s()) or 0.0)
-        ts, text, line = sc.wall_ns(t, self.epoch), dumps(ev), sc.log_message(ev, self.epoch, self.cfg.name)
-        for chs in sinks:
-            chs.log_json(sc.TOPIC_EVENTS, text, ts)
-            chs.log.log(line, log_time=ts)
+        ts = sc.wall_ns(t, self.epoch)
+        if sinks:
+            text = dumps(ev)
+            for chs in sinks:
+                chs.log_json(sc.TOPIC_EVENTS, text, ts)
+        if log_sinks:
+            line = sc.log_message(ev, self.epoch, self.cfg.name)
+            for chs in log_sinks:
+                chs.log.log(line, log_time=ts)
 
     def on_setpoint(self, field: str, payload: bytes, via: str, reply: dict) -> None:
         sinks = self._sinks(sc.TOPIC_SETPOINTS)
