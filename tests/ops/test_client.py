@@ -81,7 +81,8 @@ def test_error_reply_is_a_rejection(stand_in, capsys):
 
 @pytest.mark.timeout(30)
 @pytest.mark.parametrize("argv", [["set", "gain/x", "1"], ["set", "*", "1"], ["status", "--name", "a b"],
-                                  ["status", "--timeout", "0"], ["status", "--zenoh-config", "/nonexistent.json5"]])
+                                  ["status", "--timeout", "0"], ["status", "--zenoh-config", "/nonexistent.json5"],
+                                  ["set", "gain"], ["set", "law"], ["set", "limits"]])
 def test_usage_errors_exit_2(argv, capsys):
     assert vsd_main([*argv, "--connect", f"tcp/127.0.0.1:{free_port()}"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -95,4 +96,51 @@ def test_formatting_tolerates_partial_and_odd_messages():
     assert "[converged]" in line and "law pbvs" in line and "late   12.0 us" in line and "cmd" not in line
     text = format_status({"name": "sim", "mode": "disabled", "gain": None, "limits": {"velocity": [0.1, 0.2]},
                           "extra": {"a": 1}})
-    assert "mode:" in text and "limits velocity:" in text and '{"a":1}' in text
+    assert "mode:" in text and "limits velocity:" in text and "extra a:" in text
+
+
+def test_a_field_that_needs_a_value_is_a_usage_error_before_any_connection(capsys):
+    t0 = time.monotonic()
+    assert vsd_main(["set", "gain", "--connect", f"tcp/127.0.0.1:{free_port()}", "--timeout", "10"]) == 2
+    assert time.monotonic() - t0 < 5.0  # no 10 s connection attempt
+    err = capsys.readouterr().err
+    assert "vsd set gain needs a VALUE" in err and "0.8" in err
+
+
+def test_an_invalid_zenoh_config_is_one_line_without_the_rust_source_path(tmp_path, capsys):
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: ")
+    assert vsd_main(["status", "--zenoh-config", str(bad), "--connect", f"tcp/127.0.0.1:{free_port()}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--zenoh-config" in err[0] and ".rs:" not in err[0] and " at /" not in err[0]
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("json_mode", [False, True])
+def test_watch_count_counts_what_it_shows(stand_in, capsys, json_mode):
+    argv = ["watch", "--connect", stand_in["endpoint"], "--count", "3", "--rate", "20", "--duration", "15"]
+    assert vsd_main(argv + (["--json"] if json_mode else [])) == 0
+    lines = [x for x in capsys.readouterr().out.splitlines() if x.strip()]
+    if json_mode:
+        assert len(lines) == 3 and all(json.loads(x)["mode"] == "servoing" for x in lines)
+    else:
+        assert len(lines) == 3 and all(x.startswith("[servoing]") for x in lines)
+
+
+def test_status_summary_is_readable_not_raw_json():
+    text = format_status({"name": "sim", "timing": {"cycles": 10, "missed": 0, "lateness_us": {"p50": 1.0, "p99": 2.5}},
+                          "summary": {"converged": True, "law": "ibvs", "frames": 98},
+                          "versions": {"vsd": "0.1.0", "zenoh": "1.10.2"}})
+    assert "{" not in text
+    rows = dict(line.split(":", 1) for line in text.splitlines())
+    assert rows["timing lateness us p99"].strip() == "2.5" and rows["summary converged"].strip() == "yes"
+    assert rows["versions zenoh"].strip() == "1.10.2"
+
+
+def test_status_versions_come_from_the_installed_distributions():
+    from importlib import metadata
+
+    from vsd.runtime.bus_process import _versions
+
+    v = _versions()
+    assert v["zenoh"] == metadata.version("eclipse-zenoh") and v["zenoh"] != "?"

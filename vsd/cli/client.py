@@ -76,7 +76,8 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print every state and event message as a JSON line")
     p.add_argument("--rate", type=float, default=5.0, metavar="HZ",
                    help="refresh rate of the human view (default 5; --json prints every message)")
-    p.add_argument("--count", type=int, default=0, metavar="N", help="exit after N state messages")
+    p.add_argument("--count", type=int, default=0, metavar="N",
+                   help="exit after showing N states (lines of the human view, or state messages with --json)")
     p.add_argument("--duration", type=float, default=0.0, metavar="S", help="exit after S seconds")
     p.set_defaults(func=cmd_watch)
 
@@ -87,10 +88,18 @@ def open_session(args):
     """A zenoh client session to ``args.connect`` (ClientError when it cannot connect)."""
     import zenoh
 
+    if args.zenoh_config:
+        try:
+            with open(args.zenoh_config, "rb"):
+                pass
+        except OSError as exc:
+            raise ClientError(f"--zenoh-config: cannot read {args.zenoh_config}: {exc.strerror or exc}",
+                              EXIT_USAGE) from None
     try:
         conf = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
     except Exception as exc:
-        raise ClientError(f"--zenoh-config: cannot load {args.zenoh_config}: {_one_line(exc)}", EXIT_USAGE) from None
+        raise ClientError(f"--zenoh-config: cannot load {args.zenoh_config}: {_short_zenoh_error(exc)}",
+                          EXIT_USAGE) from None
     try:
         conf.insert_json5("mode", '"client"')
         conf.insert_json5("connect/endpoints", json.dumps([args.connect]))
@@ -159,6 +168,7 @@ def check_arguments(args) -> None:
     _check_chunk(args.name, "--name")
     if getattr(args, "field", None) is not None:
         _check_chunk(args.field, "FIELD")
+        _check_value_given(args.field, getattr(args, "value", ""))
     if hasattr(args, "count") and (args.count < 0 or args.duration < 0 or not args.rate > 0):
         raise ClientError("--count and --duration must be >= 0 and --rate > 0", EXIT_USAGE)
 
@@ -253,17 +263,20 @@ def _watch(session, args) -> int:
 
     def on_state(sample) -> None:
         raw = sample.payload.to_bytes()
-        if args.json:
-            emit(raw.decode("utf-8", "replace"))
-        else:
+        if not args.json:  # the human view counts the lines it shows (below)
             try:
                 latest["state"] = json.loads(raw)
             except ValueError:
-                return
+                pass
+            return
         with lock:
+            if done.is_set():
+                return
+            out_line = raw.decode("utf-8", "replace")
             counts["state"] += 1
             if args.count and counts["state"] >= args.count:
                 done.set()
+        emit(out_line)
 
     def on_event(sample) -> None:
         raw = sample.payload.to_bytes().decode("utf-8", "replace")
@@ -286,20 +299,28 @@ def _watch(session, args) -> int:
         deadline = time.monotonic() + args.duration if args.duration else math.inf
         period = 1.0 / args.rate
         shown = None
+
+        def show(state) -> None:
+            line = format_state(state)
+            if tty:
+                with lock:
+                    out.write("\r\x1b[2K" + line)
+                    out.flush()
+            else:
+                emit(line)
+            counts["state"] += 1
+            if args.count and counts["state"] >= args.count:
+                done.set()
+
         while not done.is_set() and time.monotonic() < deadline:
             done.wait(min(period, max(0.0, deadline - time.monotonic())))
             state = latest.get("state")
-            if not args.json and state is not None and state is not shown:
+            if not args.json and not done.is_set() and state is not None and state is not shown:
                 shown = state
-                line = format_state(state)
-                if tty:
-                    with lock:
-                        out.write("\r\x1b[2K" + line)
-                        out.flush()
-                else:
-                    emit(line)
-        if not args.json and latest.get("state") is not None and latest["state"] is not shown:
-            emit(format_state(latest["state"]))  # the last state before --count ended the watch
+                show(state)
+        if not args.json and not gone and not (args.count and counts["state"] >= args.count) \
+                and latest.get("state") is not None and latest["state"] is not shown:
+            show(latest["state"])  # the last state before --duration ended the watch
         if tty and not args.json:
             out.write("\n")
     finally:
@@ -369,8 +390,44 @@ def format_status(s: dict) -> str:
                 lines.append(f"{key.replace('_', ' ') + ' ' + k + ':':26s}{vals}")
     for key, value in s.items():
         if key not in shown:
-            lines.append(f"{key + ':':26s}{json.dumps(value, separators=(',', ':'))}")
+            for label, text in _flat(key.replace("_", " "), value):
+                lines.append(f"{label + ':':26s}{text}")
     return "\n".join(lines)
+
+
+def _scalar(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def _flat(label: str, value, depth: int = 0):
+    """(label, text) rows of a status value: nested tables one row per key (``timing lateness
+    us p99``), lists of scalars on one row; anything deeper than 3 levels as compact JSON."""
+    if isinstance(value, dict) and value and depth < 3:
+        for k, v in value.items():
+            yield from _flat(f"{label} {str(k).replace('_', ' ')}", v, depth + 1)
+    elif isinstance(value, list) and all(not isinstance(x, (dict, list)) for x in value):
+        yield label, " ".join(_scalar(x) for x in value) if value else "-"
+    elif isinstance(value, (dict, list)):
+        yield label, json.dumps(value, separators=(",", ":")) if value else "-"
+    else:
+        yield label, _scalar(value)
+
+
+def _check_value_given(field: str, value: str) -> None:
+    """A known field that carries a value (all but enable/disable/stop/teach) needs VALUE: an
+    empty payload would only be sent to be rejected (an unknown field goes to the daemon)."""
+    from vsd.telemetry.setpoints import FIELDS
+
+    spec = next((f for f in FIELDS if f.name == field), None)
+    if spec is not None and value == "" and not spec.payload.startswith("empty"):
+        raise ClientError(f"vsd set {field} needs a VALUE ({spec.payload}), e.g. vsd set {field} '{spec.example.split('  or ')[0]}'",
+                          EXIT_USAGE)
 
 
 def _check_chunk(text: str, what: str) -> None:

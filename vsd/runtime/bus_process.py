@@ -213,13 +213,19 @@ class StatusSource:
 def _versions() -> dict:
     import vsd
 
+    from importlib import metadata
+
     out = {"vsd": vsd.__version__}
-    for mod in ("numpy", "cv2", "zenoh", "ruckig"):
+    # installed distributions' versions (zenoh's module has no __version__; no import needed)
+    for name, dist in (("numpy", "numpy"), ("cv2", "opencv-python-headless"), ("zenoh", "eclipse-zenoh"),
+                       ("ruckig", "ruckig")):
         try:
-            m = __import__(mod)
-            out[mod] = getattr(m, "__version__", "?")
-        except Exception:
-            pass
+            out[name] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            try:
+                out[name] = getattr(__import__(name), "__version__", "?")
+            except Exception:
+                pass
     return out
 
 
