@@ -176,3 +176,18 @@ def test_size_rotation_gives_files_each_readable_alone(tmp_path):
         assert summary is not None and md["vsd"]["file_index"] == str(i)
         ks += [d["k"] for _, d in msgs.get("/vsd/command", [])]
     assert ks == list(range(400))  # nothing lost or repeated across the rotations
+
+
+def test_the_shipped_foxglove_layout_is_the_generated_one_and_names_recorded_topics():
+    from pathlib import Path
+
+    from vsd.record.layout import layout_json
+
+    shipped = (Path(__file__).resolve().parents[2] / "configs" / "foxglove-layout.json").read_text()
+    assert shipped == layout_json(), "regenerate: python -m vsd.record.layout > configs/foxglove-layout.json"
+    text = json.dumps(json.loads(shipped))
+    for topic in (sc.TOPIC_IMAGE, sc.TOPIC_ANNOTATIONS, sc.TOPIC_CALIBRATION, sc.TOPIC_COMMAND, sc.TOPIC_STATE,
+                  sc.TOPIC_TIMING):
+        assert topic in text
+    panels = {p for p in ("Image", "ThreeDee", "Plot") if f'"panelType": "{p}"' in text}
+    assert panels == {"Image", "ThreeDee", "Plot"}
