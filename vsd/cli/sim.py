@@ -2,6 +2,7 @@
 
     vsd sim --law LAW (--case CASE | --case-file FILE) [--gain G] [--dt S]
             [--max-iterations N] [--json FILE] [--plot FILE] [--render [--tracker NAME]]
+            [--record FILE.mcap [--record-images jpeg|raw|none]]
     vsd sim --compare (--case CASE | --case-file FILE) --plot FILE [--json FILE]
 
 Exit codes: 0 the simulation ran (whether the law converged is in the output), 2 usage or
@@ -54,6 +55,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="with --render: the dot target and the dot tracker (default), or a textured "
                         "target tracked by ESM, LK or KLT")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON ('-' = stdout)")
+    p.add_argument("--record", metavar="FILE.mcap",
+                   help="write the run as an MCAP file on the channels of a vsd run recording (Foxglove)")
+    p.add_argument("--record-images", choices=("jpeg", "raw", "none"), default="jpeg",
+                   help="with --record: the frames as JPEG (default), lossless raw, or none")
     p.add_argument("--plot", metavar="FILE",
                    help="write the plot (PNG/SVG/PDF): 3-D path, image trajectories, error and camera "
                         "velocity versus time; with --render also rendered frames with the features")
@@ -75,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
         return _usage("give exactly one of --law LAW or --compare")
     if args.compare and not (args.plot or args.json):
         return _usage("--compare needs --plot FILE or --json FILE")
+    if args.record and args.compare:
+        return _usage("--record writes one run: give --law LAW, not --compare")
+    if args.record and Path(args.record).exists():
+        return _usage(f"--record: {args.record} exists (never overwritten)")
     for name, value, lo in (("--gain", args.gain, 0.0), ("--dt", args.dt, 0.0),
                             ("--rcond", args.rcond, 0.0), ("--tolerance-px", args.tolerance_px, 0.0)):
         if value is not None and not value > lo:
@@ -120,6 +129,11 @@ def run(args: argparse.Namespace) -> int:
             measurer = measurer_factory(case, args.tracker) if measurer_factory else None
         except ValueError as exc:
             return _usage(str(exc))
+        if args.record:
+            from vsd.sim.closed_loop import IdealCamera
+            from vsd.sim.record import RecordingMeasurer
+
+            measurer = RecordingMeasurer(measurer or IdealCamera(case), args.record_images)
         r = simulate(case, law, gain=schedule, dt=args.dt, max_iterations=args.max_iterations,
                      delay_iterations=args.delay, rcond=args.rcond or RCOND,
                      tolerance_px=args.tolerance_px, measurer=measurer)
@@ -138,6 +152,13 @@ def run(args: argparse.Namespace) -> int:
             sys.stdout.write(doc_text + "\n")
         else:
             Path(args.json).write_text(doc_text + "\n")
+    if args.record:
+        from vsd.sim.record import write_sim_recording
+
+        try:
+            write_sim_recording(args.record, case, results[0], measurers[0], images=args.record_images)
+        except (OSError, RuntimeError, ValueError) as exc:
+            return _usage(f"--record {args.record}: {exc}")
     if args.plot:
         from vsd.sim.plot import plot_compare, plot_run
 

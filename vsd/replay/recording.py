@@ -155,6 +155,9 @@ def open_recording(path: str, allow_truncated: bool = False) -> Recording:
         raise RecordingError(f"{path}: metadata incomplete or malformed ({_describe(exc)})") from None
     if not isinstance(config_raw, dict):
         raise RecordingError(f"{path}: metadata config.raw_json is not a JSON object")
+    if vsd_md.get("recorder") == "vsd sim":
+        raise RecordingError(f"{path}: recorded by vsd sim (an offline run, no control cycles): vsd replay "
+                             f"replays vsd run recordings")
     if sc.TOPIC_CYCLE not in topics:
         raise RecordingError(f"{path}: no {sc.TOPIC_CYCLE} channel: nothing to replay")
     return Recording(path=path, vsd=vsd_md, config_raw=config_raw,
