@@ -86,14 +86,42 @@ class CpuMeter:
         t = os.times()
         return t.user + t.system
 
-    def sample(self) -> tuple[float, float, float]:
-        return time.monotonic(), self.process_s(), self.thread_s()
+    def threads_s(self) -> dict[str, float]:
+        """CPU seconds of every thread of this process, by name (Python's thread name, else
+        the kernel's comm; duplicates numbered)."""
+        names = {t.native_id: t.name for t in threading.enumerate()}
+        out: dict[str, float] = {}
+        try:
+            tids = os.listdir("/proc/self/task")
+        except OSError:
+            return out
+        for tid in tids:
+            try:
+                with open(f"/proc/self/task/{tid}/stat") as f:
+                    head, rest = f.read().rsplit(")", 1)
+            except OSError:
+                continue  # ended meanwhile
+            fields = rest.split()
+            name = names.get(int(tid)) or head.split("(", 1)[1]
+            key, i = name, 1
+            while key in out:
+                i += 1
+                key = f"{name}#{i}"
+            out[key] = (int(fields[11]) + int(fields[12])) / self._tick
+        return out
+
+    def sample(self) -> tuple[float, float, float, dict]:
+        return time.monotonic(), self.process_s(), self.thread_s(), self.threads_s()
 
 
 def cpu_pct(a: tuple, b: tuple) -> dict:
+    """CPU in % of one core between two :meth:`CpuMeter.sample`: the process, the control
+    thread, and every thread of the process (threads that ended or began between: partial)."""
     wall = b[0] - a[0]
+    per = {k: round(100.0 * (v - a[3].get(k, 0.0)) / wall, 2) for k, v in b[3].items()}
     return {"process_pct": round(100.0 * (b[1] - a[1]) / wall, 2),
-            "control_thread_pct": round(100.0 * (b[2] - a[2]) / wall, 2)}
+            "control_thread_pct": round(100.0 * (b[2] - a[2]) / wall, 2),
+            "threads_pct": dict(sorted(per.items(), key=lambda kv: -kv[1]))}
 
 
 def _control_tid() -> int | None:
@@ -299,9 +327,14 @@ def main(argv: list[str]) -> int:
               f"p99.9 {lat['p999']:7.1f} max {lat['max']:8.1f} us  >100us {r['late_over_100us_pct']:.3f} %  "
               f"missed {r['missed_deadlines']} ({r['missed_pct']} %)  compute p50 {r['compute_us']['p50']:.1f} "
               f"p99 {r['compute_us']['p99']:.1f} us  cpu process {cpu.get('process_pct', float('nan')):.1f} % "
-              f"thread {cpu.get('control_thread_pct', float('nan')):.1f} %"
+              f"thread {cpu.get('control_thread_pct', float('nan')):.1f} %  "
+              f"spin window mean {r['spin_window_us']['mean']:.0f} us"
               + (f"  load {r['load']}" if r.get("load") else "")
               + (f"  kernels {r['kernels']}" if "kernels" in r else ""), flush=True)
+        threads = {k: v for k, v in (cpu.get("threads_pct") or {}).items() if v >= 0.1}
+        if threads:
+            print(f"{'':13s} cpu by thread (% of a core): "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in threads.items()), flush=True)
     out = {"benchmark": "loop", "duration_s": a.duration, "variants": results, "checks": checks(results)}
     for k, v in out["checks"].items():
         detail = {kk: vv for kk, vv in v.items() if kk != "met"}
