@@ -1,0 +1,142 @@
+"""``vsd bench record``: what recording and the live view cost the control loop (issue 12).
+
+The same daemon run (simulated default, camera 640x480 at 30 fps, the target moving on a circle
+so the arm never rests) in each variant, one after the other:
+  * ``none``: no recording, no view (the reference);
+  * ``jpeg``: ``[record]`` images = jpeg;
+  * ``raw``: ``[record]`` images = raw (lossless);
+  * ``view``: the live view with a connected client subscribed to every topic (a separate
+    process speaking the Foxglove WebSocket protocol, vsd/record/watch.py).
+For each: missed deadlines (% of cycles), lateness p50/p99/max (us), frames dropped by the
+camera pipeline and by the recorder's ring, cycle records dropped, and for the recordings the
+MCAP size per minute.  Targets (issue 12): each variant adds <= 0.05 percentage points of
+missed deadlines to ``none`` and no lateness-p99 change beyond run-to-run noise (reported as
+the ratio; judge it against a repeat of ``none``: ``--variants none,jpeg,none``).  Numbers are
+reported as measured; exit 1 when the missed-deadline target is not met.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+from vsd.bench.loop import CpuMeter, _control_tid, _free_port, cpu_pct
+from vsd.config import load_config
+from vsd.runtime.daemon import Daemon
+
+_CIRCLE = {"target_motion": "circle", "motion_amplitude_m": 0.02, "motion_period_s": 6.0}
+VARIANTS = ("none", "jpeg", "raw", "view")
+MAX_ADDED_PP = 0.05
+
+
+def run_variant(name: str, duration_s: float, config: str | None, workdir: str, k: int) -> dict:
+    port = _free_port()
+    over: dict = {"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]}, "sim": dict(_CIRCLE),
+                  "camera": {"fps": 30.0, "width": 640, "height": 480}}
+    path = None
+    view_port = None
+    if name in ("jpeg", "raw"):
+        path = os.path.join(workdir, f"bench-{k}-{name}.mcap")
+        over["record"] = {"enabled": True, "path": path, "images": name}
+    elif name == "view":
+        view_port = _free_port()
+        over["view"] = {"enabled": True, "host": "127.0.0.1", "port": view_port}
+    cfg = load_config(config, over)
+    d = Daemon(cfg)
+    viewer = None
+    d.start()
+    try:
+        if view_port is not None:
+            viewer = subprocess.Popen([sys.executable, "-m", "vsd.record.watch", f"ws://127.0.0.1:{view_port}",
+                                       str(duration_s + 3.0)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                      text=True)
+        time.sleep(2.0)  # warm-up (and the viewer's connection), not counted
+        meter = CpuMeter(_control_tid())
+        warm = d.stats.cycles, d.stats.missed
+        rec0 = d.summary()["recording"] or {}
+        a = meter.sample()
+        t0 = time.monotonic()
+        size0 = os.path.getsize(path) if path and os.path.exists(path) else 0
+        d.wait(duration_s=duration_s)
+        wall = time.monotonic() - t0
+        cpu = cpu_pct(a, meter.sample())
+        size1 = os.path.getsize(path) if path and os.path.exists(path) else 0
+        rec1 = d.summary()["recording"] or {}
+    finally:
+        d.shutdown()
+    s = d.stats.summary(skip=warm[0])
+    cycles = s["cycles"] - warm[0]
+    missed = s["missed_deadlines"] - warm[1]
+    out = {"cycles": cycles, "missed": missed, "missed_pct": round(100.0 * missed / max(1, cycles), 4),
+           "lateness_us": s["lateness_us"], "cpu_control_process_pct": cpu["process_pct"],
+           "frames": d.frames, "camera_frames_dropped": d.frames_dropped,
+           "recorder": {k2: rec1.get(k2, 0) - rec0.get(k2, 0) for k2 in rec1}}
+    if path:
+        final = os.path.getsize(path)
+        # growth while measured (flushed chunks) and the whole file at close, per minute of run
+        out["mcap_mb_per_min"] = round((size1 - size0) / 1e6 / wall * 60.0, 2)
+        out["mcap_file_mb"] = round(final / 1e6, 2)
+        os.remove(path)
+    if viewer is not None:
+        try:
+            o, _e = viewer.communicate(timeout=30)
+            out["viewer"] = json.loads(o.strip().splitlines()[-1]) if o.strip() else None
+        except (subprocess.TimeoutExpired, ValueError) as exc:
+            viewer.kill()
+            viewer.wait(5)
+            out["viewer"] = {"error": str(exc)}
+    return out
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="vsd bench record", description=__doc__.splitlines()[0])
+    p.add_argument("--duration", type=float, default=60.0, help="seconds measured per variant (default 60)")
+    p.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, of {', '.join(VARIANTS)}")
+    p.add_argument("--config", help="daemon config (default: the embedded simulated default)")
+    p.add_argument("--json", metavar="FILE")
+    a = p.parse_args(argv)
+    names = [n.strip() for n in a.variants.split(",") if n.strip()]
+    bad = [n for n in names if n not in VARIANTS]
+    if bad or not names:
+        print(f"vsd bench record: unknown variant {bad[0] if bad else ''!r} (known: {', '.join(VARIANTS)})",
+              file=sys.stderr)
+        return 2
+    if not a.duration > 0:
+        print("vsd bench record: --duration must be > 0", file=sys.stderr)
+        return 2
+    results: dict = {}
+    with tempfile.TemporaryDirectory(prefix="vsd-bench-record-") as workdir:
+        for k, name in enumerate(names):
+            key = name if name not in results else f"{name}#{k}"
+            r = results[key] = run_variant(name, a.duration, a.config, workdir, k)
+            lat = r["lateness_us"]
+            extra = f"  mcap {r['mcap_mb_per_min']} MB/min" if "mcap_mb_per_min" in r else ""
+            rec = r["recorder"]
+            print(f"{key:8s} cycles {r['cycles']:6d}  missed {r['missed']} ({r['missed_pct']} %)  lateness p50 "
+                  f"{lat['p50']:.1f} p99 {lat['p99']:.1f} max {lat['max']:.1f} us  camera dropped "
+                  f"{r['camera_frames_dropped']}/{r['frames']}  ring: cycles dropped {rec.get('cycles_dropped', 0)}, "
+                  f"frames sent {rec.get('frames_sent', 0)} dropped {rec.get('frames_dropped', 0)}{extra}", flush=True)
+    checks = {}
+    base = results.get("none")
+    if base is not None:
+        for key, r in results.items():
+            if key == "none":
+                continue
+            added = round(r["missed_pct"] - base["missed_pct"], 4)
+            p99 = base["lateness_us"]["p99"]
+            checks[key] = {"added_missed_pp": added, "met": added <= MAX_ADDED_PP,
+                           "p99_ratio": None if not p99 else round(r["lateness_us"]["p99"] / p99, 2)}
+    with open("/proc/loadavg") as f:
+        load = f.read().split()[:3]
+    report = {"duration_s": a.duration, "loadavg": load, "results": results, "checks": checks}
+    print(json.dumps(checks))
+    print(f"load average at the end: {' '.join(load)}")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(report, f, indent=2)
+    return 0 if all(c["met"] for c in checks.values()) else 1
