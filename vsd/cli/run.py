@@ -153,7 +153,22 @@ def run(args) -> int:
         logs.close()
 
 
+def usage_problem(args) -> str | None:
+    """A usage error of ``vsd run`` found before anything starts (one line), else None."""
+    import math
+
+    from vsd.cli.paths import output_path_problem
+
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        return f"--duration must be a positive number of seconds, got {args.duration:g}"
+    return output_path_problem("--summary-json", args.summary_json)
+
+
 def _run(args, load_config, Daemon, notifier, WatchdogPinger) -> int:
+    problem = usage_problem(args)
+    if problem:
+        print(f"vsd: {problem}", file=sys.stderr)
+        return 2
     try:
         from vsd.config import merge
 

@@ -51,7 +51,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="convergence: every point within this many pixels of its goal")
     p.add_argument("--render", action="store_true",
                    help="rendered camera and a real tracker instead of the ideal camera")
-    p.add_argument("--tracker", default="dots", choices=("dots", "esm", "lk", "klt"),
+    p.add_argument("--tracker", default=None, choices=("dots", "esm", "lk", "klt"),
                    help="with --render: the dot target and the dot tracker (default), or a textured "
                         "target tracked by ESM, LK or KLT")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON ('-' = stdout)")
@@ -64,6 +64,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "velocity versus time; with --render also rendered frames with the features")
     p.set_defaults(func=run)
     return p
+
+
+def _output_problem(args) -> str | None:
+    """--plot and --json checked before the simulation runs (type, folder, permission)."""
+    from vsd.cli.paths import output_path_problem, plot_formats
+
+    if args.plot:
+        problem = output_path_problem("--plot", args.plot, plot_formats())
+        if problem:
+            return problem
+    return None if args.json == "-" else output_path_problem("--json", args.json)
 
 
 def _usage(msg: str) -> int:
@@ -98,8 +109,18 @@ def run(args: argparse.Namespace) -> int:
         l0, linf, slope = args.adaptive_gain
         if not (l0 >= linf > 0 and slope >= 0):
             return _usage("--adaptive-gain needs L0 >= LINF > 0 and SLOPE0 >= 0")
+    if args.tracker is not None and not args.render:
+        return _usage(f"--tracker {args.tracker} needs --render (the ideal camera has no tracker)")
+    problem = _output_problem(args)
+    if problem:
+        return _usage(problem)
     try:
-        case = builtin_case(args.case) if args.case else load_case_file(args.case_file)
+        if args.case:
+            case = builtin_case(args.case)
+        else:
+            from vsd.shipped import resolve_case
+
+            case = load_case_file(resolve_case(args.case_file))
     except ConfigError as exc:
         return _usage(f"{args.case_file}: {exc.key}: {exc.problem}")
 
@@ -126,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     results, measurers = [], []
     for law in laws:
         try:
-            measurer = measurer_factory(case, args.tracker) if measurer_factory else None
+            measurer = measurer_factory(case, args.tracker or "dots") if measurer_factory else None
         except ValueError as exc:
             return _usage(str(exc))
         if args.record:
@@ -162,6 +183,9 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from vsd.sim.plot import plot_compare, plot_run
 
+        # plotting takes seconds (about 20 s for every law on a loaded 2-core machine): say so
+        print(f"vsd sim: plotting {len(results)} run{'s' if len(results) > 1 else ''} to {args.plot} ...",
+              file=sys.stderr, flush=True)
         if args.compare:
             plot_compare(results, args.plot, case.name)
         else:
