@@ -1,3 +1,4 @@
 from pathlib import Path
 
 FIXTURE = Path(__file__).resolve().parent / "data" / "sim-default-raw.mcap"
+PTU_FIXTURE = Path(__file__).resolve().parent / "data" / "ptu-emulated.mcap"

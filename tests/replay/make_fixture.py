@@ -4,6 +4,10 @@ through setpoints, requests and a restart of the servo), stopped with SIGTERM (t
 cycles and a cleanly closed file).
 
     python tests/replay/make_fixture.py [OUT.mcap]      (default: tests/replay/data/sim-default-raw.mcap)
+    python tests/replay/make_fixture.py --ptu [OUT.mcap] (default: tests/replay/data/ptu-emulated.mcap)
+
+``--ptu``: 2.5 s of configs/ptu-emulated.toml (the Dynamixel driver on its emulator, a
+joint-velocity robot: the replay needs the driver's Jacobian), measurements only (no images).
 
 Kept small (< 2 MB): the camera is 320 x 240 px (fx = fy = 300 px, the same field of view as
 the default's 640 x 480 at 600 px) without sensor noise (noise does not compress), the run
@@ -27,6 +31,8 @@ from types import SimpleNamespace
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_OUT = HERE / "data" / "sim-default-raw.mcap"
+PTU_OUT = HERE / "data" / "ptu-emulated.mcap"
+REPO = HERE.parent.parent
 
 OVERRIDES = [
     'record.images="raw"',
@@ -45,12 +51,15 @@ def free_port() -> int:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("out", nargs="?", default=str(DEFAULT_OUT))
+    ap.add_argument("out", nargs="?", default=None)
+    ap.add_argument("--ptu", action="store_true", help="the emulated Dynamixel pan-tilt unit instead")
     args = ap.parse_args(argv)
-    out = Path(args.out)
+    out = Path(args.out or (PTU_OUT if args.ptu else DEFAULT_OUT))
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.exists():
         out.unlink()
+    if args.ptu:
+        return ptu(out)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     cmd = [sys.executable, "-m", "vsd.cli.main", "run", "--record", str(out),
@@ -98,6 +107,22 @@ def main(argv=None) -> int:
         if daemon.poll() is None:
             daemon.kill()
             daemon.wait()
+    return check(out)
+
+
+def ptu(out: Path) -> int:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    link = f"/tmp/vsd-fixture-ptu-{os.getpid()}"
+    cmd = [sys.executable, "-m", "vsd.cli.main", "run", "--config", str(REPO / "configs" / "ptu-emulated.toml"),
+           "--duration", "2.5", "--record", str(out), "--set", 'record.images="none"',
+           "--set", f'robot.options.port="{link}"', "--set", f'zenoh.listen=["{endpoint}"]',
+           "--set", 'runtime.progress="never"']
+    r = subprocess.run(cmd, text=True, capture_output=True, timeout=180)
+    print(r.stdout.strip(), r.stderr.strip()[-2000:])
+    return check(out)
+
+
+def check(out: Path) -> int:
     print(f"{out}: {os.path.getsize(out) / 1e6:.2f} MB")
     check = subprocess.run([sys.executable, "-m", "vsd.cli.main", "replay", str(out)], text=True,
                            capture_output=True)

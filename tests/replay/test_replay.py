@@ -205,3 +205,23 @@ def test_replay_refuses_to_overwrite_the_recording(tmp_path, capsys):
     code, _out, err = run([str(p), "--record", str(p)], capsys)
     assert code == 2 and "overwrite" in err
     assert p.read_bytes() == FIXTURE.read_bytes()
+
+
+def test_a_joint_velocity_recording_replays_with_the_drivers_jacobian(capsys, tmp_path):
+    """The emulated Dynamixel pan-tilt unit (make_fixture.py --ptu): the step needs the robot's
+    Jacobian each cycle; the replay builds the driver from the recorded config, never opens it."""
+    import os
+
+    from tests.replay import PTU_FIXTURE
+
+    rec = open_recording(str(PTU_FIXTURE))
+    port = rec.config_raw["robot"]["options"]["port"]
+    res = replay(rec)
+    assert res.command_space == "joint_velocity" and res.law == "ptu"
+    _t, recd, rep = res.arrays()
+    assert recd.shape[1] == 2 and np.abs(recd).max() > 1e-3
+    assert res.reproduced and np.abs(rep - recd).max() <= 1e-9
+    assert not os.path.exists(port)  # no emulator, no port opened
+    code, _out, err = run([str(PTU_FIXTURE), "--gain", "2.0", "--json", str(tmp_path / "p.json")], capsys)
+    assert code == 0, err
+    assert json.loads((tmp_path / "p.json").read_text())["max_abs_command_difference"] > 1e-3

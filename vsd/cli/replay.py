@@ -30,7 +30,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "recorded robot states and timing, the tracker on raw frames when recorded.")
     p.add_argument("file", metavar="FILE.mcap", help="the recording")
     p.add_argument("--law", choices=sorted(LAWS), help="replay with another control law")
-    p.add_argument("--gain", type=float, help="replay with another gain lambda [1/s]")
+    p.add_argument("--gain", type=float,
+                   help="replay with another fixed gain lambda [1/s] (replaces a recorded adaptive gain)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value (TOML syntax), as for vsd run")
     p.add_argument("--json", metavar="OUT", help="write the summary and per-cycle commands as JSON ('-' = stdout)")
@@ -76,8 +77,11 @@ def describe(res) -> str:
            + (f" ({res.frames_missing} missing: recorded measurements used)" if res.frames_missing else "")
            if res.measurements == "frames" else "the recorded measurements")
     t = res.t_s
+    a = res.adaptive_gain
+    gain = (f"adaptive gain ({a['lambda_0']:g} -> {a['lambda_inf']:g}, slope {a['slope_0']:g})" if a
+            else f"gain {res.gain:g}")
     lines = [f"replayed {len(res.cycles)} cycles (t = {t[0]:.3f} .. {t[-1]:.3f} s) of {res.path}: law {res.law}, "
-             f"gain {res.gain:g}, {src}, {res.kernels} step"]
+             f"{gain}, {src}, {res.kernels} step"]
     diff = s["max_abs_command_difference"]
     if res.overrides:
         over = ", ".join(f"{k}={v}" for k, v in flat_overrides(res.overrides))

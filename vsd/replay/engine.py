@@ -79,6 +79,8 @@ class ReplayResult:
     cycle_gaps: int = 0  # records the recorder dropped (cycle numbers skipped)
     truncated: bool = False
     notes: list = field(default_factory=list)
+    adaptive_gain: dict | None = None  # {lambda_0, lambda_inf, slope_0} when the gain is adaptive
+    config_raw: dict = field(default_factory=dict, repr=False)  # the replayed config (parse_config input)
 
     @property
     def reproduced(self) -> bool:
@@ -94,7 +96,8 @@ class ReplayResult:
         _t, rec, rep = self.arrays()
         return {
             "file": self.path, "cycles": len(self.cycles), "command_space": self.command_space,
-            "law": self.law, "gain": self.gain, "tracker": self.tracker, "overrides": self.overrides,
+            "law": self.law, "gain": self.gain, "adaptive_gain": self.adaptive_gain,
+            "tracker": self.tracker, "overrides": self.overrides,
             "kernels": self.kernels, "measurements": self.measurements,
             "reproduced": self.reproduced,
             "max_abs_command_difference": max_abs_difference(rec, rep),
@@ -125,18 +128,29 @@ def flat_overrides(d: dict, prefix: str = ""):
 
 
 def build_config(rec: Recording, overrides: dict):
-    """The recorded config with ``overrides`` merged in (ConfigError naming a bad key)."""
+    """The recorded config with ``overrides`` merged in (ConfigError naming a bad key).  A
+    ``control.gain`` override without an ``adaptive_gain`` one is a fixed gain: it replaces a
+    recorded adaptive gain (as the ``gain`` setpoint does)."""
     from vsd.config import merge, parse_config
 
-    return parse_config(merge(rec.config_raw, overrides) if overrides else rec.config_raw,
-                        rec.config_source)
+    if not overrides:
+        return parse_config(rec.config_raw, rec.config_source)
+    raw = merge(rec.config_raw, overrides)
+    ctl_over = overrides.get("control")
+    if isinstance(ctl_over, dict) and "gain" in ctl_over and "adaptive_gain" not in ctl_over:
+        if isinstance(raw.get("control"), dict):
+            raw["control"] = {k: v for k, v in raw["control"].items() if k != "adaptive_gain"}
+    return parse_config(raw, rec.config_source)
 
 
 def robot_facts(rec: Recording, cfg):
-    """(RobotInfo, ticks): the info the recorded controller was built with and whether the
-    limiter ran in tick mode (the driver applies commands on its own tick).  From the
-    ``robot_info`` / ``limiter_ticks`` metadata; where absent, from the driver built from the
-    config (before open: nothing is opened, its info is the un-narrowed one)."""
+    """(RobotInfo, ticks, jacobian): the info the recorded controller was built with, whether
+    the limiter ran in tick mode (the driver applies commands on its own tick), and for a
+    joint-velocity robot the driver's ``jacobian(q)`` (pure kinematics from its settings).
+
+    From the ``robot_info`` / ``limiter_ticks`` metadata where present; else from the driver
+    built from the config.  The driver is built, never opened (no port, no connection): its
+    info is then the one before open, which drivers may narrow at open (the servos' own limits)."""
     from vsd.interfaces import RobotInfo
 
     d = rec.meta_json("robot_info")
@@ -153,8 +167,8 @@ def robot_facts(rec: Recording, cfg):
                              twist_frame=d.get("twist_frame", "base"))
         except (KeyError, TypeError, ValueError) as exc:
             raise RecordingError(f"{rec.path}: metadata vsd.robot_info malformed ({exc})") from None
-    if info is not None and ticks is not None:
-        return info, ticks in ("1", "true", "True")
+    if info is not None and ticks is not None and info.command_space == "twist":
+        return info, ticks in ("1", "true", "True"), None
     from vsd.registry import DriverContext, robot_driver_class
 
     ctx = DriverContext(section="robot.options", clock_ns=lambda: 0, config=cfg,
@@ -162,7 +176,12 @@ def robot_facts(rec: Recording, cfg):
     robot = robot_driver_class(cfg.robot.driver).from_config(cfg.robot.options, ctx)
     if ticks is None:
         ticks = "1" if getattr(robot, "command_effect_ns", None) is not None else "0"
-    return (info if info is not None else robot.info), ticks in ("1", "true", "True")
+    info = info if info is not None else robot.info
+    jacobian = getattr(robot, "jacobian", None) if info.command_space == "joint_velocity" else None
+    if info.command_space == "joint_velocity" and jacobian is None:
+        raise RecordingError(f"{rec.path}: robot driver {cfg.robot.driver!r} gives no jacobian(q): a "
+                             f"joint-velocity step cannot be replayed")
+    return info, ticks in ("1", "true", "True"), jacobian
 
 
 def camera_info(rec: Recording, cfg):
@@ -246,12 +265,9 @@ def replay(rec: Recording, options: ReplayOptions | None = None) -> ReplayResult
 
     opts = options or ReplayOptions()
     cfg = build_config(rec, opts.overrides)
-    info, ticks = robot_facts(rec, cfg)
+    info, ticks, jacobian = robot_facts(rec, cfg)
     check_against_robot(cfg, info)
-    if info.command_space != "twist":
-        raise RecordingError(f"{rec.path}: a {info.command_space} robot: replay needs the robot Jacobian of each "
-                             f"cycle, which this recording does not carry (twist robots only)")
-    ctl = ServoController(cfg, info, None, kernels=opts.kernels)
+    ctl = ServoController(cfg, info, jacobian, kernels=opts.kernels)
     ctl.limiter.ticks = ticks
     clock = [None]  # the recorded command_time_s of the cycle being replayed
     ctl.command_time_s = lambda: clock[0]
@@ -265,7 +281,10 @@ def replay(rec: Recording, options: ReplayOptions | None = None) -> ReplayResult
     res = ReplayResult(path=rec.path, command_space=info.command_space, law=cfg.control.law,
                        gain=cfg.control.gain, tracker=cfg.vision.tracker, overrides=opts.overrides,
                        kernels=ctl.kernels, measurements="frames" if use_frames else "recorded",
-                       truncated=rec.truncated)
+                       truncated=rec.truncated, config_raw=cfg.raw)
+    a = cfg.control.adaptive_gain
+    if a is not None:
+        res.adaptive_gain = {"lambda_0": a.lambda_0, "lambda_inf": a.lambda_inf, "slope_0": a.slope_0}
     if ctl.kernels != rec.vsd.get("kernels", ctl.kernels):
         res.notes.append(f"the recorded step ran on {rec.vsd['kernels']} kernels, the replay on {ctl.kernels} "
                          f"(they agree to rounding)")

@@ -32,7 +32,6 @@ def write_replay(rec, res, path: str) -> None:
     """Write ``res`` (vsd.replay.engine.ReplayResult of recording ``rec``) to ``path`` (must not
     exist: OSError)."""
     import foxglove
-    from vsd.config import merge
 
     if os.path.exists(path):
         raise FileExistsError(f"{path} exists")
@@ -43,8 +42,8 @@ def write_replay(rec, res, path: str) -> None:
     try:
         md = dict(rec.vsd, replay_of=os.path.abspath(rec.path), overrides=json.dumps(res.overrides))
         w.write_metadata(sc.METADATA_VSD, {k: str(v) for k, v in md.items()})
-        raw = merge(rec.config_raw, res.overrides) if res.overrides else rec.config_raw
-        w.write_metadata(sc.METADATA_CONFIG, {"raw_json": json.dumps(raw), "source": rec.config_source})
+        w.write_metadata(sc.METADATA_CONFIG, {"raw_json": json.dumps(res.config_raw, default=str),
+                                              "source": rec.config_source})
         for k, (cycle, t_s) in enumerate(zip(res.cycles, res.t_s)):
             log_ns = sc.wall_ns(t_s, rec.epoch_t0_ns)
             rep, recd = res.replayed[k], res.recorded[k]
