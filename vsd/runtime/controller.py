@@ -201,6 +201,9 @@ class ServoController:
         kernel, kstep, law_ids = loaded
         self._law_ids, self._kstep = law_ids, kstep
         self._consts = kstep.pack_consts(self.K, self.c_T_e, self.e_T_c, self.e_V_c, self.c_V_e)
+        self._twist = self.info.command_space == "twist"
+        # the flags fixed for the run (the pose and the prediction are decided per cycle)
+        self._flags = (kstep.ESTIMATE if self.estimate_target else 0) | (kstep.TWIST if self._twist else 0)
         self._servo_kernel = kernel
         self.kernels = "compiled"
 
@@ -462,20 +465,21 @@ class ServoController:
         array is reused)."""
         h = self.history
         ks = self._kstep
-        predict = self.predict and h.covers(meas.capture_s)  # the kernel looks the pose up
-        delay = self.period_s if predict else max(self.period_s, now_s - meas.capture_s)
+        capture_s = meas.capture_s
+        predict = self.predict and h.covers(capture_s)  # the kernel looks the pose up
+        period_s = self.period_s
+        delay = period_s if predict else max(period_s, now_s - capture_s)
         self._delay_s += 0.02 * (delay - self._delay_s)
         gain = self.current_gain(self._error_x)
         self.status.gain = gain
         c_T_o = meas.c_T_o
-        twist = self.info.command_space == "twist"
-        flags = ((ks.HAS_POSE if c_T_o is not None else 0) | (ks.PREDICT if predict else 0)
-                 | (ks.ESTIMATE if self.estimate_target else 0) | (ks.TWIST if twist else 0))
+        twist = self._twist
+        flags = self._flags | (ks.HAS_POSE if c_T_o is not None else 0) | (ks.PREDICT if predict else 0)
         try:
             status, rank, error_x = self._servo_kernel(
                 self._law_ids[self.law_name], flags, self._consts, meas.points_px, meas.Z,
-                _NO_POSE if c_T_o is None else c_T_o, h.t, h.T, h.n, meas.capture_s, state.b_T_e,
-                self.v_target_b, now_s - meas.capture_s, self._goal_pack(), gain, self.rcond,
+                _NO_POSE if c_T_o is None else c_T_o, h.t, h.T, h.n, capture_s, state.b_T_e,
+                self.v_target_b, now_s - capture_s, self._goal_pack(), gain, self.rcond,
                 _NO_JACOBIAN if twist else self.jacobian(state.q), self._command)
         except TypeError:  # an input of another dtype or shape than the kernel's: no command
             return None
