@@ -366,6 +366,9 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
     rt.finish()
     record, view = _record_view(root)
     root.finish()
+    if not telemetry.enabled and (record.enabled or view.enabled):
+        key = "record.enabled" if record.enabled else "view.enabled"
+        raise ConfigError(key, "needs telemetry.enabled = true (the recorder and the live view run in the bus process)")
 
     return Config(name=name, robot=robot, camera=camera, target=target, goal=goal,
                   control=control, vision=vision, sim=sim, zenoh=zenoh, telemetry=telemetry,

@@ -142,7 +142,7 @@ def test_record_sigterm_setpoints_and_read_back(tmp_path):
 def test_sigkilled_recorder_file_is_readable_up_to_the_last_seconds(tmp_path):
     port = free_port()
     path = tmp_path / "killed.mcap"
-    dp = RecordingDaemon(tmp_path, [f"zenoh.listen=['tcp/127.0.0.1:{port}']", "record.flush_s=0.5"],
+    dp = RecordingDaemon(tmp_path, [f"zenoh.listen=['tcp/127.0.0.1:{port}']"],  # default flush_s (1 s)
                          str(path)).start()
     s = None
     try:
@@ -212,6 +212,7 @@ def test_rotation_by_time_gives_files_each_readable_alone(tmp_path):
     (["--set", "view.image_scale=2.0"], "view.image_scale"),
     (["--set", "record.enabled=true"], "record.path"),
     (["--record", "/nonexistent-dir/x.mcap"], "record.path"),
+    (["--record", "x.mcap", "--set", "telemetry.enabled=false"], "telemetry.enabled"),
 ])
 def test_bad_record_and_view_values_exit_2_with_one_line(tmp_path, args, words):
     r = subprocess.run([sys.executable, "-m", "vsd.cli.main", "run", "--duration", "1",

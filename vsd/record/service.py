@@ -24,6 +24,8 @@ from vsd.record import schema as sc
 log = logging.getLogger("vsd.record")
 
 STATS_PERIOD_S = 1.0
+CLOSE_DRAIN_S = 1.5  # at close, record what is queued for at most this long (the daemon waits 5 s)
+NICE_INCREMENT = 10  # the recorder thread yields the CPU to the vision process and zenoh: it drops instead
 CALIBRATION_PERIOD_S = 1.0
 MAX_CYCLES_PER_PASS = 256  # then frames get their turn
 IDLE_SLEEP_S = 0.005
@@ -44,6 +46,11 @@ def metadata_records(cfg, ch, facts) -> dict[str, dict[str, str]]:
               "command_space": facts.command_space, "rate_hz": repr(cfg.robot.rate_hz),
               "images": cfg.record.images, "name": cfg.name}
     vsd_md.update({k: str(v) for k, v in lay.items()})
+    # what a replay needs to build the same controller: the driver's hard limits (after open),
+    # the operating limits when this bus process started, the limiter's tick mode
+    vsd_md["hard_limits"] = json.dumps(dict(zip(("velocity", "acceleration", "jerk"), facts.hard_limits)))
+    vsd_md["limits"] = json.dumps(dict(zip(("velocity", "acceleration", "jerk"), facts.limits)))
+    vsd_md["limiter_ticks"] = "true" if ch.limiter_ticks else "false"
     try:
         import vsd
 
@@ -203,6 +210,11 @@ class RecordService:
 
     # -- the thread -------------------------------------------------------------------------------
     def _run(self) -> None:
+        try:  # Linux: a thread's nice value is its own (setpriority on the thread id)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(),
+                           min(19, os.getpriority(os.PRIO_PROCESS, 0) + NICE_INCREMENT))
+        except (OSError, AttributeError):
+            pass
         while not self._stop.is_set():
             try:
                 busy = self._drain()
@@ -239,21 +251,27 @@ class RecordService:
                     chs.log_json(sc.TOPIC_RECORDER, data, sc.wall_ns(t, self.epoch))
 
     def _drain(self, final: bool = False) -> bool:
-        """One pass over both rings; True when there was something to do."""
+        """One pass over both rings (``final``: until both are empty or CLOSE_DRAIN_S passed:
+        what is left then is not recorded); True when there was something to do."""
         busy = False
-        for _ in range(MAX_CYCLES_PER_PASS if not final else self.cycles.capacity):
-            data = self.cycles.pop()
-            if data is None:
-                break
-            busy = True
-            self._cycle(np.frombuffer(data, dtype=np.float64))
-        for _ in range(2 if not final else self.frames.capacity):
-            data = self.frames.pop()
-            if data is None:
-                break
-            busy = True
-            self._frame(data)
-        return busy
+        t_end = time.monotonic() + CLOSE_DRAIN_S
+        while True:
+            n = 0
+            for _ in range(MAX_CYCLES_PER_PASS):
+                data = self.cycles.pop()
+                if data is None:
+                    break
+                n += 1
+                self._cycle(np.frombuffer(data, dtype=np.float64))
+            for _ in range(2):
+                data = self.frames.pop()
+                if data is None:
+                    break
+                n += 1
+                self._frame(data)
+            busy = busy or n > 0
+            if not final or n == 0 or time.monotonic() > t_end:
+                return busy
 
     def _cycle(self, rec: np.ndarray) -> None:
         self.n_cycles += 1

@@ -65,6 +65,7 @@ class BusChannels:
     frames_record: int = 0
     record_wanted: str = ""  # vsd.record.switch.ShmSwitch: on while a recorder or view wants data
     epoch_t0_ns: int = 0  # wall-clock ns of the daemon's t0
+    limiter_ticks: bool = False  # the robot applies commands on its own tick (limiter.ticks)
 
 
 @dataclass(frozen=True)

@@ -282,7 +282,8 @@ class Daemon:
                 "cycles_record": layout.nbytes, "cycle_layout": layout.as_dict(),
                 "frames": self.ch_frames.name, "frames_capacity": FRAMES_CAPACITY,
                 "frames_record": self.ch_frames.record_bytes, "record_wanted": self.ch_record_wanted.name,
-                "epoch_t0_ns": time.time_ns() - (self.clock.now_ns() - self.t0_ns)}
+                "epoch_t0_ns": time.time_ns() - (self.clock.now_ns() - self.t0_ns),
+                "limiter_ticks": getattr(self.robot, "command_effect_ns", None) is not None}
 
     def _bus_facts(self) -> DaemonFacts:
         cfg, ctl = self.cfg, self.controller
