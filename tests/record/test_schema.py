@@ -125,6 +125,19 @@ def test_frames_through_their_ring(shm):
     assert g.image.shape == (48, 64) and np.array_equal(g.image, img[:, :, 0])
 
 
+def test_a_view_alone_gets_only_the_frames_it_shows(shm):
+    n = record_size(4)
+    ring = shm(ShmRing(64, frame_record_bytes(8, 8, n)))
+    on = shm(ShmSwitch())
+    on.set(True, frame_interval_s=0.1)
+    offer = FrameOffer(ring, on)
+    img = np.zeros((8, 8), np.uint8)
+    sent = [offer.offer(img, k, k / 30.0, np.zeros(n)) for k in range(30)]  # 1 s at 30 fps
+    assert sum(sent) == 10 and ring.dropped == 0  # 10 Hz: skipped, not dropped
+    on.set(True)  # a recorder: every frame
+    assert all(offer.offer(img, k, 1.0 + k / 30.0, np.zeros(n)) for k in range(30))
+
+
 @pytest.mark.parametrize("payload,expected", [
     (b"start", ("start", None)), (b"stop", ("stop", None)), (b"run-1.mcap", ("start", "run-1.mcap")),
     (b'"night_run.mcap"', ("start", "night_run.mcap")),

@@ -42,21 +42,32 @@ class FrameOffer:
         self.ring = ring
         self.wanted = wanted
         self.offered = 0
-        self._head = np.zeros(FRAME_HEADER)
+        self._last_s = -1e9
+        self._buf = np.zeros(ring.record_bytes, dtype=np.uint8)  # the record is assembled here
+        self._head = self._buf[:8 * FRAME_HEADER].view(np.float64)
 
     def offer(self, image: np.ndarray, seq: int, capture_s: float, meas_record: np.ndarray) -> bool:
         if not self.wanted.is_set():
             return False
+        interval = self.wanted.frame_interval_s
+        if interval > 0.0 and capture_s - self._last_s < 0.999 * interval:
+            return False  # the consumer wants fewer frames (a live view alone): not sent, not a drop
+        self._last_s = capture_s
+        if len(self.ring) >= self.ring.capacity:  # full: drop before copying anything
+            self.ring.count_drop()
+            return False
         img = np.ascontiguousarray(image, dtype=np.uint8)
         ch = 1 if img.ndim == 2 else img.shape[2]
-        h = self._head
-        h[:] = (seq, capture_s, img.shape[0], img.shape[1], ch, meas_record.size)
-        data = h.tobytes() + meas_record.tobytes() + img.tobytes()
-        if len(data) > self.ring.record_bytes:
+        o = 8 * (FRAME_HEADER + meas_record.size)
+        n = o + img.size
+        if n > self._buf.size:
             self.ring.count_drop()  # an image larger than configured: counted, not sent
             return False
+        self._head[:] = (seq, capture_s, img.shape[0], img.shape[1], ch, meas_record.size)
+        self._buf[8 * FRAME_HEADER:o] = np.asarray(meas_record, dtype=np.float64).view(np.uint8)
+        self._buf[o:n] = img.reshape(-1)
         self.offered += 1
-        if not self.ring.push(data):
+        if not self.ring.push(self._buf[:n]):
             self.ring.count_drop()
             return False
         return True

@@ -96,6 +96,7 @@ class RecordService:
         self._cd_T_o = cfg.goal.cd_T_o
         self._drops0 = (self.cycles.dropped, self.frames.dropped)
         self._meas_cache: dict = {}
+        self._frame_interval_s = 0.0
 
     # -- control (any thread) ---------------------------------------------------------------------
     def start(self) -> None:
@@ -227,8 +228,10 @@ class RecordService:
 
     def _housekeeping(self) -> None:
         want = self.recorder.active or (self.view is not None and self.view.watched)
-        if want != self.wanted.is_set():
-            self.wanted.set(want)
+        interval = 0.0 if self.recorder.active or not want else self.view.image_period_s
+        if want != self.wanted.is_set() or interval != self._frame_interval_s:
+            self.wanted.set(want, interval)
+            self._frame_interval_s = interval
         with self.lock:
             try:
                 self.recorder.tick()
