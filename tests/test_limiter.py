@@ -1,5 +1,7 @@
 """The ruckig limiter: velocity clamp preserving direction, acceleration and jerk limits."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -320,3 +322,44 @@ def test_receipt_robot_limits_hold_whatever_the_write_latency(report):
         assert 0.99 < ratio <= 1 + 1e-9
     else:
         assert ratio > 1.2
+
+
+def _bits(v):
+    return [math.copysign(1.0, x) for x in v], list(v)
+
+
+@pytest.mark.parametrize("ticks", [False, True])
+def test_skipping_ruckig_at_rest_changes_nothing(ticks):
+    """At rest with a zero target the update is skipped; velocity, acceleration (signs of zero
+    included), counters and every later command are those of a limiter that always calls
+    ruckig, through rest phases, NaN targets, stalls, repeats, resets and new limits."""
+    rng = np.random.default_rng(21)
+    a = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    b = VelocityLimiter(6, DT, VMAX, AMAX, JMAX)
+    b.skip_at_rest = False
+    a.ticks = b.ticks = ticks
+    t = 0.0
+    for k in range(6000):
+        phase = (k // 300) % 4
+        if phase == 0:
+            target = rng.uniform(-0.3, 0.3, 6)
+        elif phase == 1:
+            target = np.zeros(6) if k % 7 else -np.zeros(6)
+        elif phase == 2:
+            target = np.full(6, np.nan) if k % 50 == 0 else np.zeros(6)
+        else:
+            target = rng.uniform(-1e-3, 1e-3, 6) if k % 100 < 30 else np.zeros(6)
+        if k % 997 == 0:
+            a.reset(np.full(6, -0.0), None)
+            b.reset(np.full(6, -0.0), None)
+        if k % 1499 == 0:
+            a.set_limits(VMAX, AMAX * 0.5, JMAX)
+            b.set_limits(VMAX, AMAX * 0.5, JMAX)
+        t += DT * (3.0 if k % 211 == 0 else (0.0 if k % 173 == 0 else 1.0))  # stalls, repeats
+        va, vb = a.update(target, t), b.update(target, t)
+        assert _bits(va) == _bits(vb), k
+        assert _bits(a.acceleration) == _bits(b.acceleration), k
+        a.took_effect(t + DT * 0.5 if k % 13 == 0 else t)
+        b.took_effect(t + DT * 0.5 if k % 13 == 0 else t)
+    assert (a.stalls, a.repeats, a.errors, a.limits_hit) == (b.stalls, b.repeats, b.errors, b.limits_hit)
+    assert a.skipped > 500 and b.skipped == 0

@@ -106,6 +106,13 @@ def clamp_values(v: list, v_max: list) -> tuple[list, bool]:
     return v, False
 
 
+def _all_zero(a: list) -> bool:
+    for x in a:
+        if x != 0.0:
+            return False
+    return True
+
+
 def _same(a: list, b: list) -> bool:
     """Element-wise equality as ``np.array_equal`` (NaN never equal, even to itself)."""
     for x, y in zip(a, b):
@@ -157,6 +164,12 @@ class VelocityLimiter:
         self._v_held = [0.0] * n  # tick mode: what the robot holds until the last command applies
         self._v_prev_cmd = [0.0] * n  # tick mode: the command before the last one
         self._zeros = [0.0] * n
+        # At rest with a zero target ruckig returns the same rest state (+0.0 velocity and
+        # acceleration, position unchanged, Finished; checked for every sign of zero in the
+        # inputs): once one such update ran, the next ones are skipped (``skip_at_rest``).
+        self.skip_at_rest = True
+        self._at_rest_exact = False
+        self.skipped = 0
         self.set_limits(max_velocity, max_acceleration, max_jerk)
 
     @property
@@ -172,6 +185,7 @@ class VelocityLimiter:
         self._inp.max_velocity = self._v_max
         self._inp.max_acceleration = self.max_acceleration.tolist()
         self._inp.max_jerk = self.max_jerk.tolist()
+        self._at_rest_exact = False  # ruckig judges the new limits at the next update
 
     def reset(self, velocity: np.ndarray | None = None, acceleration: np.ndarray | None = None) -> None:
         """Restart from a measured state (e.g. after a reconnect or re-enable)."""
@@ -184,6 +198,7 @@ class VelocityLimiter:
         self._a = np.broadcast_to(a, (self.n,)).tolist()
         self._v_held = self._v  # what the robot has now
         self._v_prev_cmd = self._v
+        self._at_rest_exact = False
 
     def took_effect(self, t_s: float) -> None:
         """The last command took effect at ``t_s`` (s, control clock) at the latest: the time
@@ -237,6 +252,11 @@ class VelocityLimiter:
             self.repeats += 1
             return self.velocity
         self.last_dt_s = dt
+        zero_target = _all_zero(target)
+        if self._at_rest_exact and zero_target:
+            self.skipped += 1  # what ruckig would return: the state it returned last time
+            return self.velocity
+        rest_in = zero_target and _all_zero(self._v) and _all_zero(self._a)
         inp, out = self._inp, self._out
         inp.target_velocity = target
         try:
@@ -248,10 +268,13 @@ class VelocityLimiter:
         if result == _WORKING or result == _FINISHED:
             out.pass_to_input(inp)
             self._v = v = out.new_velocity
-            self._a = out.new_acceleration
+            self._a = a = out.new_acceleration
             self.velocity[:] = v
+            self._at_rest_exact = (self.skip_at_rest and rest_in and result == _FINISHED
+                                   and _all_zero(v) and _all_zero(a))
         else:
             self.errors += 1
+            self._at_rest_exact = False
             self._brake(dt)
         return self.velocity
 
