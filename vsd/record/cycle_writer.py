@@ -38,6 +38,20 @@ class CycleWriter:
         self._mode_index = {m: i for i, m in enumerate(SERVO_MODES)}
         self._robot_mode_index = {m: i for i, m in enumerate(ROBOT_MODES)}
         self.written = 0
+        # views made once: filling them costs no slicing on the control thread
+        r, lay = self.rec, layout
+        i = layout.idx
+        self._i_now, self._i_ct, self._i_te = i["now_s"], i["command_time_s"], i["took_effect_s"]
+        self._i_stamp, self._i_smode, self._i_nsp = i["state_stamp_s"], i["state_mode"], i["n_setpoints"]
+        assert [i[k] for k in ("cycle", "flags", "mode", "lateness_us", "compute_us", "missed", "n_requests")] \
+            == [0, 4, 5, 6, 7, 8, 9]
+        self._q, self._dq = r[lay.q:lay.q + lay.n_joints], r[lay.dq:lay.dq + lay.n_joints]
+        self._T = r[lay.b_T_e:lay.b_T_e + 16].reshape(4, 4)
+        self._v = r[lay.v_b:lay.v_b + 6]
+        self._meas = r[lay.meas:lay.meas + lay.meas_n]
+        self._cmd = r[lay.command:lay.command + lay.n_axes]
+        self._goal = r[lay.goal_px:lay.goal_px + 2 * lay.n_points].reshape(lay.n_points, 2)
+        self._bytes = r.view(np.uint8)  # pushed as is: one copy, into the ring
 
     # -- the command-time source the controller calls inside step() ------------------------------
     def wrap_time_source(self, source):
@@ -58,10 +72,10 @@ class CycleWriter:
         self.active = self.wanted.is_set()
         if not self.active:
             return
-        r, i = self.rec, self.lay.idx
-        r[i["now_s"]] = now_s
-        r[i["command_time_s"]] = _NAN
-        r[i["took_effect_s"]] = _NAN
+        r = self.rec
+        r[self._i_now] = now_s
+        r[self._i_ct] = _NAN
+        r[self._i_te] = _NAN
         self.flags = sc.F_RESTING if resting else 0
         self.n_req = self.n_sp = 0
 
@@ -73,25 +87,24 @@ class CycleWriter:
     def state(self, s) -> None:
         if not self.active:
             return
-        r, lay = self.rec, self.lay
-        r[lay.idx["state_stamp_s"]] = (s.stamp_ns - self.t0_ns) * 1e-9
-        r[lay.idx["state_mode"]] = self._robot_mode_index.get(s.mode, -1)
-        n = lay.n_joints
+        r = self.rec
+        r[self._i_stamp] = (s.stamp_ns - self.t0_ns) * 1e-9
+        r[self._i_smode] = self._robot_mode_index.get(s.mode, -1)
+        n = self.lay.n_joints
         q, dq = s.q, s.dq
         if q is not None and len(q) == n:
-            r[lay.q:lay.q + n] = q
+            self._q[:] = q
         if dq is not None and len(dq) == n:
-            r[lay.dq:lay.dq + n] = dq
-        r[lay.b_T_e:lay.b_T_e + 16] = s.b_T_e.reshape(-1)
-        r[lay.v_b:lay.v_b + 6] = s.v_b
+            self._dq[:] = dq
+        self._T[:] = s.b_T_e
+        self._v[:] = s.v_b
         self.flags |= sc.F_HAS_STATE
 
     def measurement(self, rec: np.ndarray | None, new: bool) -> None:
         """The measurement record the step will read (``rec``: its encoded float64 record)."""
         if not self.active or rec is None:
             return
-        lay = self.lay
-        self.rec[lay.meas:lay.meas + lay.meas_n] = rec[:lay.meas_n]
+        self._meas[:] = rec[:self.lay.meas_n]
         self.flags |= sc.F_HAS_MEAS | (sc.F_NEW_MEAS if new else 0)
 
     def setpoint(self, data: bytes) -> None:
@@ -109,8 +122,7 @@ class CycleWriter:
     def stepped(self, command: np.ndarray) -> None:
         """The step ran and returned ``command`` (n_axes)."""
         if self.active:
-            lay = self.lay
-            self.rec[lay.command:lay.command + lay.n_axes] = command
+            self._cmd[:] = command
             self.flags |= sc.F_STEPPED
 
     def flag(self, bit: int) -> None:
@@ -119,7 +131,7 @@ class CycleWriter:
 
     def took_effect(self, t_s: float) -> None:
         if self.active:
-            self.rec[self.lay.idx["took_effect_s"]] = t_s
+            self.rec[self._i_te] = t_s
             self.flags |= sc.F_WROTE
 
     def end(self, cycle: int, mode: str, lateness_ns: int, compute_ns: int, missed: int,
@@ -128,19 +140,16 @@ class CycleWriter:
         recorded as the command of a cycle whose step did not run."""
         if not self.active:
             return
-        r, lay, i = self.rec, self.lay, self.lay.idx
-        r[i["cycle"]] = cycle
-        r[i["flags"]] = self.flags
-        r[i["mode"]] = self._mode_index.get(mode, -1)
-        r[i["lateness_us"]] = lateness_ns / 1000.0
-        r[i["compute_us"]] = compute_ns / 1000.0
-        r[i["missed"]] = missed
-        r[i["n_requests"]] = self.n_req
-        r[i["n_setpoints"]] = self.n_sp
-        r[lay.goal_px:lay.goal_px + 2 * lay.n_points] = goal_px.reshape(-1)
+        r = self.rec
+        r[0] = cycle
+        # flags, mode, lateness_us, compute_us, missed, n_requests: contiguous (CycleLayout._FIXED)
+        r[4:10] = (self.flags, self._mode_index.get(mode, -1), lateness_ns / 1000.0, compute_ns / 1000.0,
+                   missed, self.n_req)
+        r[self._i_nsp] = self.n_sp
+        self._goal[:] = goal_px
         if not self.flags & sc.F_STEPPED:
-            r[lay.command:lay.command + lay.n_axes] = held_command
-        if self.ring.push(r.tobytes()):
+            self._cmd[:] = held_command
+        if self.ring.push(self._bytes):
             self.written += 1
         else:
             self.ring.count_drop()  # the bus process fell behind: count, never wait
