@@ -32,6 +32,7 @@ import sys
 import threading
 import time
 
+from vsd.cli.helptext import doc_summary
 from vsd.config import load_config
 from vsd.runtime.clock import MonotonicClock
 from vsd.runtime.daemon import Daemon
@@ -122,6 +123,35 @@ def cpu_pct(a: tuple, b: tuple) -> dict:
     return {"process_pct": round(100.0 * (b[1] - a[1]) / wall, 2),
             "control_thread_pct": round(100.0 * (b[2] - a[2]) / wall, 2),
             "threads_pct": dict(sorted(per.items(), key=lambda kv: -kv[1]))}
+
+
+class DriverTimer:
+    """Wall time spent inside the robot driver's ``read_state`` and ``write_command`` (the
+    control thread's calls; for the simulated arm that is its model, not the controller).
+    Installed on the driver instance after the daemon started (perf_counter_ns: ~0.1 us a
+    call added)."""
+
+    def __init__(self, robot):
+        self.ns = 0
+        self.calls = 0
+        for name in ("read_state", "write_command"):
+            setattr(robot, name, self._timed(getattr(robot, name)))
+
+    def _timed(self, fn):
+        clock = time.perf_counter_ns
+
+        def timed(*args, **kwargs):
+            t0 = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.ns += clock() - t0
+                self.calls += 1
+        return timed
+
+    def reset(self) -> None:
+        self.ns = 0
+        self.calls = 0
 
 
 def _control_tid() -> int | None:
@@ -245,15 +275,21 @@ def run_variant(name: str, duration_s: float, config: str | None, flood_rate_hz:
     load = None
     load_report = None
     d.start()
+    driver = DriverTimer(d.robot)
     try:
         if name in LOADS:
             load = start_load(LOADS[name], endpoint, cfg.name, flood_rate_hz)
         time.sleep(1.0)  # warm-up (and the load generator's connection), not counted
         meter = CpuMeter(_control_tid())
         warm = d.stats.cycles, d.stats.missed, d.stats.overruns
+        driver.reset()
         a = meter.sample()
         d.wait(duration_s=duration_s)
-        cpu = cpu_pct(a, meter.sample())
+        b = meter.sample()
+        driver_ns = driver.ns
+        cpu = cpu_pct(a, b)
+        cpu["robot_driver_calls_pct"] = round(100.0 * driver_ns * 1e-9 / (b[0] - a[0]), 2)
+        cpu["process_without_driver_calls_pct"] = round(cpu["process_pct"] - cpu["robot_driver_calls_pct"], 2)
     finally:
         if load is not None:
             load_report = stop_load(load)
@@ -302,7 +338,7 @@ def checks(results: dict) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="vsd bench loop", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="vsd bench loop", description=doc_summary(__doc__))
     p.add_argument("--duration", type=float, default=20.0, help="seconds measured per variant (default 20)")
     p.add_argument("--variants", default=DEFAULT_VARIANTS,
                    help=f"comma-separated, of {', '.join(VARIANTS)} (default {DEFAULT_VARIANTS})")
@@ -331,6 +367,11 @@ def main(argv: list[str]) -> int:
               f"spin window mean {r['spin_window_us']['mean']:.0f} us"
               + (f"  load {r['load']}" if r.get("load") else "")
               + (f"  kernels {r['kernels']}" if "kernels" in r else ""), flush=True)
+        if "robot_driver_calls_pct" in cpu:
+            print(f"{'':13s} of the process: robot driver calls (read_state + write_command, wall) "
+                  f"{cpu['robot_driver_calls_pct']:.1f} %, the rest {cpu['process_without_driver_calls_pct']:.1f} % "
+                  f"(compute includes the driver calls; spin window mean {r['spin_window_us']['mean']:.0f} us)",
+                  flush=True)
         threads = {k: v for k, v in (cpu.get("threads_pct") or {}).items() if v >= 0.1}
         if threads:
             print(f"{'':13s} cpu by thread (% of a core): "
