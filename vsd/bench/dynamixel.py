@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from vsd.cli.helptext import doc_summary
+
 
 def _stats(wall_s: list[float], cpu_s: float) -> dict:
     w = np.array(wall_s) * 1e3
@@ -30,7 +32,7 @@ def _stats(wall_s: list[float], cpu_s: float) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="vsd bench dynamixel", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="vsd bench dynamixel", description=doc_summary(__doc__))
     p.add_argument("--cycles", type=int, default=2000, help="cycles per variant (default 2000)")
     p.add_argument("--rt-priority", type=int, default=70, help="emulator SCHED_FIFO priority (0: normal)")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON")

@@ -25,6 +25,8 @@ import threading
 import time
 from pathlib import Path
 
+from vsd.cli.helptext import doc_summary
+
 VALID = (("gain", "0.8"), ("gain", "1.2"), ("target_lost_timeout_s", "0.5"), ("gain", "1.0"),
          ("target_lost_timeout_s", "0.4"))
 INVALID = (("gain", "NaN"), ("gain", "-3"), ("warp_drive", "9"), ("limits", '{"velocity": [1e9'),
@@ -174,7 +176,7 @@ def run_variant(variant: str, duration_s: float, rate_hz: float, pythonpath: str
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="vsd bench flood", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="vsd bench flood", description=doc_summary(__doc__))
     p.add_argument("--duration", type=float, default=20.0, help="seconds idle or flooded per variant (default 20)")
     p.add_argument("--rate", type=float, default=2000.0, help="setpoints per second (default 2000)")
     p.add_argument("--variants", default="idle,valid,invalid", help="comma-separated: idle, valid, invalid")

@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from vsd.cli.helptext import doc_summary
 from vsd.control.interaction import point_interaction_matrix
 from vsd.control.laws import LAWS, Features, get_law
 from vsd.sim.cases import Case, builtin_case
@@ -112,7 +113,7 @@ def measure(points: int = 4, calls: int = 5000, laws: list[str] | None = None) -
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="vsd bench laws", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="vsd bench laws", description=doc_summary(__doc__))
     p.add_argument("--points", type=int, default=4, help="number of target points (>= 4)")
     p.add_argument("--calls", type=int, default=5000, help="timed calls per law")
     p.add_argument("--laws", default=None, help="comma-separated subset (default: all)")

@@ -26,6 +26,7 @@ import tempfile
 import time
 
 from vsd.bench.loop import CpuMeter, _control_tid, _free_port, cpu_pct
+from vsd.cli.helptext import doc_summary
 from vsd.config import load_config
 from vsd.runtime.daemon import Daemon
 
@@ -94,7 +95,7 @@ def run_variant(name: str, duration_s: float, config: str | None, workdir: str, 
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="vsd bench record", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="vsd bench record", description=doc_summary(__doc__))
     p.add_argument("--duration", type=float, default=60.0, help="seconds measured per variant (default 60)")
     p.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, of {', '.join(VARIANTS)}")
     p.add_argument("--config", help="daemon config (default: the embedded simulated default)")

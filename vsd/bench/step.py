@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 
+from vsd.cli.helptext import doc_summary
 from vsd.config import load_config
 from vsd.control.laws import LAWS
 from vsd.geometry.camera import project, transform_points
@@ -239,7 +240,7 @@ def measure_startup(repeats: int = 3, cold: bool = False) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="vsd bench step", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="vsd bench step", description=doc_summary(__doc__))
     p.add_argument("--cycles", type=int, default=5000, help="timed cycles per law (default 5000)")
     p.add_argument("--warmup", type=int, default=500, help="untimed cycles first (default 500)")
     p.add_argument("--laws", default=None, help="comma-separated subset (default: all)")

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from vsd.cli.helptext import doc_summary
 from vsd.sim_drivers.textures import natural_image
 from vsd.vision.esm import ESM
 from vsd.vision.lk import InverseCompositionalLK
@@ -304,7 +305,7 @@ def format_table(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="vsd bench tracker", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="vsd bench tracker", description=doc_summary(__doc__))
     ap.add_argument("--json", metavar="FILE", help="write the results as JSON")
     ap.add_argument("--trials", type=int, default=50, help="trials per level (default 50)")
     ap.add_argument("--sizes", type=int, nargs="+", default=[100, 200], help="template sides (px)")

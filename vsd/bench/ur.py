@@ -25,6 +25,8 @@ import time
 
 import numpy as np
 
+from vsd.cli.helptext import doc_summary
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -273,7 +275,7 @@ def bench_daemon(duration_s: float, config: str) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="vsd bench ur", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="vsd bench ur", description=doc_summary(__doc__))
     p.add_argument("--samples", type=int, default=2000, help="speedL commands per round-trip variant")
     p.add_argument("--duration", type=float, default=15.0, help="daemon seconds measured per variant")
     p.add_argument("--config", default="ur-emulated", help="the emulated-UR daemon config: a file or "

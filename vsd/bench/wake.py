@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from vsd.cli.helptext import doc_summary
 from vsd.runtime.clock import MonotonicClock
 from vsd.runtime.loop import FixedPeriodScheduler, TimingStats
 from vsd.runtime.realtime import make_current_thread_realtime
@@ -48,7 +49,7 @@ def measure(window_us: float, adaptive: bool, duration_s: float, period_ns: int)
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="vsd bench wake", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="vsd bench wake", description=doc_summary(__doc__))
     p.add_argument("--duration", type=float, default=5.0, help="seconds per window (default 5)")
     p.add_argument("--windows", default="0,30,60,100,200", help="fixed spin windows, us (default 0,30,60,100,200)")
     p.add_argument("--max-window", type=float, default=200.0, help="the adaptive window's bound, us (default 200)")

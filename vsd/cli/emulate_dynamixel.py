@@ -7,8 +7,10 @@ from __future__ import annotations
 def add_parser(subparsers) -> None:
     from vsd.sim_drivers.dynamixel_emulator.cli import add_arguments
 
+    from vsd.cli.helptext import DefaultsHelpFormatter
+
     p = subparsers.add_parser(
-        "dynamixel", help="emulated Dynamixel X-series servo chain behind a pty",
+        "dynamixel", formatter_class=DefaultsHelpFormatter, help="emulated Dynamixel X-series servo chain behind a pty",
         description="Emulate a chain of Dynamixel X-series servos (Protocol 2.0) behind a pseudo-terminal; "
                     "open --link with dynamixel-sdk like a USB adapter. Faults can be injected from the "
                     "command line or at run time over the control socket (LINK.ctl, JSON lines).")

@@ -143,7 +143,12 @@ def run(args) -> int:
     from vsd.runtime.daemon import Daemon
 
     # Logging from a helper thread: the control thread never blocks on a write to stderr.
-    logs = setup_logging("info")
+    import os
+
+    from vsd.ops.journal import LEVELS
+
+    level = getattr(args, "log_level", None) or os.environ.get("VSD_LOG_LEVEL", "info")
+    logs = setup_logging(level if level in LEVELS else "info")
     # unset_environment: the vision child process must not talk to systemd for us.
     notifier = SystemdNotifier.from_env(unset_environment=True)
     try:
