@@ -241,7 +241,10 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the daemon, which stops us
     from vsd.ops.journal import setup_logging
 
-    logs = setup_logging("info")
+    from vsd.ops.journal import LEVELS
+
+    level = os.environ.get("VSD_LOG_LEVEL", "info")  # vsd --log-level (vsd/cli/main.py)
+    logs = setup_logging(level if level in LEVELS else "info")
     side = bus = record = None
     term = {}
 
