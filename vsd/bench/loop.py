@@ -33,7 +33,6 @@ import threading
 import time
 
 from vsd.cli.helptext import doc_summary
-from vsd.cli.helptext import doc_summary
 from vsd.config import load_config
 from vsd.runtime.clock import MonotonicClock
 from vsd.runtime.daemon import Daemon
