@@ -54,7 +54,7 @@ def resolve_config(arg: str | None) -> str | None:
     found = _shipped(arg, configs_dir(), ("configs/", "./configs/"))
     if found is not None:
         return str(found)
-    raise ConfigError("--config", f"no file {arg!r} and no shipped config of that name "
+    raise ConfigError("--config", f"cannot read {arg}: no such file, and no shipped config of that name "
                                   f"(shipped: {', '.join(config_names())})")
 
 
@@ -66,5 +66,5 @@ def resolve_case(arg: str) -> str:
     found = _shipped(arg, configs_dir() / "cases", ("configs/cases/", "./configs/cases/", "cases/"))
     if found is not None:
         return str(found)
-    raise ConfigError("--case-file", f"no file {arg!r} and no shipped case of that name "
+    raise ConfigError("--case-file", f"cannot read {arg}: no such file, and no shipped case of that name "
                                      f"(shipped: {', '.join(case_names())})")
