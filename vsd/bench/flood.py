@@ -25,6 +25,7 @@ import threading
 import time
 from pathlib import Path
 
+from vsd.bench import missed_pct
 from vsd.cli.helptext import doc_summary
 
 VALID = (("gain", "0.8"), ("gain", "1.2"), ("target_lost_timeout_s", "0.5"), ("gain", "1.0"),
@@ -169,7 +170,7 @@ def run_variant(variant: str, duration_s: float, rate_hz: float, pythonpath: str
     log_lines = len([ln for ln in (work / "daemon.err").read_text(errors="replace").splitlines() if ln.strip()])
     return {
         "variant": variant, "exit_code": proc.returncode, "cycles": s["cycles"],
-        "missed": s["missed_deadlines"], "missed_pct": round(100.0 * s["missed_deadlines"] / max(1, s["cycles"]), 3),
+        "missed": s["missed_deadlines"], "missed_pct": round(missed_pct(s["missed_deadlines"], s["cycles"]), 3),
         "lateness_us": s["lateness_us"], "log_lines": log_lines, "flood": flood_stats,
         "realtime": s.get("realtime"),
     }

@@ -32,6 +32,7 @@ import sys
 import threading
 import time
 
+from vsd.bench import missed_pct
 from vsd.cli.helptext import doc_summary
 from vsd.config import load_config
 from vsd.runtime.clock import MonotonicClock
@@ -258,7 +259,7 @@ def run_bare(duration_s: float, cfg) -> dict:
     s["missed_deadlines"] -= result.get("warm_missed", 0)
     s["cpu"] = result.get("cpu")
     s["realtime"] = {"fifo": result.get("fifo")}
-    s["missed_pct"] = round(100.0 * s["missed_deadlines"] / max(1, s["cycles"]), 4)
+    s["missed_pct"] = missed_pct(s["missed_deadlines"], s["cycles"])
     return s
 
 
@@ -298,7 +299,7 @@ def run_variant(name: str, duration_s: float, config: str | None, flood_rate_hz:
     s["cycles"] -= warm[0]
     s["missed_deadlines"] -= warm[1]
     s["overruns"] -= warm[2]
-    s["missed_pct"] = round(100.0 * s["missed_deadlines"] / max(1, s["cycles"]), 4)
+    s["missed_pct"] = missed_pct(s["missed_deadlines"], s["cycles"])
     s["cpu"] = cpu
     s["frames"] = d.frames
     s["frames_dropped"] = d.frames_dropped

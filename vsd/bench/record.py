@@ -25,6 +25,7 @@ import sys
 import tempfile
 import time
 
+from vsd.bench import missed_pct
 from vsd.bench.loop import CpuMeter, _control_tid, _free_port, cpu_pct
 from vsd.cli.helptext import doc_summary
 from vsd.config import load_config
@@ -73,7 +74,7 @@ def run_variant(name: str, duration_s: float, config: str | None, workdir: str, 
     s = d.stats.summary(skip=warm[0])
     cycles = s["cycles"] - warm[0]
     missed = s["missed_deadlines"] - warm[1]
-    out = {"cycles": cycles, "missed": missed, "missed_pct": round(100.0 * missed / max(1, cycles), 4),
+    out = {"cycles": cycles, "missed": missed, "missed_pct": missed_pct(missed, cycles),
            "lateness_us": s["lateness_us"], "cpu_control_process_pct": cpu["process_pct"],
            "frames": d.frames, "camera_frames_dropped": d.frames_dropped,
            "recorder": {k2: rec1.get(k2, 0) - rec0.get(k2, 0) for k2 in rec1}}

@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+from vsd.bench import missed_pct
 from vsd.cli.helptext import doc_summary
 
 def _free_port() -> int:
@@ -244,14 +245,15 @@ def _daemon_run(config: str | None, overrides: dict, duration_s: float) -> dict:
     d.start()
     try:
         time.sleep(1.5)  # warm-up, not counted
-        warm = d.stats.cycles
+        warm, warm_missed = d.stats.cycles, d.stats.missed
         d.wait(duration_s=duration_s)
         fault = d.fault
     finally:
         d.shutdown()
     s = d.stats.summary(skip=warm)
     s["cycles"] = s["cycles"] - warm
-    s["missed_pct"] = round(100.0 * s["missed_deadlines"] / max(1, s["cycles"]), 4)
+    s["missed_deadlines"] -= warm_missed  # the warm-up's were counted against the measured cycles
+    s["missed_pct"] = missed_pct(s["missed_deadlines"], s["cycles"])
     s["fifo"] = d.realtime.fifo
     s["robot_fault"] = fault
     return s
