@@ -2,7 +2,9 @@
 RTDEReceiveInterface).
 
 Commands: a base-frame TCP twist ``[vx, vy, vz, wx, wy, wz]`` (m/s, rad/s; the linear
-velocity of the TCP point) sent with ``speedL`` every control cycle (``command = "servol"``
+velocity of the TCP point) sent with ``speedL`` every control cycle, clipped to one period's
+change and ramped on the robot's clock at that change's own rate (``speedl_acceleration`` is
+the ceiling; safety.speedl_ramp) (``command = "servol"``
 integrates it into a servoL target pose instead).  speedL latches the velocity on the robot,
 so the driver arms the RTDE watchdog before the first non-zero command (``watchdog_hz``: the
 control script stops the program when no command arrives for 1/f s) and calls ``speedStop``
@@ -37,7 +39,7 @@ from vsd.interfaces import RobotCommand, RobotInfo, RobotState
 from .events import DriverEvents
 from .link import Link, construct_bounded, describe_loss, on_fifo_thread, set_thread_fifo, set_thread_other
 from .options import CONTROL_RATE_HZ, DEFAULT_LIMITS, JOINT_NAMES, TCP_SPEED_CAP, URSettings, parse_settings
-from .safety import limit_twist, mode_from_status, release_safety_stop, wait_until
+from .safety import limit_twist, mode_from_status, release_safety_stop, speedl_ramp, wait_until
 
 log = logging.getLogger("vsd.drivers.ur")
 
@@ -80,6 +82,8 @@ class URArm:
         self._last_v = [0.0] * 6  # the last commanded twist (plain floats, see limit_twist)
         self._vmax = [float(x) for x in info.max_velocity]
         self._dv_max = [float(x) * self._period_ns * 1e-9 for x in info.max_acceleration]
+        # smallest per-axis acceleration limit of the linear and angular parts (safety.speedl_ramp)
+        self._ramp_limits = (float(min(info.max_acceleration[:3])), float(min(info.max_acceleration[3:])))
         self._status_cache: tuple = (None, 0, None, "", ())  # (link, stamp, latch, mode, faults)
         self._last_cmd_ns = 0
         self._servo_target: np.ndarray | None = None
@@ -479,7 +483,9 @@ class URArm:
             self.counters["clipped_velocity"] += 1
         if clipped_a:
             # one control period's worth of change per command, whatever the loop's lateness: a
-            # late loop then accelerates more slowly, never faster (speedL ramps at speedl_acceleration)
+            # late loop then accelerates more slowly, never faster (and speedL ramps at this
+            # command's own step, safety.speedl_ramp: two writes between two of the robot's
+            # ticks are spread over two ticks)
             self.counters["clipped_acceleration"] += 1
         st = self.settings
         if self._halt_request.is_set() or not self._cmd_lock.acquire(timeout=self._period_ns * 0.25e-9):
@@ -500,7 +506,9 @@ class URArm:
             self._halted = False
             self._last_kick_ns = 0
             if st.command == "speedl":
-                ok = link.control.speedL(v, st.speedl_acceleration, st.speedl_time)
+                a = speedl_ramp(v, self._last_v, self._period_ns * 1e-9, *self._ramp_limits,
+                                st.speedl_acceleration)
+                ok = link.control.speedL(v, a, st.speedl_time)
             else:
                 ok = self._servo(link, np.array(v), now)
         except (RuntimeError, ValueError) as exc:

@@ -6,6 +6,7 @@ Pure functions here except ``reenable_robot``, which talks to the dashboard serv
 
 from __future__ import annotations
 
+import math
 import time
 
 from vsd.errors import SafetyStop, Timeout
@@ -59,6 +60,31 @@ def limit_twist(v: list[float], last: list[float], v_max: list[float],
         v = [y + d / ratio for y, d in zip(last, dv)]
         clipped_a = True
     return v, clipped_v, clipped_a
+
+
+def speedl_ramp(v: list[float], last: list[float], period_s: float, a_linear: float, a_angular: float,
+                cap: float) -> float:
+    """The acceleration argument of one speedL (m/s^2 for the linear part of the twist, and the
+    same number in rad/s^2 for the angular part: speedL has one).
+
+    speedL moves the robot's TCP twist toward the command at that rate, per part by vector
+    norm, on the robot's own tick.  A fixed rate above the limits let a tick take two
+    commands' steps at once whenever two writes landed between two ticks (a late cycle, then
+    an on-time one; or a late tick of the controller): measured on the emulator's clock, 1.7-1.85x
+    the limit for one tick and up to 1.14x over 10 ms.  Here the rate is this command's own
+    step since ``last`` (the last command sent), so a tick never takes more than one step: two
+    writes between two ticks are spread over two ticks.
+
+    The two parts share the rate: it is the smaller part's step (the other part then ramps
+    more slowly than commanded, never faster); a part whose command did not change counts at
+    its own limit (``a_linear`` / ``a_angular``: the smallest per-axis acceleration limit of
+    the part, under which no axis of it can exceed its limit whatever it still has to catch
+    up).  At least the smaller of those two (a robot a step behind still catches up), at most
+    ``cap`` (speedl_acceleration)."""
+    lin = math.sqrt((v[0] - last[0]) ** 2 + (v[1] - last[1]) ** 2 + (v[2] - last[2]) ** 2) / period_s
+    ang = math.sqrt((v[3] - last[3]) ** 2 + (v[4] - last[4]) ** 2 + (v[5] - last[5]) ** 2) / period_s
+    need = min(lin if lin > 0.0 else a_linear, ang if ang > 0.0 else a_angular)
+    return min(cap, max(min(a_linear, a_angular), need))
 
 
 def wait_until(pred, deadline: float, what: str) -> None:

@@ -230,3 +230,54 @@ def test_disconnect_halts_reconnects_with_backoff_and_needs_reenable(arm, emulat
     drive(arm, twist(0.02, 0.0, 0.0, 0.0, 0.0, 0.0), 0.2)
     arm.halt()
     assert arm.read_state(0.1).b_T_e[0, 3] > s0.b_T_e[0, 3] + 0.002
+
+
+def _writes_in_pairs(arm, cmd: RobotCommand, seconds: float, every: int) -> None:
+    """``_drive`` with, every ``every``-th cycle, a second write 0.3 ms after the first: a late
+    cycle followed at once by an on-time one, i.e. two writes between two of the robot's ticks
+    (on a loaded machine the daemon does this, and a late tick of the controller too)."""
+    period = 1.0 / arm.info.control_rate_hz
+    t0 = time.monotonic()
+    k = 0
+    while time.monotonic() - t0 < seconds:
+        arm.read_state(0.1)
+        arm.write_command(cmd)
+        if k % every == every - 1:
+            t_pair = time.perf_counter() + 0.0003
+            while time.perf_counter() < t_pair:
+                pass
+            arm.write_command(cmd)
+        k += 1
+        delay = t0 + k * period - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+
+
+def test_two_writes_between_ticks_never_give_the_arm_two_steps_on_its_clock(arm, emulator):
+    """Issue 10, the soak's emulator_killed failures (1.12-1.14x over 10 ms of the robot's
+    clock): every write is clipped to one period's change, but speedL ramped at a fixed
+    speedl_acceleration above the limits, so a tick that found two new writes took both steps
+    at once (measured: 1.7-1.85x for that tick).  The arm's own record (the emulator's motion log,
+    its clock) must show at most one period's change per tick and the limit over 10 ms."""
+    from vsd.soak.checks import MotionSample, limit_ratios
+
+    a_max = arm.info.max_acceleration
+    dv_tick = a_max * (1.0 / arm.info.control_rate_hz)  # one period's change per axis
+    t_from = time.monotonic_ns()
+    # accelerating at the limit all the way (every write clipped), for 0.2 s: 0.2 m/s < v_max
+    on_control_thread(_writes_in_pairs, arm, twist(0.0, 0.0, 5.0, 0.0, 0.0, 0.0), 0.2, 5)
+    assert arm.counters["clipped_acceleration"] > 50
+    arm.halt()
+    rows = [r for r in emulator.faults.call("motion_log", since_ns=t_from)["rows"] if r[2] == "speedl"]
+    assert len(rows) > 80
+    v = np.array([r[4] for r in rows])
+    assert v[-1][2] > 0.15  # it did accelerate
+    per_tick = np.max(np.abs(np.diff(v, axis=0)) / dv_tick, axis=1)
+    samples = [MotionSample(t * 1e-9, ts, np.asarray(x, float), "daemon") for t, ts, _m, _q, x in rows]
+    over_10ms = limit_ratios(samples, arm.info.max_velocity, a_max, None, 0.010)["acceleration_daemon"]
+    # 2 %: the TCP twist is J(q) dq of the arm's joints (the Jacobian moves within a tick)
+    assert np.max(per_tick) <= 1.02, np.round(np.sort(per_tick)[-5:], 3)
+    assert over_10ms <= 1.02
+    # back down, so later tests have room
+    drive(arm, twist(0.0, 0.0, -0.2, 0.0, 0.0, 0.0), 0.2)
+    arm.halt()

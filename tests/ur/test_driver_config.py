@@ -92,3 +92,22 @@ def test_open_refuses_a_controller_that_never_streams_instead_of_freezing():
         assert emu.status()["runtime_state"] == "STOPPED"  # ur-rtde was never started
     finally:
         emu.close()
+
+
+def test_speedl_ramp_is_the_commands_own_step_within_the_safe_rate_and_the_cap():
+    from vsd.drivers.ur_arm.safety import speedl_ramp
+
+    T = 0.002
+    last = [0.0] * 6
+    # a linear step of 2 mm/s in one period: 1 m/s^2 (the arm reaches it in one tick, no sooner)
+    assert speedl_ramp([0.0, 0.0, 0.002, 0, 0, 0], last, T, 0.5, 3.0, 10.0) == pytest.approx(1.0)
+    # both parts move: the smaller step sets the rate (the other part ramps more slowly, never faster)
+    assert speedl_ramp([0.004, 0, 0, 0, 0, 0.012], last, T, 0.5, 3.0, 10.0) == pytest.approx(2.0)
+    # a part that does not change counts at its own safe rate; never below the smaller safe rate
+    assert speedl_ramp([0, 0, 0, 0, 0, 0.012], last, T, 1.0, 3.0, 10.0) == pytest.approx(1.0)
+    assert speedl_ramp(last, last, T, 1.0, 3.0, 10.0) == pytest.approx(1.0)
+    assert speedl_ramp([0.0, 0.0, 0.0001, 0, 0, 0], last, T, 1.0, 3.0, 10.0) == pytest.approx(1.0)
+    # never above the configured speedl_acceleration
+    assert speedl_ramp([0.0, 0.0, 0.1, 0, 0, 0.1], last, T, 1.0, 3.0, 4.0) == pytest.approx(4.0)
+    # a part standing still may still be catching up: the rate stays within its safe rate
+    assert speedl_ramp([0.0, 0.0, 0.1, 0, 0, 0], last, T, 1.0, 3.0, 40.0) == pytest.approx(3.0)
