@@ -116,7 +116,8 @@ def main(argv: list[str]) -> int:
               f"  cpu {r['cpu_ms_per_cycle']:.3f} ms/cycle  (max {r['max_rate_hz']:.0f} Hz)")
     print(f"  missing servo: vsd {vm['wall_ms']:.1f} ms wall / {vm['cpu_ms']:.1f} ms cpu; "
           f"plain SDK {bm['wall_ms']:.1f} ms wall / {bm['cpu_ms']:.1f} ms cpu")
-    print(f"  ratios baseline/vsd: {results['ratios_baseline_over_vsd']}")
+    print("  ratios plain SDK / vsd: " + ", ".join(f"{k.replace('_', ' ')} {v:.2f}"
+                                                 for k, v in results["ratios_baseline_over_vsd"].items()))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)

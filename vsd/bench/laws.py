@@ -149,4 +149,4 @@ def main(argv: list[str]) -> int:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
             f.write("\n")
-    return 0
+    return 0 if out.get("ibvs_meets_target", True) else 1  # exit 1: a target not met (vsd.bench)

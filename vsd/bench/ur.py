@@ -276,6 +276,39 @@ def bench_daemon(duration_s: float, config: str) -> dict:
     return out
 
 
+def format_round_trip(r: dict) -> str:
+    """The round-trip results as a table (us)."""
+    lines = [f"round trip (us), controller period {r['controller_period_us']:.0f} us:",
+             f"  {'path':40s} {'n':>6s} {'median':>8s} {'p99':>8s} {'max':>8s}"]
+    for key, v in r.items():
+        if isinstance(v, dict) and "n" in v:
+            if not v["n"]:
+                lines.append(f"  {key.replace('_', ' '):40s} {0:6d} {'-':>8s} {'-':>8s} {'-':>8s}")
+            else:
+                lines.append(f"  {key.replace('_', ' '):40s} {v['n']:6d} {v['median_us']:8.1f} {v['p99_us']:8.1f} "
+                             f"{v['max_us']:8.1f}")
+    for key in ("ratio_driver_vs_raw_median", "ratio_driver_vs_raw_p99"):
+        if key in r:
+            lines.append(f"  {key.replace('_', ' ')}: {r[key]:.2f}")
+    return "\n".join(lines)
+
+
+def format_daemon(d: dict) -> str:
+    """The daemon runs (emulated UR beside the simulated arm) as a table."""
+    lines = [f"daemon, {d['duration_s']:g} s each (us):",
+             f"  {'run':14s} {'cycles':>7s} {'missed':>7s} {'missed %':>9s} {'late p50':>9s} {'p99':>8s} "
+             f"{'max':>8s} {'compute p50':>12s}"]
+    for label, key in (("emulated UR", "ur_emulated"), ("simulated arm", "baseline_sim_arm")):
+        s = d[key]
+        lines.append(f"  {label:14s} {s['cycles']:7d} {s['missed_deadlines']:7d} {s['missed_pct']:9.3f} "
+                     f"{s['lateness_us']['p50']:9.1f} {s['lateness_us']['p99']:8.1f} {s['lateness_us']['max']:8.1f} "
+                     f"{s['compute_us']['p50']:12.1f}" + (f"  robot fault: {s['robot_fault']}" if s.get("robot_fault") else ""))
+    ratios = ", ".join(f"{k.replace('_', ' ')} {'-' if v is None else f'{v:.2f}'}"
+                       for k, v in d["ratio_ur_vs_sim"].items())
+    lines.append(f"  ratios emulated UR / simulated arm: {ratios}")
+    return "\n".join(lines)
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="vsd bench ur", description=doc_summary(__doc__))
     p.add_argument("--samples", type=int, default=2000, help="speedL commands per round-trip variant")
@@ -294,11 +327,14 @@ def main(argv: list[str]) -> int:
     except ConfigError as exc:
         print(f"vsd bench ur: {exc}", file=sys.stderr)
         return 2
+    print(f"vsd bench ur: round trip, {args.samples} speedL commands per variant ...", file=sys.stderr, flush=True)
     results = {"round_trip": bench_round_trip(args.samples, args.rt_priority)}
-    print(json.dumps({"round_trip": results["round_trip"]}, indent=2), flush=True)
+    print(format_round_trip(results["round_trip"]), flush=True)
     if not args.skip_daemon:
+        print(f"vsd bench ur: the daemon, {args.duration:g} s on the emulated UR and {args.duration:g} s on the "
+              "simulated arm ...", file=sys.stderr, flush=True)
         results["daemon"] = bench_daemon(args.duration, args.config)
-        print(json.dumps({"daemon": results["daemon"]}, indent=2), flush=True)
+        print(format_daemon(results["daemon"]), flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)

@@ -110,12 +110,16 @@ class Progress:
 
 
 def format_summary(s: dict) -> str:
+    from vsd.bench import missed_pct
+
     lines = [
         f"converged:              {'yes' if s['converged'] else 'no'}",
         f"time to converge:       {s['time_to_converge_s']} s" if s["converged"] else "time to converge:       -",
         f"final feature error:    {s['final_feature_error_px']} px",
         f"control cycles:         {s['cycles']}",
-        f"missed deadlines:       {s['missed_deadlines']}",
+        # a period the loop overran is skipped (no command in it): periods = cycles + missed
+        f"missed deadlines:       {s['missed_deadlines']} of {s['cycles'] + s['missed_deadlines']} periods "
+        f"({missed_pct(s['missed_deadlines'], s['cycles']):.2f} %)",
         "lateness p50/p99/max:   {p50} / {p99} / {max} us".format(**s["lateness_us"]),
         f"frames dropped:         {s['frames_dropped']} of {s['frames']}",
     ]
