@@ -83,7 +83,8 @@ def test_camera_calibration_round_trip(tmp_path, board, capsys):
     assert cam["cy"] == pytest.approx(K_TRUE[1, 2], abs=2.0)
     assert cam["dist"][0] == pytest.approx(DIST_TRUE[0], abs=0.02)
     assert cam["dist"][1] == pytest.approx(DIST_TRUE[1], abs=0.05)
-    assert "RMS" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "RMS" in err and "finding the 9x6 board in 14 images" in err  # progress before the slow part
 
 
 @pytest.mark.timeout(60)
@@ -139,6 +140,13 @@ def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys):
     rc = cli.run(Args(what="camera", images=str(empty), pattern="nine", square_m=SQUARE, output=None,
                       rational_k3=False))
     assert rc == 2 and "--pattern" in capsys.readouterr().err
+
+
+def test_an_unwritable_output_is_refused_before_the_images_are_read(tmp_path, capsys):
+    rc = cli.run(Args(what="camera", images=str(tmp_path / "none"), pattern="9x6", square_m=SQUARE,
+                      output="/nonexistent/dir/camera.toml", rational_k3=False))
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "\n" not in err and "--output" in err and "/nonexistent/dir" in err
 
 
 def test_calibrate_parser_is_registered():

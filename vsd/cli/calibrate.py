@@ -71,7 +71,15 @@ def run(args) -> int:
         pattern = _pattern(args.pattern)
         if not args.square_m > 0:
             raise ValueError("--square-m must be > 0")
+        from vsd.cli.paths import output_path_problem
+
+        problem = output_path_problem("--output", args.output)
+        if problem:
+            raise ValueError(problem)
         files = cal.list_images(args.images)
+        # finding the board takes about a second per image: say what is going on
+        print(f"vsd calibrate: finding the {pattern[0]}x{pattern[1]} board in {len(files)} images ...",
+              file=sys.stderr, flush=True)
         images = [cal.read_grey(f) for f in files]
         names = [f.name for f in files]
         if args.what == "camera":
