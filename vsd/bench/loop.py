@@ -357,7 +357,9 @@ def main(argv: list[str]) -> int:
         print("vsd bench loop: --duration must be > 0", file=sys.stderr)
         return 2
     results = {}
-    for name in names:
+    for i, name in enumerate(names, 1):
+        print(f"vsd bench loop: {name} ({i}/{len(names)}), {a.duration:g} s after a warm-up ...", file=sys.stderr,
+              flush=True)
         r = results[name] = run_variant(name, a.duration, a.config, a.flood_rate)
         lat, cpu = r["lateness_us"], r.get("cpu") or {}
         print(f"{name:13s} cycles {r['cycles']:6d}  lateness p50 {lat['p50']:7.1f} p99 {lat['p99']:7.1f} "
