@@ -33,6 +33,7 @@ HERE = Path(__file__).resolve().parent
 DEFAULT_OUT = HERE / "data" / "sim-default-raw.mcap"
 PTU_OUT = HERE / "data" / "ptu-emulated.mcap"
 REPO = HERE.parent.parent
+ATTEMPTS = 3
 
 OVERRIDES = [
     'record.images="raw"',
@@ -56,10 +57,18 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out or (PTU_OUT if args.ptu else DEFAULT_OUT))
     out.parent.mkdir(parents=True, exist_ok=True)
-    if out.exists():
-        out.unlink()
-    if args.ptu:
-        return ptu(out)
+    for attempt in range(1, ATTEMPTS + 1):
+        if out.exists():
+            out.unlink()
+        (ptu if args.ptu else sim_default)(out)
+        problem = check(out)
+        if problem is None:
+            return 0
+        print(f"attempt {attempt}: {problem}")
+    return 1
+
+
+def sim_default(out: Path) -> None:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     cmd = [sys.executable, "-m", "vsd.cli.main", "run", "--record", str(out),
@@ -107,10 +116,9 @@ def main(argv=None) -> int:
         if daemon.poll() is None:
             daemon.kill()
             daemon.wait()
-    return check(out)
 
 
-def ptu(out: Path) -> int:
+def ptu(out: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     link = f"/tmp/vsd-fixture-ptu-{os.getpid()}"
     cmd = [sys.executable, "-m", "vsd.cli.main", "run", "--config", str(REPO / "configs" / "ptu-emulated.toml"),
@@ -119,15 +127,26 @@ def ptu(out: Path) -> int:
            "--set", 'runtime.progress="never"']
     r = subprocess.run(cmd, text=True, capture_output=True, timeout=180)
     print(r.stdout.strip(), r.stderr.strip()[-2000:])
-    return check(out)
 
 
-def check(out: Path) -> int:
-    print(f"{out}: {os.path.getsize(out) / 1e6:.2f} MB")
-    check = subprocess.run([sys.executable, "-m", "vsd.cli.main", "replay", str(out)], text=True,
-                           capture_output=True)
-    print(check.stdout.strip(), check.stderr.strip())
-    return check.returncode
+def check(out: Path) -> str | None:
+    """None when the recording is a good fixture: it replays exactly and (raw frames) the
+    recorder kept at least 90 % of the frames the step used; else what is wrong."""
+    from vsd.replay.engine import replay
+    from vsd.replay.recording import open_recording
+
+    size = os.path.getsize(out)
+    print(f"{out}: {size / 1e6:.2f} MB")
+    if size > 2e6:
+        return f"{size / 1e6:.2f} MB is too big for a fixture"
+    res = replay(open_recording(str(out)))
+    print(res.summary())
+    if not res.reproduced:
+        return "the recording does not replay exactly"
+    used = res.frames_processed + res.frames_missing
+    if res.measurements == "frames" and res.frames_missing > 0.1 * used:
+        return f"the recorder dropped {res.frames_missing} of the {used} frames the step used (loaded machine?)"
+    return None
 
 
 if __name__ == "__main__":

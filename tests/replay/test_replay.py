@@ -225,3 +225,19 @@ def test_a_joint_velocity_recording_replays_with_the_drivers_jacobian(capsys, tm
     code, _out, err = run([str(PTU_FIXTURE), "--gain", "2.0", "--json", str(tmp_path / "p.json")], capsys)
     assert code == 0, err
     assert json.loads((tmp_path / "p.json").read_text())["max_abs_command_difference"] > 1e-3
+
+
+def test_resting_set_by_the_shutdown_after_the_record_read_it_is_inferred(cycles):
+    """Daemon.shutdown() sets the controller's resting flag from another thread: the record of
+    the first resting cycle can say resting=False while its step saw True (mode 'stopped')."""
+    k0 = next(k for k, c in enumerate(cycles) if c["resting"])
+    assert cycles[k0]["mode"] == "stopped" and "stop" not in cycles[k0]["requests"]
+
+    def edit(k, c):
+        if k == k0:
+            c["resting"] = False
+        return c
+
+    res = replay(_Edited(open_recording(str(FIXTURE)), edit))
+    assert res.reproduced and res.resting_inferred_at == cycles[k0]["cycle"]
+    assert any("resting" in n for n in res.notes)

@@ -80,6 +80,7 @@ class ReplayResult:
     truncated: bool = False
     notes: list = field(default_factory=list)
     adaptive_gain: dict | None = None  # {lambda_0, lambda_inf, slope_0} when the gain is adaptive
+    resting_inferred_at: int | None = None  # the cycle resting was inferred from the recorded mode
     config_raw: dict = field(default_factory=dict, repr=False)  # the replayed config (parse_config input)
 
     @property
@@ -144,44 +145,51 @@ def build_config(rec: Recording, overrides: dict):
 
 
 def robot_facts(rec: Recording, cfg):
-    """(RobotInfo, ticks, jacobian): the info the recorded controller was built with, whether
-    the limiter ran in tick mode (the driver applies commands on its own tick), and for a
-    joint-velocity robot the driver's ``jacobian(q)`` (pure kinematics from its settings).
+    """(RobotInfo, ticks, jacobian): the robot's info with the hard limits the recorded
+    controller had, whether the limiter ran in tick mode (the driver applies commands on its
+    own tick), and for a joint-velocity robot the driver's ``jacobian(q)`` (pure kinematics
+    from its settings).
 
-    From the ``robot_info`` / ``limiter_ticks`` metadata where present; else from the driver
-    built from the config.  The driver is built, never opened (no port, no connection): its
-    info is then the one before open, which drivers may narrow at open (the servos' own limits)."""
-    from vsd.interfaces import RobotInfo
+    The driver is built from the config, never opened (no port, no connection).  Drivers may
+    narrow their limits at open (the servos' own Velocity Limit): the ``hard_limits`` metadata
+    (the controller's min(config, driver) after open) replaces the built driver's, so limits
+    raised by an override stay capped at the recorded ones.  ``limiter_ticks`` likewise; absent,
+    the built driver says (``command_effect_ns``)."""
+    import dataclasses
 
-    d = rec.meta_json("robot_info")
-    ticks = rec.vsd.get("limiter_ticks")
-    info = None
-    if d is not None:
-        try:
-            info = RobotInfo(name=str(d["name"]), kind=d["kind"], command_space=d["command_space"],
-                             joint_names=tuple(d.get("joint_names", ())),
-                             control_rate_hz=float(d["control_rate_hz"]),
-                             max_velocity=np.asarray(d["max_velocity"], float),
-                             max_acceleration=np.asarray(d["max_acceleration"], float),
-                             max_jerk=np.asarray(d["max_jerk"], float),
-                             twist_frame=d.get("twist_frame", "base"))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise RecordingError(f"{rec.path}: metadata vsd.robot_info malformed ({exc})") from None
-    if info is not None and ticks is not None and info.command_space == "twist":
-        return info, ticks in ("1", "true", "True"), None
+    from vsd.errors import ConfigError
     from vsd.registry import DriverContext, robot_driver_class
 
     ctx = DriverContext(section="robot.options", clock_ns=lambda: 0, config=cfg,
                         extras={"clock": None, "t0_ns": 0})
-    robot = robot_driver_class(cfg.robot.driver).from_config(cfg.robot.options, ctx)
+    try:
+        robot = robot_driver_class(cfg.robot.driver).from_config(cfg.robot.options, ctx)
+    except ConfigError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a driver that cannot even be built here
+        raise RecordingError(f"{rec.path}: robot driver {cfg.robot.driver!r} cannot be built "
+                             f"({type(exc).__name__}: {exc})") from None
+    info = robot.info
+    hard = rec.meta_json("hard_limits")
+    if hard is not None:
+        try:
+            arr = {k: np.asarray(hard[k], float) for k in ("velocity", "acceleration", "jerk")}
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RecordingError(f"{rec.path}: metadata vsd.hard_limits malformed ({exc})") from None
+        if any(a.shape != info.max_velocity.shape for a in arr.values()):
+            raise RecordingError(f"{rec.path}: metadata vsd.hard_limits has not {info.max_velocity.size} axes")
+        info = dataclasses.replace(info, max_velocity=arr["velocity"], max_acceleration=arr["acceleration"],
+                                   max_jerk=arr["jerk"])
+    ticks = rec.vsd.get("limiter_ticks")
     if ticks is None:
-        ticks = "1" if getattr(robot, "command_effect_ns", None) is not None else "0"
-    info = info if info is not None else robot.info
+        ticks = getattr(robot, "command_effect_ns", None) is not None
+    else:
+        ticks = ticks in ("1", "true", "True")
     jacobian = getattr(robot, "jacobian", None) if info.command_space == "joint_velocity" else None
     if info.command_space == "joint_velocity" and jacobian is None:
         raise RecordingError(f"{rec.path}: robot driver {cfg.robot.driver!r} gives no jacobian(q): a "
                              f"joint-velocity step cannot be replayed")
-    return info, ticks in ("1", "true", "True"), jacobian
+    return info, ticks, jacobian
 
 
 def camera_info(rec: Recording, cfg):
@@ -327,6 +335,9 @@ def replay(rec: Recording, options: ReplayOptions | None = None) -> ReplayResult
                 a = float("nan") if idx == (-1,) else float(rec_cmd[idx])
                 b = float("nan") if idx == (-1,) else float(rep_cmd[idx])
                 res.first_divergence = Divergence(cycle, now_s, name, a, b)
+    if res.resting_inferred_at is not None:
+        res.notes.append(f"cycle {res.resting_inferred_at}: the record's resting flag was read before the "
+                         f"shutdown set it; the recorded mode 'stopped' says the step saw it")
     if remeasure is not None:
         res.frames_processed, res.frames_missing = remeasure.processed, remeasure.missing
         if remeasure.missing:
@@ -367,6 +378,12 @@ def _replay_cycle(ctl, c: dict, remeasure, res: ReplayResult, opts: ReplayOption
         if st is None:
             raise ValueError("a stepped cycle without its robot state")
         state = sc.state_from_dict(st)
+        stop_pending = ctl._requests["stop"] != ctl._requests_seen["stop"]  # applied by this step
+        if not ctl.resting and c.get("mode") == "stopped" and not ctl.stopped and not stop_pending:
+            # Daemon.shutdown() sets resting from another thread: it can land after the record
+            # read the flag and before the step did.  "stopped" without a stop is resting.
+            ctl.resting = True
+            res.resting_inferred_at = int(c["cycle"])
         t = c.get("command_time_s")
         clock[0] = float(t) if t is not None else math.nan
         ctl.step(float(c["now_s"]), state, meas)
