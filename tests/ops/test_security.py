@@ -34,6 +34,7 @@ def make_pki(etc: Path) -> None:
     ca.issue("vsd-daemon", server=True, stem="daemon")
     ca.issue("vsd-operator", server=False, stem="operator")
     ca.issue("vsd-viewer", server=False, stem="viewer")
+    ca.issue("vsd-stranger", server=False, stem="stranger")  # the right CA, a CN no ACL subject lists
 
 
 def cli(*argv: str) -> int:
@@ -103,6 +104,24 @@ def test_tls_client_certificates_and_acl(tmp_path, capsys):
         assert cli("status", "--connect", ep, "--timeout", "1") == 1
         assert "cannot connect" in capsys.readouterr().err
         assert cli("status", "--connect", ep, "--zenoh-config", str(rogue_cfg), "--timeout", "1") == 1
+        assert "cannot connect" in capsys.readouterr().err
+        # a certificate of the right CA with an unlisted CN: the session opens (TLS accepts it) but
+        # access control (default deny) lets nothing through: no liveliness, status, state or set
+        stranger_cfg = tmp_path / "stranger.json5"
+        stranger_cfg.write_text(op_cfg.read_text().replace(f"{etc}/tls/operator.pem", f"{etc}/tls/stranger.pem")
+                                .replace(f"{etc}/tls/operator-key.pem", f"{etc}/tls/stranger-key.pem"))
+        stranger = client_session(ep, stranger_cfg)
+        try:
+            assert get_json(stranger, "vsd/sim/status", timeout_s=1.0) is None
+            assert collect_states(stranger, 0.5) == 0
+            stranger.put("vsd/sim/setpoint/stop", "")
+        finally:
+            stranger.close()
+        assert cli("status", "--connect", ep, "--zenoh-config", str(stranger_cfg), "--timeout", "1") == 1
+        assert "no vsd daemon named 'sim' answered" in capsys.readouterr().err
+        assert cli("set", "stop", "--connect", ep, "--zenoh-config", str(stranger_cfg), "--timeout", "1") == 1
+        capsys.readouterr()
+        assert get_json(operator, "vsd/sim/status")["mode"] != "stopped"
         # and plain tcp is not offered
         assert cli("status", "--connect", f"tcp/127.0.0.1:{port}", "--timeout", "1") == 1
         assert daemon.alive()
