@@ -114,6 +114,8 @@ class SharedArraySlot(SharedBlock):
         """``(new, values)``: new is True when a newer consistent record than the last read
         was obtained.  ``values`` is the reader's own copy (stable until the next read)."""
         buf = self._buf
+        if buf[0] == self._last_seq:  # nothing written since (per cycle: no copy of the record)
+            return False, self._last
         for _ in range(2):
             s1 = buf[0]
             if s1 % 2.0 == 0.0:
