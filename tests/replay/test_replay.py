@@ -241,3 +241,48 @@ def test_resting_set_by_the_shutdown_after_the_record_read_it_is_inferred(cycles
     res = replay(_Edited(open_recording(str(FIXTURE)), edit))
     assert res.reproduced and res.resting_inferred_at == cycles[k0]["cycle"]
     assert any("resting" in n for n in res.notes)
+
+
+def _split(src, first, second, at_fraction=0.5):
+    """Write ``src`` as two files the way the recorder rotates (each with the metadata, the
+    schemas and channels it uses), split at the log time of the cycle ``at_fraction`` through."""
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f:
+        r = make_reader(f)
+        meta = [(m.name, dict(m.metadata)) for m in r.iter_metadata()]
+        msgs = list(r.iter_messages())
+    cyc_times = [m.log_time for _s, c, m in msgs if c.topic == sc.TOPIC_CYCLE]
+    t_split = cyc_times[int(len(cyc_times) * at_fraction)]
+    for path, part in ((first, [x for x in msgs if x[2].log_time < t_split]),
+                       (second, [x for x in msgs if x[2].log_time >= t_split])):
+        with open(path, "wb") as f:
+            w = Writer(f)
+            w.start()
+            for name, md in meta:
+                w.add_metadata(name, md)
+            schemas, channels = {}, {}
+            for schema, ch, msg in part:
+                if ch.id not in channels:
+                    sid = 0
+                    if schema is not None:
+                        if schema.id not in schemas:
+                            schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+                        sid = schemas[schema.id]
+                    channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid, ch.metadata)
+                w.add_message(channels[ch.id], msg.log_time, msg.data, msg.publish_time)
+            w.finish()
+
+
+def test_follow_replays_a_rotated_recording_across_its_files(tmp_path, capsys, cycles):
+    first, second = tmp_path / "run.mcap", tmp_path / "run.1.mcap"
+    _split(FIXTURE, first, second)
+    res = replay(open_recording(str(first), follow=True))
+    assert res.files == [str(first), str(second)]
+    assert res.cycles == [c["cycle"] for c in cycles] and res.reproduced
+    # the second file alone starts mid-run: said, and its first commands do not reproduce
+    code, out, _err = run([str(second)], capsys)
+    assert code == 1 and "starts at cycle" in out and "first command divergence" in out
+    # without --follow the first file alone replays its own cycles exactly
+    alone = replay(open_recording(str(first)))
+    assert alone.reproduced and len(alone.cycles) < len(cycles)

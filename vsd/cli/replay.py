@@ -43,6 +43,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="auto: re-run the tracker on raw frames when recorded, else the recorded measurements")
     p.add_argument("--tolerance", type=float, default=None, metavar="T",
                    help="reproduction tolerance on each command value (default 1e-9)")
+    p.add_argument("--follow", action="store_true",
+                   help="continue into the files the recorder rotated to (FILE.1.mcap, FILE.2.mcap, ...)")
     p.add_argument("--allow-truncated", action="store_true",
                    help="replay the readable part of a recording that was not closed (killed recorder)")
     p.set_defaults(func=run)
@@ -80,7 +82,8 @@ def describe(res) -> str:
     a = res.adaptive_gain
     gain = (f"adaptive gain ({a['lambda_0']:g} -> {a['lambda_inf']:g}, slope {a['slope_0']:g})" if a
             else f"gain {res.gain:g}")
-    lines = [f"replayed {len(res.cycles)} cycles (t = {t[0]:.3f} .. {t[-1]:.3f} s) of {res.path}: law {res.law}, "
+    where = res.path if len(res.files) < 2 else f"{res.path} and {len(res.files) - 1} rotated file(s) after it"
+    lines = [f"replayed {len(res.cycles)} cycles (t = {t[0]:.3f} .. {t[-1]:.3f} s) of {where}: law {res.law}, "
              f"{gain}, {src}, {res.kernels} step"]
     diff = s["max_abs_command_difference"]
     if res.overrides:
@@ -113,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
             return _fail(f"{name} would overwrite the recording")
     try:
         overrides = overrides_from(args)
-        rec = open_recording(args.file, allow_truncated=args.allow_truncated)
+        rec = open_recording(args.file, allow_truncated=args.allow_truncated, follow=args.follow)
         use = {"auto": "auto", "frames": "always", "recorded": "never"}[args.measurements]
         res = replay(rec, ReplayOptions(overrides=overrides, kernels=args.kernels, use_frames=use, tol=tol))
     except ConfigError as exc:

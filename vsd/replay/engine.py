@@ -73,6 +73,7 @@ class ReplayResult:
     replayed_mode: list = field(default_factory=list)
     first_divergence: Divergence | None = None
     first_measurement_divergence: Divergence | None = None
+    files: list = field(default_factory=list)  # the files replayed, in order (rotation)
     frames_processed: int = 0
     frames_missing: int = 0
     starts_at_cycle: int = 0
@@ -96,7 +97,7 @@ class ReplayResult:
     def summary(self) -> dict:
         _t, rec, rep = self.arrays()
         return {
-            "file": self.path, "cycles": len(self.cycles), "command_space": self.command_space,
+            "file": self.path, "files": self.files, "cycles": len(self.cycles), "command_space": self.command_space,
             "law": self.law, "gain": self.gain, "adaptive_gain": self.adaptive_gain,
             "tracker": self.tracker, "overrides": self.overrides,
             "kernels": self.kernels, "measurements": self.measurements,
@@ -289,7 +290,7 @@ def replay(rec: Recording, options: ReplayOptions | None = None) -> ReplayResult
     res = ReplayResult(path=rec.path, command_space=info.command_space, law=cfg.control.law,
                        gain=cfg.control.gain, tracker=cfg.vision.tracker, overrides=opts.overrides,
                        kernels=ctl.kernels, measurements="frames" if use_frames else "recorded",
-                       truncated=rec.truncated, config_raw=cfg.raw)
+                       truncated=rec.any_truncated, config_raw=cfg.raw, files=rec.paths)
     a = cfg.control.adaptive_gain
     if a is not None:
         res.adaptive_gain = {"lambda_0": a.lambda_0, "lambda_inf": a.lambda_inf, "slope_0": a.slope_0}

@@ -48,6 +48,7 @@ class Recording:
     truncated: bool
     topics: set = field(default_factory=set)
     allow_truncated: bool = False
+    continued: list = field(default_factory=list)  # the next files of a rotated recording (--follow)
 
     def meta_json(self, key: str, default=None):
         """A JSON-valued entry of the ``vsd`` metadata (None/default when absent)."""
@@ -64,8 +65,22 @@ class Recording:
         return sc.TOPIC_IMAGE_RAW in self.topics
 
     def messages(self, topics, with_schema: bool = False):
-        """(topic, log_time_ns, data bytes[, schema]) in log-time order; a damaged tail raises
-        RecordingError, or ends the iteration in a truncated file read with allow_truncated."""
+        """(topic, log_time_ns, data bytes[, schema]) in log-time order, this file then the
+        files it continues into (``continued``); a damaged tail raises RecordingError, or ends
+        the iteration in a truncated file read with allow_truncated."""
+        yield from self._file_messages(topics, with_schema)
+        for part in self.continued:
+            yield from part._file_messages(topics, with_schema)
+
+    @property
+    def any_truncated(self) -> bool:
+        return self.truncated or any(p.truncated for p in self.continued)
+
+    @property
+    def paths(self) -> list[str]:
+        return [self.path] + [p.path for p in self.continued]
+
+    def _file_messages(self, topics, with_schema: bool):
         try:
             f = open(self.path, "rb")
         except OSError as exc:
@@ -112,8 +127,44 @@ def _json(path: str, topic: str, data: bytes) -> dict:
     return out
 
 
-def open_recording(path: str, allow_truncated: bool = False) -> Recording:
-    """Read the metadata and the summary of ``path`` (RecordingError when it cannot be replayed)."""
+def open_recording(path: str, allow_truncated: bool = False, follow: bool = False) -> Recording:
+    """Read the metadata and the summary of ``path`` (RecordingError when it cannot be replayed).
+    ``follow``: continue into the files the recorder rotated to (``stem.1.mcap``, ``stem.2.mcap``
+    ... after ``stem.mcap``, or the next numbers after ``stem.N.mcap``) while they exist and
+    belong to the same run (same time origin and config); only the last may be truncated."""
+    rec = _open_one(path, allow_truncated)
+    if follow:
+        base, index = _rotation_base(path)
+        from vsd.record.recorder import numbered
+
+        while True:
+            index += 1
+            nxt = numbered(base, index)
+            if not os.path.isfile(nxt):
+                break
+            last = rec.continued[-1] if rec.continued else rec
+            if last.truncated:
+                raise RecordingError(f"{last.path}: truncated, yet the recording continues in {nxt}")
+            part = _open_one(nxt, allow_truncated)
+            if part.epoch_t0_ns != rec.epoch_t0_ns or part.config_raw != rec.config_raw:
+                break  # another run's files under the same name
+            rec.continued.append(part)
+    if not any(sc.TOPIC_CYCLE in r.topics for r in [rec, *rec.continued]):
+        more = "" if follow else " (a rotated recording: --follow continues into FILE.1.mcap ...)"
+        raise RecordingError(f"{path}: no {sc.TOPIC_CYCLE} channel: nothing to replay{more}")
+    return rec
+
+
+def _rotation_base(path: str) -> tuple[str, int]:
+    """(the first file's path, this file's index): run.mcap -> (run.mcap, 0), run.2.mcap -> (run.mcap, 2)."""
+    stem = path[:-len(".mcap")] if path.endswith(".mcap") else path
+    head, dot, tail = stem.rpartition(".")
+    if dot and tail.isdigit() and head:
+        return head + ".mcap", int(tail)
+    return path, 0
+
+
+def _open_one(path: str, allow_truncated: bool) -> Recording:
     from mcap.reader import make_reader
 
     if not os.path.isfile(path):
@@ -158,8 +209,6 @@ def open_recording(path: str, allow_truncated: bool = False) -> Recording:
     if vsd_md.get("recorder") == "vsd sim":
         raise RecordingError(f"{path}: recorded by vsd sim (an offline run, no control cycles): vsd replay "
                              f"replays vsd run recordings")
-    if sc.TOPIC_CYCLE not in topics:
-        raise RecordingError(f"{path}: no {sc.TOPIC_CYCLE} channel: nothing to replay")
     return Recording(path=path, vsd=vsd_md, config_raw=config_raw,
                      config_source=cfg_md.get("source", path), epoch_t0_ns=epoch_t0_ns,
                      images=vsd_md.get("images", "none"), truncated=truncated, topics=topics,
