@@ -229,3 +229,29 @@ def test_an_existing_record_file_is_never_overwritten(tmp_path):
                        capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert r.returncode == 2 and "exists" in r.stderr
     assert (tmp_path / "x.mcap").read_bytes() == b"keep"
+
+
+def test_sigterm_to_the_whole_service_still_closes_the_file(tmp_path):
+    """systemd's stop sends SIGTERM to every process of the service at once: the bus process
+    keeps recording until the daemon stops it in order, so the file still ends cleanly."""
+    port = free_port()
+    path = tmp_path / "group.mcap"
+    dp = RecordingDaemon(tmp_path, [f"zenoh.listen=['tcp/127.0.0.1:{port}']"], str(path))
+    out, err = open(dp.stdout_path, "wb"), open(dp.stderr_path, "wb")
+    dp.proc = subprocess.Popen(dp.argv(), stdout=out, stderr=err, stdin=subprocess.DEVNULL, cwd=tmp_path,
+                               start_new_session=True)
+    dp._out, dp._err = out, err
+    s = None
+    try:
+        s = dp.connect(f"tcp/127.0.0.1:{port}")
+        dp.wait_ready(s)
+        _wait_recording(s, lambda r: r["cycles"] > 500)
+        os.killpg(dp.proc.pid, signal.SIGTERM)
+        dp.proc.wait(60)
+    finally:
+        if s is not None:
+            s.close()
+        dp.terminate()
+    msgs, md, summary = read_all(path)
+    assert summary is not None and summary.statistics.message_count > 0
+    assert len(msgs["/vsd/cycle"]) > 500

@@ -26,11 +26,17 @@ def _watch(url: str, seconds: float) -> tuple[dict, dict]:
 
 def test_live_view_serves_the_channels_with_throttled_images(tmp_path):
     port, view_port = free_port(), free_port()
-    dp = RecordingDaemon(tmp_path, [f"zenoh.listen=['tcp/127.0.0.1:{port}']", "view.image_rate_hz=5.0"],
+    dp = RecordingDaemon(tmp_path, [f"zenoh.listen=['tcp/127.0.0.1:{port}']", "view.image_rate_hz=5.0",
+                                    "view.image_scale=0.5"],
                          record=None, view=f"127.0.0.1:{view_port}").start()
+    s = None
     try:
+        s = dp.connect(f"tcp/127.0.0.1:{port}")
+        dp.wait_ready(s)  # the control loop cycles (vision and the view start seconds before it)
         channels, got = _watch(f"ws://127.0.0.1:{view_port}", seconds=4.0)
     finally:
+        if s is not None:
+            s.close()
         rc = dp.terminate()
     assert rc == 0, dp.stderr()[-3000:]
     assert set(WANTED) <= set(channels)
@@ -38,6 +44,14 @@ def test_live_view_serves_the_channels_with_throttled_images(tmp_path):
     assert channels["/vsd/command"]["encoding"] == "json"
     for topic in WANTED:
         assert got[topic], f"nothing received on {topic}"
+    # downscaled by view.image_scale: the JPEG inside the CompressedImage is 320x240
+    import cv2
+    import numpy as np
+
+    payload = got["/camera/image"][-1][1]
+    jpeg = payload[payload.index(b"\xff\xd8\xff"):]
+    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert img is not None and img.shape[:2] == (240, 320)
     cmd = json.loads(got["/vsd/command"][-1][1])
     assert cmd["space"] == "twist" and len(cmd["values"]) == 6
     # images at most 5 per second of capture time (the view's throttle), the camera runs at 30 fps

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 FRAME_HEADER = 6
-FRAMES_CAPACITY = 4  # ~3.7 MB of 640x480 BGR: a few frames of slack for a recorder busy encoding
+FRAMES_CAPACITY = 12  # ~11 MB of 640x480 BGR: 0.4 s at 30 fps of slack for a recorder falling behind
 
 
 def frame_record_bytes(width: int, height: int, meas_n: int, channels: int = 3) -> int:

@@ -25,7 +25,6 @@ log = logging.getLogger("vsd.record")
 
 STATS_PERIOD_S = 1.0
 CLOSE_DRAIN_S = 1.5  # at close, record what is queued for at most this long (the daemon waits 5 s)
-NICE_INCREMENT = 10  # the recorder thread yields the CPU to the vision process and zenoh: it drops instead
 CALIBRATION_PERIOD_S = 1.0
 MAX_CYCLES_PER_PASS = 256  # then frames get their turn
 IDLE_SLEEP_S = 0.005
@@ -97,6 +96,7 @@ class RecordService:
         self._drops0 = (self.cycles.dropped, self.frames.dropped)
         self._meas_cache: dict = {}
         self._frame_interval_s = 0.0
+        self._meas_json: tuple = (None, b"")
 
     # -- control (any thread) ---------------------------------------------------------------------
     def start(self) -> None:
@@ -211,11 +211,6 @@ class RecordService:
 
     # -- the thread -------------------------------------------------------------------------------
     def _run(self) -> None:
-        try:  # Linux: a thread's nice value is its own (setpriority on the thread id)
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(),
-                           min(19, os.getpriority(os.PRIO_PROCESS, 0) + NICE_INCREMENT))
-        except (OSError, AttributeError):
-            pass
         while not self._stop.is_set():
             try:
                 busy = self._drain()
@@ -299,7 +294,7 @@ class RecordService:
             is_view = chs is not self.recorder.channels
             if due:
                 if not is_view or view.wants(sc.TOPIC_CYCLE):
-                    cyc = cyc or dumps(d)
+                    cyc = cyc or self._cycle_json(d)
                     chs.log_json(sc.TOPIC_CYCLE, cyc, ts)
                 if not is_view or view.wants(sc.TOPIC_COMMAND):
                     cmd = cmd or dumps(sc.command_message(d, self.facts.command_space))
@@ -310,6 +305,17 @@ class RecordService:
             if m is not None and d["new_measurement"] and (not is_view or view.wants(sc.TOPIC_MEASUREMENT)):
                 meas = meas or dumps(dict(m, t_s=t, cycle=d["cycle"]))
                 chs.log_json(sc.TOPIC_MEASUREMENT, meas, sc.wall_ns(m["capture_s"], self.epoch))
+
+    def _cycle_json(self, d: dict) -> bytes:
+        """dumps(d), with the measurement's JSON made once per measurement (it is the same
+        object for the ~16 cycles between two frames at 500 Hz / 30 fps)."""
+        m = d["measurement"]
+        if m is None:
+            return dumps(d)
+        if self._meas_json[0] is not m:
+            self._meas_json = (m, dumps(m))
+        rest = dumps({k: v for k, v in d.items() if k != "measurement"})
+        return rest[:-1] + b',"measurement":' + self._meas_json[1] + b"}"
 
     def _frame(self, data: bytes) -> None:
         from vsd.record.frames import decode_frame
