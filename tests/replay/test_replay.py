@@ -108,7 +108,7 @@ def test_a_changed_gain_changes_the_commands(tmp_path, capsys, replayed):
 
 def test_another_law_changes_the_commands(capsys, tmp_path):
     j = tmp_path / "l.json"
-    code, _out, err = run([str(FIXTURE), "--law", "pbvs", "--json", str(j)], capsys)
+    code, _out, err = run([str(FIXTURE), "--law", "pbvs", "--measurements", "recorded", "--json", str(j)], capsys)
     assert code == 0, err
     doc = json.loads(j.read_text())
     assert doc["law"] == "pbvs" and doc["max_abs_command_difference"] > 1e-3
@@ -136,7 +136,7 @@ def test_a_command_that_does_not_reproduce_is_the_first_divergence(cycles):
             c["command"][2] += 1e-6
         return c
 
-    res = replay(_Edited(open_recording(str(FIXTURE)), edit))
+    res = replay(_Edited(open_recording(str(FIXTURE)), edit), ReplayOptions(use_frames="never", max_cycles=k0 + 20))
     d = res.first_divergence
     assert d is not None and d.cycle == cycles[k0]["cycle"] and d.field == "command[2]"
     assert d.recorded == cycles[k0]["command"][2] + 1e-6
@@ -152,7 +152,7 @@ def test_a_remade_measurement_that_differs_is_reported(cycles):
             c["measurement"]["points_px"][1][0] += 0.01
         return c
 
-    res = replay(_Edited(open_recording(str(FIXTURE)), edit))
+    res = replay(_Edited(open_recording(str(FIXTURE)), edit), ReplayOptions(max_cycles=k0 + 200))
     d = res.first_measurement_divergence
     assert d is not None and d.cycle == cycles[k0]["cycle"] and d.field == "measurement.points_px[1][0]"
     # the tracker's own measurement drove the step: the commands still reproduce
@@ -238,7 +238,7 @@ def test_resting_set_by_the_shutdown_after_the_record_read_it_is_inferred(cycles
             c["resting"] = False
         return c
 
-    res = replay(_Edited(open_recording(str(FIXTURE)), edit))
+    res = replay(_Edited(open_recording(str(FIXTURE)), edit), ReplayOptions(use_frames="never"))
     assert res.reproduced and res.resting_inferred_at == cycles[k0]["cycle"]
     assert any("resting" in n for n in res.notes)
 
@@ -286,3 +286,23 @@ def test_follow_replays_a_rotated_recording_across_its_files(tmp_path, capsys, c
     # without --follow the first file alone replays its own cycles exactly
     alone = replay(open_recording(str(first)))
     assert alone.reproduced and len(alone.cycles) < len(cycles)
+
+
+def test_the_replay_plot_draws_recorded_and_replayed_per_axis(replayed):
+    from vsd.replay.plot import replay_figure
+    from vsd.sim.plot import _pyplot
+
+    fig = replay_figure(replayed)
+    try:
+        axes = fig.axes
+        assert len(axes) == 7  # six twist axes + the difference
+        t, rec, rep = replayed.arrays()
+        for i, ax in enumerate(axes[:6]):
+            assert ax.get_ylabel() == ("vx [m/s]", "vy [m/s]", "vz [m/s]", "wx [rad/s]", "wy [rad/s]", "wz [rad/s]")[i]
+            assert ax.get_xlabel() == "time since the first cycle [s]"
+            recorded, replayed_line = ax.lines[0], ax.lines[1]
+            assert np.array_equal(recorded.get_ydata(), rec[:, i]) and np.array_equal(replayed_line.get_ydata(), rep[:, i])
+            assert recorded.get_xdata()[-1] == pytest.approx(t[-1] - t[0])
+        assert axes[6].get_yscale() == "log" and "reproduced" in fig.texts[0].get_text()
+    finally:
+        _pyplot().close(fig)
