@@ -3,7 +3,9 @@
 On a thread at the daemon's SCHED_FIFO priority (``--priority``; SCHED_OTHER when not
 permitted, said in the output) with /dev/cpu_dma_latency held as the daemon does, the
 500 Hz scheduler of :mod:`vsd.runtime.loop` runs ``--duration`` seconds per window:
-``0`` (a plain absolute sleep: its lateness is the wake-up error itself), each fixed window
+``0`` (a plain sleep to the deadline -- ``time.sleep``, which CPython >= 3.11 does with
+``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`` -- so its lateness is the wake-up error
+itself), each fixed window
 of ``--windows`` (us), and the adaptive window (at most ``--max-window``).  For each:
 lateness p50/p99/p99.9/max (us), % of cycles > 100 us late, missed ticks, the thread's CPU
 in % of one core (time.thread_time), and the mean window.  Nothing here has a target: it
