@@ -81,10 +81,18 @@ def test_cli_reproduces_and_writes_json_plot_and_record(tmp_path, capsys, cycles
     with open(out, "rb") as f:
         r = make_reader(f)
         cmds = [json.loads(m.data) for _s, _c, m in r.iter_messages(topics=[sc.TOPIC_COMMAND])]
+        remade = [json.loads(m.data) for _s, _c, m in r.iter_messages(topics=["/vsd/replay/measurement"])]
+        n_ann = sum(1 for _ in r.iter_messages(topics=["/vsd/replay/annotations"]))
         meta = {m.name: m.metadata for m in r.iter_metadata()}
     assert [c["cycle"] for c in cmds] == doc["cycle"]
     assert np.allclose([c["values"] for c in cmds], doc["replayed_command"], atol=0, rtol=0)
     assert meta["vsd"]["replay_of"].endswith(FIXTURE.name)
+    # the re-made measurements: one per frame the tracker ran on, equal to the recorded ones
+    assert len(remade) == n_ann == doc["frames_processed"]
+    recorded = {c["measurement"]["seq"]: c["measurement"] for c in cycles if c["new_measurement"]}
+    for m in remade:
+        if m["valid"]:
+            assert np.abs(np.array(m["points_px"]) - recorded[m["seq"]]["points_px"]).max() <= 1e-9
 
 
 def test_a_changed_gain_changes_the_commands(tmp_path, capsys, replayed):

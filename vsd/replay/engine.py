@@ -74,6 +74,7 @@ class ReplayResult:
     first_divergence: Divergence | None = None
     first_measurement_divergence: Divergence | None = None
     files: list = field(default_factory=list)  # the files replayed, in order (rotation)
+    remade: list = field(default_factory=list, repr=False)  # (seq, capture_s, valid, points_px) re-made
     frames_processed: int = 0
     frames_missing: int = 0
     starts_at_cycle: int = 0
@@ -370,6 +371,8 @@ def _replay_cycle(ctl, c: dict, remeasure, res: ReplayResult, opts: ReplayOption
                 m_new = remeasure.measure(m_rec)
                 if m_new is not None:
                     meas = m_new
+                    res.remade.append((m_new.seq, m_new.capture_s, m_new.valid,
+                                       m_new.points_px.tolist() if m_new.valid else None))
                     if res.first_measurement_divergence is None:
                         d = _measurement_divergence(m_rec, m_new, opts.tol)
                         if d is not None:
