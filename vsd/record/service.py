@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import queue
 import threading
 import time
 
@@ -85,6 +86,10 @@ class RecordService:
         self.lock = threading.RLock()  # recorder start/stop/tick (zenoh threads and this one)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        # frames are encoded (JPEG: OpenCV, the GIL released) on their own thread while this
+        # one turns cycle records into JSON; a full queue leaves them in the ring (it drops)
+        self._images: queue.Queue = queue.Queue(maxsize=2)
+        self._image_thread: threading.Thread | None = None
         self.goal_px: list | None = None
         self.c_T_o: np.ndarray | None = None
         self.n_cycles = self.n_frames = 0
@@ -104,6 +109,8 @@ class RecordService:
             self.start_recording(None)
         self._thread = threading.Thread(target=self._run, name="vsd-record", daemon=True)
         self._thread.start()
+        self._image_thread = threading.Thread(target=self._image_loop, name="vsd-record-images", daemon=True)
+        self._image_thread.start()
 
     def default_path(self, name: str | None) -> str:
         """Where a recording started now goes: ``name`` (a bare file name) in record.dir, else
@@ -213,7 +220,8 @@ class RecordService:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                busy = self._drain()
+                with self.lock:  # one consumer of the rings at a time (a stop setpoint drains too)
+                    busy = self._drain()
                 self._housekeeping()
             except Exception:
                 log.exception("recorder pass failed")
@@ -253,6 +261,9 @@ class RecordService:
         what is left then is not recorded); True when there was something to do."""
         busy = False
         t_end = time.monotonic() + CLOSE_DRAIN_S
+        if final:  # the frames handed to the image thread first, then everything here
+            while self._images.unfinished_tasks and time.monotonic() < t_end:
+                time.sleep(0.005)
         while True:
             n = 0
             for _ in range(MAX_CYCLES_PER_PASS):
@@ -262,14 +273,31 @@ class RecordService:
                 n += 1
                 self._cycle(np.frombuffer(data, dtype=np.float64))
             for _ in range(2):
+                if not final and self._images.full():
+                    break  # the image thread is behind: the frames wait in the ring
                 data = self.frames.pop()
                 if data is None:
                     break
                 n += 1
-                self._frame(data)
+                if final or self._image_thread is None:
+                    self._frame(data)
+                else:
+                    self._images.put_nowait(data)
             busy = busy or n > 0
             if not final or n == 0 or time.monotonic() > t_end:
                 return busy
+
+    def _image_loop(self) -> None:
+        while True:
+            data = self._images.get()
+            try:
+                if data is None:
+                    return
+                self._frame(data)
+            except Exception:
+                log.exception("recording a frame failed")
+            finally:
+                self._images.task_done()
 
     def _cycle(self, rec: np.ndarray) -> None:
         self.n_cycles += 1
@@ -378,6 +406,12 @@ class RecordService:
                     self._drain(final=True)
             except Exception:
                 log.exception("draining the recorder at close failed")
+            if self._image_thread is not None:
+                try:
+                    self._images.put(None, timeout=2.0)
+                except queue.Full:
+                    pass  # a daemon thread stuck in an encoder: the file is closed anyway
+                self._image_thread.join(timeout=2.0)
             self.recorder.close()
         if self.view is not None:
             self.view.close()
