@@ -314,3 +314,10 @@ def test_the_replay_plot_draws_recorded_and_replayed_per_axis(replayed):
         assert axes[6].get_yscale() == "log" and "reproduced" in fig.texts[0].get_text()
     finally:
         _pyplot().close(fig)
+
+
+def test_frames_asked_for_without_raw_frames_is_exit_2(capsys):
+    from tests.replay import PTU_FIXTURE  # recorded with images = "none"
+
+    code, _out, err = run([str(PTU_FIXTURE), "--measurements", "frames"], capsys)
+    assert code == 2 and "no raw frames" in err and len(err.strip().splitlines()) == 1
