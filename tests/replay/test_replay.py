@@ -321,3 +321,12 @@ def test_frames_asked_for_without_raw_frames_is_exit_2(capsys):
 
     code, _out, err = run([str(PTU_FIXTURE), "--measurements", "frames"], capsys)
     assert code == 2 and "no raw frames" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_zenoh_config_file_of_the_recording_machine_is_not_needed(cycles):
+    """A daemon run with zenoh.config_file (TLS...) records that path; replaying elsewhere must
+    not need the file."""
+    rec = open_recording(str(FIXTURE))
+    rec.config_raw = dict(rec.config_raw, zenoh=dict(rec.config_raw["zenoh"], config_file="/nonexistent/zenoh.json5"))
+    res = replay(rec, ReplayOptions(use_frames="never", max_cycles=50))
+    assert res.reproduced and len(res.cycles) == 50

@@ -130,15 +130,25 @@ def flat_overrides(d: dict, prefix: str = ""):
             yield f"{prefix}{k}", v
 
 
+def _offline(raw: dict) -> dict:
+    """The recorded config without what only the live daemon reads and the replaying machine
+    may not have: ``zenoh.config_file`` (parsing opens it; the replay talks to no one)."""
+    z = raw.get("zenoh")
+    if isinstance(z, dict) and "config_file" in z:
+        raw = dict(raw, zenoh={k: v for k, v in z.items() if k != "config_file"})
+    return raw
+
+
 def build_config(rec: Recording, overrides: dict):
     """The recorded config with ``overrides`` merged in (ConfigError naming a bad key).  A
     ``control.gain`` override without an ``adaptive_gain`` one is a fixed gain: it replaces a
     recorded adaptive gain (as the ``gain`` setpoint does)."""
     from vsd.config import merge, parse_config
 
+    raw = _offline(rec.config_raw)
     if not overrides:
-        return parse_config(rec.config_raw, rec.config_source)
-    raw = merge(rec.config_raw, overrides)
+        return parse_config(raw, rec.config_source)
+    raw = merge(raw, overrides)
     ctl_over = overrides.get("control")
     if isinstance(ctl_over, dict) and "gain" in ctl_over and "adaptive_gain" not in ctl_over:
         if isinstance(raw.get("control"), dict):
