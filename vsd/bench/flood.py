@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -28,6 +29,7 @@ from pathlib import Path
 from vsd.bench import missed_pct
 from vsd.cli.helptext import doc_summary
 
+MAX_FLOOD_ADDED_PP = 0.05  # issue 11: a 2,000/s flood adds at most this many points of missed deadlines
 VALID = (("gain", "0.8"), ("gain", "1.2"), ("target_lost_timeout_s", "0.5"), ("gain", "1.0"),
          ("target_lost_timeout_s", "0.4"))
 INVALID = (("gain", "NaN"), ("gain", "-3"), ("warp_drive", "9"), ("limits", '{"velocity": [1e9'),
@@ -166,8 +168,11 @@ def run_variant(variant: str, duration_s: float, rate_hz: float, pythonpath: str
             proc.kill()
             proc.wait(5)
         err.close()
-    s = json.loads(summary_path.read_text())
-    log_lines = len([ln for ln in (work / "daemon.err").read_text(errors="replace").splitlines() if ln.strip()])
+    try:
+        s = json.loads(summary_path.read_text())
+        log_lines = len([ln for ln in (work / "daemon.err").read_text(errors="replace").splitlines() if ln.strip()])
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
     return {
         "variant": variant, "exit_code": proc.returncode, "cycles": s["cycles"],
         "missed": s["missed_deadlines"], "missed_pct": round(missed_pct(s["missed_deadlines"], s["cycles"]), 3),
@@ -196,6 +201,17 @@ def main(argv: list[str]) -> int:
               f"lateness p50 {r['lateness_us']['p50']:8.1f}  p99 {r['lateness_us']['p99']:8.1f}  "
               f"max {r['lateness_us']['max']:9.1f} us  log lines {r['log_lines']}{sent}  exit {r['exit_code']}",
               flush=True)
+    by = {r["variant"]: r for r in results}
+    met = True
+    if "idle" in by:
+        for variant in ("valid", "invalid"):
+            if variant in by:
+                added = by[variant]["missed_pct"] - by["idle"]["missed_pct"]
+                ok = added <= MAX_FLOOD_ADDED_PP
+                met = met and ok
+                by[variant]["added_missed_pp"] = round(added, 4)
+                print(f"target {variant} flood adds <= {MAX_FLOOD_ADDED_PP} pp missed over idle: "
+                      f"{'met' if ok else 'NOT met'} (added {added:+.3f} pp)")
     if a.json:
         Path(a.json).write_text(json.dumps(results, indent=2))
-    return 0
+    return 0 if met else 1
