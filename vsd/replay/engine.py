@@ -16,6 +16,10 @@ described in vsd.record.schema.CycleLayout):
    then ``limiter.took_effect`` with the recorded write time; a new robot fault or a hardware
    error disables the controller (and the error resets the limiter), as the loop did.
 
+A record whose ``resting`` flag says False though the step saw True (Daemon.shutdown sets it
+from another thread, between the record's read and the step's) shows as a recorded "stopped"
+with no stop pending: resting is set then (noted).
+
 Reproduction: with the recorded config the replayed commands equal the recorded ones to
 ``tol`` (1e-9) -- the step is deterministic in these inputs; the first cycle where they do not
 is reported (:class:`vsd.replay.compare.Divergence`), and so is the first re-made measurement
@@ -344,9 +348,9 @@ def replay(rec: Recording, options: ReplayOptions | None = None) -> ReplayResult
             idx = first_difference(rec_cmd, rep_cmd, opts.tol)
             if idx is not None:
                 name = "command.shape" if idx == (-1,) else field_name("command", idx)
-                a = float("nan") if idx == (-1,) else float(rec_cmd[idx])
-                b = float("nan") if idx == (-1,) else float(rep_cmd[idx])
-                res.first_divergence = Divergence(cycle, now_s, name, a, b)
+                v_rec = float("nan") if idx == (-1,) else float(rec_cmd[idx])
+                v_rep = float("nan") if idx == (-1,) else float(rep_cmd[idx])
+                res.first_divergence = Divergence(cycle, now_s, name, v_rec, v_rep)
     if res.resting_inferred_at is not None:
         res.notes.append(f"cycle {res.resting_inferred_at}: the record's resting flag was read before the "
                          f"shutdown set it; the recorded mode 'stopped' says the step saw it")
@@ -368,9 +372,9 @@ def _replay_cycle(ctl, c: dict, remeasure, res: ReplayResult, opts: ReplayOption
     for req in c.get("requests") or ():
         if req in ("stop", "disable", "enable"):
             ctl.submit(req)
+    for sp in c.get("setpoints") or ():  # recorded as submitted (a step that then raised still had them)
+        apply_command(ctl, np.asarray(sp, dtype=np.float64).tobytes(), n_points, n_axes)
     if c.get("stepped"):
-        for sp in c.get("setpoints") or ():
-            apply_command(ctl, np.asarray(sp, dtype=np.float64).tobytes(), n_points, n_axes)
         m_d = c.get("measurement")
         if m_d is None:
             meas = None
@@ -392,7 +396,8 @@ def _replay_cycle(ctl, c: dict, remeasure, res: ReplayResult, opts: ReplayOption
         if st is None:
             raise ValueError("a stepped cycle without its robot state")
         state = sc.state_from_dict(st)
-        stop_pending = ctl._requests["stop"] != ctl._requests_seen["stop"]  # applied by this step
+        # a stop submitted and not yet applied (the controller's request counters): this step applies it
+        stop_pending = ctl._requests["stop"] != ctl._requests_seen["stop"]
         if not ctl.resting and c.get("mode") == "stopped" and not ctl.stopped and not stop_pending:
             # Daemon.shutdown() sets resting from another thread: it can land after the record
             # read the flag and before the step did.  "stopped" without a stop is resting.
