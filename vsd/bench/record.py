@@ -83,6 +83,8 @@ def run_variant(name: str, duration_s: float, config: str | None, workdir: str, 
         # growth while measured (flushed chunks) and the whole file at close, per minute of run
         out["mcap_mb_per_min"] = round((size1 - size0) / 1e6 / wall * 60.0, 2)
         out["mcap_file_mb"] = round(final / 1e6, 2)
+        # the size depends on how many frames reached the file: say how many per second did
+        out["frames_recorded_per_s"] = round(out["recorder"].get("frames_sent", 0) / wall, 1)
         os.remove(path)
     if viewer is not None:
         try:
@@ -117,7 +119,8 @@ def main(argv: list[str]) -> int:
             key = name if name not in results else f"{name}#{k}"
             r = results[key] = run_variant(name, a.duration, a.config, workdir, k)
             lat = r["lateness_us"]
-            extra = f"  mcap {r['mcap_mb_per_min']} MB/min" if "mcap_mb_per_min" in r else ""
+            extra = (f"  mcap {r['mcap_mb_per_min']} MB/min ({r['frames_recorded_per_s']} frames/s recorded)"
+                     if "mcap_mb_per_min" in r else "")
             rec = r["recorder"]
             print(f"{key:8s} cycles {r['cycles']:6d}  missed {r['missed']} ({r['missed_pct']} %)  lateness p50 "
                   f"{lat['p50']:.1f} p99 {lat['p99']:.1f} max {lat['max']:.1f} us  camera dropped "
