@@ -27,7 +27,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "replay", help="run processing and the control step again on a recording (nothing moves)",
         description="Replay a `vsd run --record` MCAP file: the recorded config (plus overrides), the "
-                    "recorded robot states and timing, the tracker on raw frames when recorded.")
+                    "recorded robot states and timing, the tracker on raw frames when recorded.",
+        epilog="exit codes: 0 replayed (every command reproduced, or overrides given); 1 the recorded "
+               "config did not reproduce the recorded commands (the first divergence is printed); 2 usage, "
+               "a bad, damaged or truncated file, a bad override (one line)")
     p.add_argument("file", metavar="FILE.mcap", help="the recording")
     p.add_argument("--law", choices=sorted(LAWS), help="replay with another control law")
     p.add_argument("--gain", type=float,
