@@ -37,7 +37,8 @@ from vsd.geometry.se3 import exp_twist, hom, log_pose, rot_from_thetau
 from vsd.interfaces import RobotCommand, RobotInfo, RobotState
 
 from .events import DriverEvents
-from .link import Link, construct_bounded, describe_loss, on_fifo_thread, set_thread_fifo, set_thread_other
+from .link import (Link, construct_bounded, describe_loss, on_fifo_thread, reconnect_bounded, set_thread_fifo,
+                   set_thread_other)
 from .options import CONTROL_RATE_HZ, DEFAULT_LIMITS, JOINT_NAMES, TCP_SPEED_CAP, URSettings, parse_settings
 from .safety import limit_twist, mode_from_status, release_safety_stop, speedl_ramp, wait_until
 
@@ -90,13 +91,17 @@ class URArm:
         self._last_ts = None
         self._last_ts_ns = 0
         self._last_state: RobotState | None = None
-        self._retired: list[Link] = []  # disconnected links, destroyed in close() (see Link.dispose)
+        # the lost link, disposed: the next reconnect reuses its ur-rtde objects (link.reconnect_link)
+        self._lost: Link | None = None
+        # links not to be reused (half built, abandoned after a timeout), destroyed while no link
+        # is up and in close() (_destroy_retired)
+        self._retired: list[Link] = []
         self.events = DriverEvents(settings.host)
         self._reported_mode = "running"  # the last mode read_state reported an event for
         self._loss: str | None = None  # what happened to the last lost link (describe_loss)
         self.counters = {"commands": 0, "clipped_velocity": 0, "clipped_acceleration": 0,
                          "reconnects": 0, "disconnects": 0, "busy_skips": 0,
-                         "waiting_for_watchdog": 0}
+                         "waiting_for_watchdog": 0, "retired_destroyed": 0}
         # maxima (ms): setWatchdog's duration, gaps between the supervisor's kicks of a halted
         # arm and between commands of a moving one (each write re-feeds the watchdog)
         self.timing: dict[str, float] = {}
@@ -157,6 +162,21 @@ class URArm:
     def _construct_bounded(self) -> Link:
         return construct_bounded(self.settings, CONTROL_RATE_HZ[self.settings.series], self._retired)
 
+    def _reconnect_bounded(self) -> Link:
+        """A link again: the lost link's own objects reconnected, else (none, or its reconnect
+        timed out) new ones."""
+        lost = self._lost
+        if lost is None:
+            return self._construct_bounded()
+        try:
+            link = reconnect_bounded(lost, self.settings, CONTROL_RATE_HZ[self.settings.series], self._retired)
+        except Timeout:
+            self._lost = None  # in an unknown state: not reused
+            self._retired.append(lost)
+            raise
+        self._lost = None
+        return link
+
     # -- lifecycle ---------------------------------------------------------------------------
     def open(self) -> None:
         if self._open:
@@ -214,6 +234,9 @@ class URArm:
                 pass
             link.dispose()
             self._retired.append(link)
+        if self._lost is not None:
+            self._retired.append(self._lost)
+            self._lost = None
         # Destroying ur-rtde objects costs 0.5 s each with the GIL held; the arm is at rest now.
         self._retired.clear()
         del link
@@ -258,14 +281,17 @@ class URArm:
                     "the controller's watchdog stops the arm" if moving else "the arm was at rest")
                     + "; reconnecting with backoff")
                 link.dispose()
-                self._retired.append(link)
+                self._lost = link  # reconnected below, not rebuilt
                 backoff = st.backoff_min_s
+            del link
+            if self._retired and self._link is None:
+                self._destroy_retired()
             if not st.reconnect:
                 continue
             if realtime:  # ur-rtde's new threads inherit this thread's policy: not FIFO for them
                 set_thread_other()
             try:
-                new = self._construct_bounded()
+                new = self._reconnect_bounded()
             except HardwareError as exc:
                 # once per distinct reason; the repeats are summarised when the link is back
                 self.events.condition("reconnect", "reconnect_failed",
@@ -293,6 +319,24 @@ class URArm:
                                   logging.WARNING)
             else:
                 self._event("reconnected", "motion needs an explicit re-enable")
+
+    def _destroy_retired(self) -> None:
+        """Destroy the retired ur-rtde objects (disconnected, see Link.dispose), on the supervisor
+        while no link is up.  ur-rtde's destructor holds the GIL (measured: 0.57 s for a control
+        interface, 0.07 s for a receive one), freezing every thread of the process; with no link
+        the arm cannot move on a command of ours (the controller's watchdog stopped it, or it
+        rests) and the driver refuses motion until reconnected and re-enabled, so the freeze
+        only delays the reconnect and the daemon's state publication.  Kept until close(), each
+        pair held 24 file descriptors and ~70 kB (measured): a long run with many reconnects
+        would exhaust the descriptor limit."""
+        if self._status_cache[0] is not self._link:
+            self._status_cache = (None, 0, None, "", ())  # no reference left to a retired link
+        while self._retired and self._link is None:
+            t0 = time.monotonic_ns()
+            link = self._retired.pop()
+            del link  # the last reference: ur-rtde's destructors run here
+            self._timing_max("destroy_retired_ms", (time.monotonic_ns() - t0) * 1e-6)
+            self.counters["retired_destroyed"] += 1
 
     def _data_age_s(self) -> float | None:
         """Seconds since read_state last saw a new RTDE package (None before the first)."""

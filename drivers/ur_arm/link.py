@@ -179,9 +179,10 @@ class Link:
 
     def dispose(self) -> None:
         """Disconnect both interfaces in parallel (each ur-rtde disconnect sleeps 0.5 s, with
-        the GIL released).  The objects themselves must not be destroyed while the daemon runs:
+        the GIL released).  The objects themselves must not be destroyed while a link is in use:
         ur-rtde's destructor disconnects again and holds the GIL for those 0.5 s, freezing every
-        thread, so the driver keeps retired links until ``close()``."""
+        thread, so the driver destroys retired links only while no link is up (the arm cannot
+        move then; URArm._destroy_retired) and at ``close()``."""
         def _off(obj):
             try:
                 obj.disconnect()
@@ -252,9 +253,49 @@ def construct_link(settings, rate_hz: float, retired: list) -> Link:
     return Link(control, receive)
 
 
+def reconnect_link(link: Link, settings, rate_hz: float) -> Link:
+    """Reconnect a disposed link's own ur-rtde objects (``reconnect()``: the receive stream, then
+    the control interface, which uploads its script again) instead of building new ones.
+    Blocking: helper threads only.  HardwareError if the controller does not answer (the
+    objects are disconnected again and stay reusable).
+
+    Why not new objects: each pair built and dropped kept 24 file descriptors and ~70 kB until
+    destroyed, destroying it holds the GIL for ~1 s (every thread frozen), and even then 12
+    descriptors stay open (ur-rtde's asio event fds; measured over 12 reconnects: 36 -> 176
+    descriptors).  reconnect() reuses them: descriptors and RSS flat, the GIL held <= 8 ms."""
+    st = settings
+    probe_rtde(st.host, min(0.8 * st.connect_timeout_s, 2.0))  # a silent controller: bounded here
+    threads_before = thread_ids()
+    fds_before = open_fds()
+    try:
+        if not link.receive.reconnect():
+            raise RuntimeError("the RTDE receive interface did not reconnect")
+        if not link.control.reconnect():
+            raise RuntimeError("the RTDE control interface did not reconnect")
+    except (RuntimeError, ValueError) as exc:
+        link.dispose()
+        raise HardwareError(f"ur: reconnecting to {st.host}: {exc}") from None
+    raise_threads(thread_ids() - threads_before, st.rtde_thread_priority)
+    if st.tcp_nodelay:
+        disable_nagle(open_fds() - fds_before, 30004)
+    return link
+
+
 def construct_bounded(settings, rate_hz: float, retired: list) -> Link:
     """``construct_link`` in a helper thread within ``connect_timeout_s``; a late success is
     disposed of."""
+    return run_bounded(lambda: construct_link(settings, rate_hz, retired), settings, retired)
+
+
+def reconnect_bounded(link: Link, settings, rate_hz: float, retired: list) -> Link:
+    """``reconnect_link`` in a helper thread within ``connect_timeout_s``: Timeout if it takes
+    longer (the link is then retired: its state is unknown; build new objects next time)."""
+    return run_bounded(lambda: reconnect_link(link, settings, rate_hz), settings, retired)
+
+
+def run_bounded(build, settings, retired: list) -> Link:
+    """``build()`` (returns a Link) in a helper thread within ``connect_timeout_s``; a late
+    success is disposed of and retired."""
     box: dict = {}
     done = threading.Event()
     abandoned = threading.Event()
@@ -262,7 +303,7 @@ def construct_bounded(settings, rate_hz: float, retired: list) -> Link:
 
     def work():
         try:
-            box["link"] = construct_link(settings, rate_hz, retired)
+            box["link"] = build()
         except Exception as exc:
             box["error"] = exc
         done.set()

@@ -181,6 +181,32 @@ def test_dropped_connections_name_the_loss_and_recover_after_reconnect_and_reena
     assert arm.read_state(0.1).mode == "running"
 
 
+def test_reconnects_reuse_the_rtde_objects_so_no_descriptor_or_object_accumulates(arm, emulator):
+    """Issue 10, the soak's RSS growth: every reconnect built a new ur-rtde pair and kept the old
+    one until close() (its destructor holds the GIL for ~1 s): 24 file descriptors and ~70 kB
+    each, measured (a long run with reconnects would exhaust the descriptor limit).  The
+    supervisor now reconnects the lost pair's own objects: after several lost links, no more
+    descriptors and nothing retired, and the arm moves again after reenable()."""
+    def fds() -> int:
+        return len(os.listdir("/proc/self/fd"))
+
+    before = fds()
+    for _ in range(4):
+        n = arm.counters["reconnects"]
+        emulator.faults.call("drop_connections", refuse_s=0.2)
+        t_end = time.monotonic() + 10.0
+        while arm.counters["reconnects"] == n:
+            assert time.monotonic() < t_end, "no reconnect"
+            time.sleep(0.01)
+    assert fds() <= before + 2, (before, fds())  # was +24 per reconnect
+    assert arm._retired == []
+    arm.reenable()
+    z0 = arm.read_state(0.1).b_T_e[2, 3]
+    run(arm, twist(0.0, 0.0, 0.02, 0.0, 0.0, 0.0), 0.3)
+    arm.halt()
+    assert arm.read_state(0.1).b_T_e[2, 3] > z0 + 0.002
+
+
 def test_a_killed_controller_says_so_and_a_restarted_one_is_reconnected():
     """Issue 10 item 11: the emulator SIGKILLed while the driver streams.  Every fault text says
     the RTDE stream was lost (never ur-rtde's own reconnect failing at the dashboard), the state
