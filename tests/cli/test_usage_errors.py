@@ -54,3 +54,12 @@ def test_sim_writes_a_good_plot_name_and_json(tmp_path, capsys):
     assert vsd_main(["sim", "--law", "ibvs", "--case", "general", "--plot", str(out), "--json", str(js)]) == 0
     assert out.stat().st_size > 0 and js.stat().st_size > 0
     assert "plotting 1 run to" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content", [None, "{ mode: "])
+def test_a_missing_or_broken_zenoh_config_file_is_one_line_without_a_rust_path(content, tmp_path, capsys):
+    path = tmp_path / "zenoh.json5"
+    if content is not None:
+        path.write_text(content)
+    line = one_line_usage_error(["run", "--duration", "1", "--set", f"zenoh.config_file='{path}'"], capsys)
+    assert "zenoh.config_file" in line and ".rs:" not in line and " at /" not in line
