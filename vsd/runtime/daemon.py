@@ -486,7 +486,10 @@ class Daemon:
 
     def shutdown(self, rest_timeout_s: float = 5.0) -> None:
         """Bring the robot to rest, then stop everything.  Idempotent."""
-        if self.controller is not None:
+        # While the control thread runs it alone sets ``resting`` (from stop_event, at the top
+        # of a cycle): set from here it could land between the cycle record and the step, and
+        # the recorded inputs would not be what the step saw.
+        if self.controller is not None and not self._control_running:
             self.controller.resting = True
         self.stop_event.set()
         phases, t_phase = [], time.monotonic()
