@@ -37,8 +37,8 @@ from vsd.geometry.se3 import exp_twist, hom, log_pose, rot_from_thetau
 from vsd.interfaces import RobotCommand, RobotInfo, RobotState
 
 from .events import DriverEvents
-from .link import (Link, construct_bounded, describe_loss, on_fifo_thread, reconnect_bounded, set_thread_fifo,
-                   set_thread_other)
+from .link import (ConnectWorker, Link, construct_bounded, describe_loss, on_fifo_thread, reconnect_bounded,
+                   set_thread_fifo, set_thread_other)
 from .options import CONTROL_RATE_HZ, DEFAULT_LIMITS, JOINT_NAMES, TCP_SPEED_CAP, URSettings, parse_settings
 from .safety import limit_twist, mode_from_status, release_safety_stop, speedl_ramp, wait_until
 
@@ -96,6 +96,7 @@ class URArm:
         # links not to be reused (half built, abandoned after a timeout), destroyed while no link
         # is up and in close() (_destroy_retired)
         self._retired: list[Link] = []
+        self._connector = ConnectWorker()  # one thread for every build and reconnect (link.ConnectWorker)
         self.events = DriverEvents(settings.host)
         self._reported_mode = "running"  # the last mode read_state reported an event for
         self._loss: str | None = None  # what happened to the last lost link (describe_loss)
@@ -160,7 +161,8 @@ class URArm:
         return self.events.pop()
 
     def _construct_bounded(self) -> Link:
-        return construct_bounded(self.settings, CONTROL_RATE_HZ[self.settings.series], self._retired)
+        return construct_bounded(self.settings, CONTROL_RATE_HZ[self.settings.series], self._retired,
+                                 self._connector)
 
     def _reconnect_bounded(self) -> Link:
         """A link again: the lost link's own objects reconnected, else (none, or its reconnect
@@ -169,7 +171,8 @@ class URArm:
         if lost is None:
             return self._construct_bounded()
         try:
-            link = reconnect_bounded(lost, self.settings, CONTROL_RATE_HZ[self.settings.series], self._retired)
+            link = reconnect_bounded(lost, self.settings, CONTROL_RATE_HZ[self.settings.series], self._retired,
+                                     self._connector)
         except Timeout:
             self._lost = None  # in an unknown state: not reused
             self._retired.append(lost)
@@ -192,6 +195,7 @@ class URArm:
         try:
             link = self._construct_bounded()
         except BaseException:
+            self._connector.stop()
             self._kill_emulator()
             raise
         with self._link_lock:
@@ -224,6 +228,7 @@ class URArm:
         self._wake.set()
         if self._supervisor is not None:
             self._supervisor.join(timeout=5.0)
+        self._connector.stop()
         with self._link_lock:
             link, self._link = self._link, None
         if link is not None:

@@ -178,23 +178,23 @@ class Link:
             return False
 
     def dispose(self) -> None:
-        """Disconnect both interfaces in parallel (each ur-rtde disconnect sleeps 0.5 s, with
-        the GIL released).  The objects themselves must not be destroyed while a link is in use:
-        ur-rtde's destructor disconnects again and holds the GIL for those 0.5 s, freezing every
-        thread, so the driver destroys retired links only while no link is up (the arm cannot
-        move then; URArm._destroy_retired) and at ``close()``."""
-        def _off(obj):
-            try:
-                obj.disconnect()
-            except Exception:
-                pass
+        """Disconnect both interfaces, one after the other on the calling thread (each ur-rtde
+        disconnect sleeps 0.5 s, with the GIL released).  Not on two helper threads: under the
+        daemon's mlockall(MCL_FUTURE) a thread started while others still run needs a new
+        8 MiB stack, resident for good (glibc keeps freed stacks for reuse): measured +8 MB RSS
+        at the first lost link with them, none without.
 
-        threads = [threading.Thread(target=_off, args=(o,), daemon=True)
-                   for o in (self.control, self.receive) if o is not None]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(timeout=3.0)
+        The objects themselves must not be destroyed while a link is in use: ur-rtde's
+        destructor disconnects again and holds the GIL for those 0.5 s, freezing every thread,
+        so the driver reconnects them (reconnect_link), destroys the ones it cannot reuse only
+        while no link is up (the arm cannot move then; URArm._destroy_retired) and at
+        ``close()``."""
+        for obj in (self.control, self.receive):
+            if obj is not None:
+                try:
+                    obj.disconnect()
+                except Exception:
+                    pass
 
 
 def describe_loss(host: str, last_data_age_s: float | None, probe_timeout_s: float) -> str:
@@ -281,44 +281,76 @@ def reconnect_link(link: Link, settings, rate_hz: float) -> Link:
     return link
 
 
-def construct_bounded(settings, rate_hz: float, retired: list) -> Link:
-    """``construct_link`` in a helper thread within ``connect_timeout_s``; a late success is
+def construct_bounded(settings, rate_hz: float, retired: list, worker: "ConnectWorker | None" = None) -> Link:
+    """``construct_link`` on a helper thread within ``connect_timeout_s``; a late success is
     disposed of."""
-    return run_bounded(lambda: construct_link(settings, rate_hz, retired), settings, retired)
+    return (worker or ConnectWorker()).run(lambda: construct_link(settings, rate_hz, retired), settings, retired)
 
 
-def reconnect_bounded(link: Link, settings, rate_hz: float, retired: list) -> Link:
-    """``reconnect_link`` in a helper thread within ``connect_timeout_s``: Timeout if it takes
+def reconnect_bounded(link: Link, settings, rate_hz: float, retired: list,
+                      worker: "ConnectWorker | None" = None) -> Link:
+    """``reconnect_link`` on a helper thread within ``connect_timeout_s``: Timeout if it takes
     longer (the link is then retired: its state is unknown; build new objects next time)."""
-    return run_bounded(lambda: reconnect_link(link, settings, rate_hz), settings, retired)
+    return (worker or ConnectWorker()).run(lambda: reconnect_link(link, settings, rate_hz), settings, retired)
 
 
-def run_bounded(build, settings, retired: list) -> Link:
-    """``build()`` (returns a Link) in a helper thread within ``connect_timeout_s``; a late
-    success is disposed of and retired."""
-    box: dict = {}
-    done = threading.Event()
-    abandoned = threading.Event()
-    timeout_s = settings.connect_timeout_s
+class ConnectWorker:
+    """The thread that builds and reconnects links, each within ``connect_timeout_s`` (ur-rtde's
+    constructors hold the GIL and may never return, so never on the caller's thread).
 
-    def work():
-        try:
-            box["link"] = build()
-        except Exception as exc:
-            box["error"] = exc
-        done.set()
-        if abandoned.is_set() and "link" in box:
-            box["link"].dispose()
-            retired.append(box.pop("link"))
+    One long-lived thread, not one per attempt: under the daemon's mlockall(MCL_FUTURE) each
+    new high of live threads makes one more 8 MiB thread stack resident for good (glibc keeps
+    freed stacks for reuse), and the per-attempt thread made that high at the first lost link
+    (measured: +8.1 MB RSS once, then flat).  A job that overruns its deadline keeps its thread
+    (it exits when the job returns); the next job gets a new one.  ``stop()`` ends it."""
 
-    threading.Thread(target=work, name="ur-connect", daemon=True).start()
-    if not done.wait(timeout_s):
-        abandoned.set()
-        if "link" in box:  # finished between the wait and the flag
-            box["link"].dispose()
-            retired.append(box.pop("link"))
-        raise Timeout(f"ur: connecting to {settings.host} took longer than {timeout_s:g} s")
-    if "error" in box:
-        err = box["error"]
-        raise err if isinstance(err, HardwareError) else HardwareError(f"ur: {err}")
-    return box["link"]
+    def __init__(self, name: str = "ur-connect"):
+        self.name = name
+        self._jobs = None  # queue.SimpleQueue of the live thread, None before the first job
+
+    def run(self, build, settings, retired: list) -> Link:
+        """``build()`` (returns a Link) on the worker within ``settings.connect_timeout_s``; a
+        late success is disposed of and retired.  Timeout / HardwareError otherwise."""
+        import queue
+
+        box: dict = {}
+        done = threading.Event()
+        abandoned = threading.Event()
+        timeout_s = settings.connect_timeout_s
+        if self._jobs is None:
+            self._jobs = queue.SimpleQueue()
+            threading.Thread(target=self._loop, args=(self._jobs,), name=self.name, daemon=True).start()
+        self._jobs.put((build, box, done, abandoned, retired))
+        if not done.wait(timeout_s):
+            abandoned.set()
+            self._jobs.put(None)  # that thread ends after the overrunning job; the next job gets a new one
+            self._jobs = None
+            if "link" in box:  # finished between the wait and the flag
+                box["link"].dispose()
+                retired.append(box.pop("link"))
+            raise Timeout(f"ur: connecting to {settings.host} took longer than {timeout_s:g} s")
+        if "error" in box:
+            err = box["error"]
+            raise err if isinstance(err, HardwareError) else HardwareError(f"ur: {err}")
+        return box["link"]
+
+    @staticmethod
+    def _loop(jobs) -> None:
+        while True:
+            job = jobs.get()
+            if job is None:
+                return
+            build, box, done, abandoned, retired = job
+            try:
+                box["link"] = build()
+            except Exception as exc:
+                box["error"] = exc
+            done.set()
+            if abandoned.is_set() and "link" in box:
+                box["link"].dispose()
+                retired.append(box.pop("link"))
+
+    def stop(self) -> None:
+        if self._jobs is not None:
+            self._jobs.put(None)
+            self._jobs = None
