@@ -9,7 +9,9 @@ so the arm never rests) in each variant, one after the other:
     process speaking the Foxglove WebSocket protocol, vsd/record/watch.py).
 For each: missed deadlines (% of cycles), lateness p50/p99/max (us), frames dropped by the
 camera pipeline and by the recorder's ring, cycle records dropped, and for the recordings the
-MCAP size per minute.  Targets (issue 12): each variant adds <= 0.05 percentage points of
+MCAP size per minute; with ``--kill`` the recorder is SIGKILLed at the end of each recording
+variant and the file read back with the ``mcap`` reader (seconds lost before the kill).
+Targets (issue 12): each variant adds <= 0.05 percentage points of
 missed deadlines to ``none`` and no lateness-p99 change beyond run-to-run noise (reported as
 the ratio; judge it against a repeat of ``none``: ``--variants none,jpeg,none``).  Numbers are
 reported as measured; exit 1 when the missed-deadline target is not met.
@@ -36,7 +38,28 @@ VARIANTS = ("none", "jpeg", "raw", "view")
 MAX_ADDED_PP = 0.05
 
 
-def run_variant(name: str, duration_s: float, config: str | None, workdir: str, k: int) -> dict:
+def lost_after_kill(path: str, kill_ns: int) -> dict:
+    """Read a recording whose writer was SIGKILLed with the ``mcap`` reader (streaming: no
+    summary) and say how much before the kill is missing: the newest message's log time."""
+    try:
+        from mcap.records import Message
+        from mcap.stream_reader import StreamReader
+    except ImportError:
+        return {"error": "the mcap package is not installed (pip install mcap)"}
+    n, newest = 0, 0
+    with open(path, "rb") as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Message):
+                    n += 1
+                    newest = max(newest, rec.log_time)
+        except Exception:  # the truncated tail
+            pass
+    return {"messages_readable": n, "lost_s": round((kill_ns - newest) * 1e-9, 3) if n else None}
+
+
+def run_variant(name: str, duration_s: float, config: str | None, workdir: str, k: int,
+                kill: bool = False) -> dict:
     port = _free_port()
     over: dict = {"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]}, "sim": dict(_CIRCLE),
                   "camera": {"fps": 30.0, "width": 640, "height": 480}}
@@ -69,6 +92,14 @@ def run_variant(name: str, duration_s: float, config: str | None, workdir: str, 
         cpu = cpu_pct(a, meter.sample())
         size1 = os.path.getsize(path) if path and os.path.exists(path) else 0
         rec1 = d.summary()["recording"] or {}
+        killed = None
+        if kill and path and d._bus_proc is not None:
+            import signal
+
+            kill_ns = time.time_ns()
+            os.kill(d._bus_proc.pid, signal.SIGKILL)  # the recorder dies with its file open
+            d._bus_proc.join(5.0)
+            killed = lost_after_kill(path, kill_ns)
     finally:
         d.shutdown()
     s = d.stats.summary(skip=warm[0])
@@ -78,6 +109,8 @@ def run_variant(name: str, duration_s: float, config: str | None, workdir: str, 
            "lateness_us": s["lateness_us"], "cpu_control_process_pct": cpu["process_pct"],
            "frames": d.frames, "camera_frames_dropped": d.frames_dropped,
            "recorder": {k2: rec1.get(k2, 0) - rec0.get(k2, 0) for k2 in rec1}}
+    if killed is not None:
+        out["sigkill"] = killed
     if path:
         final = os.path.getsize(path)
         # growth while measured (flushed chunks) and the whole file at close, per minute of run
@@ -103,6 +136,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, of {', '.join(VARIANTS)}")
     p.add_argument("--config", help="daemon config (default: the embedded simulated default)")
     p.add_argument("--json", metavar="FILE")
+    p.add_argument("--kill", action="store_true",
+                   help="after each recording variant, SIGKILL the recorder and read the file: seconds lost")
     a = p.parse_args(argv)
     names = [n.strip() for n in a.variants.split(",") if n.strip()]
     bad = [n for n in names if n not in VARIANTS]
@@ -117,7 +152,7 @@ def main(argv: list[str]) -> int:
     with tempfile.TemporaryDirectory(prefix="vsd-bench-record-") as workdir:
         for k, name in enumerate(names):
             key = name if name not in results else f"{name}#{k}"
-            r = results[key] = run_variant(name, a.duration, a.config, workdir, k)
+            r = results[key] = run_variant(name, a.duration, a.config, workdir, k, kill=a.kill)
             lat = r["lateness_us"]
             extra = (f"  mcap {r['mcap_mb_per_min']} MB/min ({r['frames_recorded_per_s']} frames/s recorded)"
                      if "mcap_mb_per_min" in r else "")
@@ -126,6 +161,8 @@ def main(argv: list[str]) -> int:
                   f"{lat['p50']:.1f} p99 {lat['p99']:.1f} max {lat['max']:.1f} us  camera dropped "
                   f"{r['camera_frames_dropped']}/{r['frames']}  ring: cycles dropped {rec.get('cycles_dropped', 0)}, "
                   f"frames sent {rec.get('frames_sent', 0)} dropped {rec.get('frames_dropped', 0)}{extra}", flush=True)
+            if "sigkill" in r:
+                print(f"{'':8s} SIGKILLed recorder: {r['sigkill']}", flush=True)
     checks = {}
     base = results.get("none")
     if base is not None:
