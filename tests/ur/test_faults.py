@@ -207,6 +207,31 @@ def test_reconnects_reuse_the_rtde_objects_so_no_descriptor_or_object_accumulate
     assert arm.read_state(0.1).b_T_e[2, 3] > z0 + 0.002
 
 
+def test_a_lost_link_starts_no_python_thread(arm, emulator, monkeypatch):
+    """Issue 10, the soak's one +8 MB RSS step: under the daemon's mlockall(MCL_FUTURE) a thread
+    started while the others run takes a new 8 MiB stack that stays resident.  The driver used
+    two threads to disconnect and one per connect attempt; losing and regaining the link now
+    starts none (the connect worker lives from open() to close())."""
+    import threading
+
+    started: list[str] = []
+    original = threading.Thread.start
+
+    def counting_start(self):
+        started.append(self.name)
+        return original(self)
+
+    monkeypatch.setattr(threading.Thread, "start", counting_start)
+    for _ in range(2):
+        n = arm.counters["reconnects"]
+        emulator.faults.call("drop_connections", refuse_s=0.2)
+        t_end = time.monotonic() + 10.0
+        while arm.counters["reconnects"] == n:
+            assert time.monotonic() < t_end, "no reconnect"
+            time.sleep(0.01)
+    assert started == []
+
+
 def test_a_killed_controller_says_so_and_a_restarted_one_is_reconnected():
     """Issue 10 item 11: the emulator SIGKILLed while the driver streams.  Every fault text says
     the RTDE stream was lost (never ur-rtde's own reconnect failing at the dashboard), the state
