@@ -51,6 +51,42 @@ def test_compiled_step_gives_the_numpy_command(law, control):
     assert abs(a._error_x - b._error_x) <= 1e-12
 
 
+@pytest.mark.parametrize("law", ["ibvs", "ptu"])
+def test_compiled_step_with_its_start_up_blend_gives_the_numpy_command_through_restarts(law):
+    """The compiled step applies the joined start-up blend itself: commands equal to the
+    numpy path's (which blends in Python) through the first start, a disable/enable restart,
+    a law change and a lost target, and the blend really is in the compiled command."""
+    rig = Rig(law, kernels=("numpy", "compiled", "compiled"))
+    rig.controllers[2].blend.factor = lambda t_s: None  # this one blends in Python
+    try:
+        commands = [[], [], []]
+        fused = 0
+        for k in range(900):
+            if k == 250:
+                for c in rig.controllers:
+                    c.submit("disable")
+            if k == 300:
+                for c in rig.controllers:
+                    c.submit("enable")
+            if k == 500 and law != "ptu":
+                for c in rig.controllers:
+                    c.submit("law", "ibvs-mean")
+            if 700 <= k < 720:
+                rig.meas = None  # no measurement: target lost, then servoing again
+                rig.pending.clear()
+            rig.run(1, None, commands)
+            fused += rig.controllers[1]._blend_factor is not None
+        ref, fast, unfused = (np.array(c) for c in commands)
+        assert max_relative_difference(fast, ref) <= 1e-12
+        assert np.array_equal(fast, unfused)  # the same arithmetic in the kernel as in Python
+        assert [np.signbit(x).tolist() for x in fast] == [np.signbit(x).tolist() for x in unfused]
+        assert fused > 500  # the compiled step blended in most cycles
+        # right after the restart the blend still matters (the command is not the law's)
+        assert np.max(np.abs(ref[300:320])) > 0.0
+    finally:
+        rig.close()
+
+
 def test_compiled_step_refuses_a_point_behind_the_camera_like_numpy():
     rig = Rig("ibvs")
     try:

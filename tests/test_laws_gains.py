@@ -155,6 +155,19 @@ def test_startup_blend_on_floats_is_the_array_blend_bit_for_bit(tau):
         assert [math.copysign(1.0, x) for x in got] == [math.copysign(1.0, x) for x in ref]
 
 
+def test_startup_blend_factor_is_none_until_joined_then_the_decay():
+    b = StartupBlend(0.1)
+    assert b.factor(0.0) is None  # never started
+    b.start(np.zeros(6))
+    assert b.factor(0.0) is None  # armed: the next apply fixes t0 and the offset
+    v = np.array([1.0, -2.0, 0.5, 0.1, 0.0, -0.3])
+    b.apply_values(v.tolist(), 1.0)
+    f = b.factor(1.05)
+    assert f == -math.exp(-(1.05 - 1.0) / 0.1)
+    assert np.array_equal(np.array(b.apply_values(v.tolist(), 1.05)), b.offset * f + v)
+    assert StartupBlend(0.0).factor(1.0) is None
+
+
 def test_startup_command_is_continuous_in_closed_loop():
     case = builtin_case("general")
     raw = simulate(case, "ibvs", gain=2.0, dt=0.01, max_iterations=400)

@@ -156,6 +156,20 @@ class StartupBlend:
         self._out += v_law
         return self._out
 
+    @property
+    def offset(self) -> np.ndarray:
+        """(n,) the offset ``v_law(t0) - v_prev`` (valid once :meth:`factor` is not None)."""
+        return self._offset
+
+    def factor(self, t_s: float) -> float | None:
+        """``-exp(-(t_s - t0)/tau)`` of a blend already joined (the command at ``t_s`` is then
+        ``offset * factor + v_law``), or None while the next apply still fixes t0 and the
+        offset (armed, never started) or without a blend (tau = 0): the controller's compiled
+        step applies the blend itself when it is not None."""
+        if self.time_constant_s <= 0.0 or self._armed or self._t0 is None:
+            return None
+        return -math.exp(-(t_s - self._t0) / self.time_constant_s)
+
     def apply_values(self, v_law: list, t_s: float) -> list:
         """:meth:`apply` on a list of floats, returning a new list (the control step's
         per-cycle path: no numpy call on 6 numbers).  The same arithmetic bit for bit."""

@@ -179,6 +179,7 @@ class ServoController:
         self._gain_decision = None
         self._servo_kernel = None
         self._goal_packed = (None, None, None)  # (goal, rcond, pack) of _goal_pack
+        self._blend_factor: float | None = None  # this cycle's blend, applied in the compiled step
         self.kernels = "numpy"
         self._command = np.zeros(n)  # the compiled step's output buffer (reused)
         self._kernel_loader: threading.Thread | None = None
@@ -341,15 +342,20 @@ class ServoController:
         elif not fresh:
             st.mode = "target_lost"
         else:
+            if not self._servoing:  # (re)start: join the law from the current command
+                self.blend.start(self.limiter.velocity)  # (armed again next cycle if no command)
+            # the compiled step applies a joined blend itself (one call, same arithmetic)
+            self._blend_factor = self.blend.factor(now_s) if self._servo_kernel is not None else None
             v_cmd = self._servo_command(now_s, state, meas)
             if v_cmd is None:
                 st.mode = "target_lost"
             else:
-                if not self._servoing:  # (re)start: join the law from the current command
-                    self.blend.start(self.limiter.velocity)
-                    self._servoing = True
-                # 0.0 + x: the sum into a zeroed target the numpy path did (-0.0 becomes 0.0)
-                target = [0.0 + x for x in self.blend.apply_values(v_cmd.tolist(), now_s)]
+                self._servoing = True
+                if self._blend_factor is not None:
+                    target = v_cmd.tolist()
+                else:
+                    # 0.0 + x: the sum into a zeroed target the numpy path did (-0.0 becomes 0.0)
+                    target = [0.0 + x for x in self.blend.apply_values(v_cmd.tolist(), now_s)]
                 st.mode = "servoing"
         if st.mode != "servoing":
             self._servoing = False
@@ -474,13 +480,16 @@ class ServoController:
         self.status.gain = gain
         c_T_o = meas.c_T_o
         twist = self._twist
-        flags = self._flags | (ks.HAS_POSE if c_T_o is not None else 0) | (ks.PREDICT if predict else 0)
+        blend_factor = self._blend_factor
+        flags = (self._flags | (ks.HAS_POSE if c_T_o is not None else 0) | (ks.PREDICT if predict else 0)
+                 | (ks.BLEND if blend_factor is not None else 0))
         try:
             status, rank, error_x = self._servo_kernel(
                 self._law_ids[self.law_name], flags, self._consts, meas.points_px, meas.Z,
                 _NO_POSE if c_T_o is None else c_T_o, h.t, h.T, h.n, capture_s, state.b_T_e,
                 self.v_target_b, now_s - capture_s, self._goal_pack(), gain, self.rcond,
-                _NO_JACOBIAN if twist else self.jacobian(state.q), self._command)
+                _NO_JACOBIAN if twist else self.jacobian(state.q), self._command, self.blend.offset,
+                0.0 if blend_factor is None else blend_factor)
         except TypeError:  # an input of another dtype or shape than the kernel's: no command
             return None
         if status == STEP_COMMAND or status == STEP_NOT_FINITE:  # the law ran: error and rank count

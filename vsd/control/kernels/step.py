@@ -130,7 +130,7 @@ def pose_at(hist_t, hist_T, hist_n, t_s):
 
 
 #: ``flags`` bits of :func:`servo_command`
-HAS_POSE, PREDICT, ESTIMATE, TWIST = 1, 2, 4, 8
+HAS_POSE, PREDICT, ESTIMATE, TWIST, BLEND = 1, 2, 4, 8, 16
 #: ``consts`` planes of :func:`servo_command` (each (6,6), top-left block used)
 C_K, C_C_T_E, C_E_T_C, C_E_V_C, C_C_V_E = range(5)
 
@@ -169,14 +169,24 @@ def unpack_goal(goal):
     return gxy, gZ, cd, gL, gLp, goal[o:o + 5]
 
 
+@helper
+def _blend_into(out, n, blend_offset, blend_factor):
+    """The start-up blend of :meth:`vsd.control.gains.StartupBlend.apply_values` on ``out``
+    (n,), summed into a zeroed target as the controller does: ``0.0 + (o * f + v)``."""
+    for i in range(n):
+        out[i] = 0.0 + (blend_offset[i] * blend_factor + out[i])
+
+
 @kernel(types.UniTuple(_f8, 3)(
     _i8, _i8, _A3, _A2, _A1, _A2, _A1, _A3, _i8, _f8, _A2, _A1, _f8, types.float64[::1],
-    _f8, _f8, _A2, _A1))
+    _f8, _f8, _A2, _A1, _A1, _f8))
 def servo_command(law, flags, consts, points_px, Z, c_T_o, hist_t, hist_T, hist_n, capture_s,
-                  b_T_e, v_target_b, dt_s, goal, gain, rcond, e_J_q, out):
+                  b_T_e, v_target_b, dt_s, goal, gain, rcond, e_J_q, out, blend_offset, blend_factor):
     """One servo command into ``out``; returns (status, rank, error_x) as floats.
 
-    ``flags``: HAS_POSE (c_T_o is an estimate), PREDICT, ESTIMATE, TWIST bits; ``consts``
+    ``flags``: HAS_POSE (c_T_o is an estimate), PREDICT, ESTIMATE, TWIST, BLEND bits (BLEND:
+    the command then has the start-up blend applied, ``blend_offset`` (n,) times
+    ``blend_factor`` added, see :func:`_blend_into`); ``consts``
     from :func:`pack_consts`; ``goal`` from :func:`pack_goal`.  With PREDICT the pose at
     ``capture_s`` comes from the history ring (``hist_t`` (cap,) s, ``hist_T`` (cap,4,4),
     ``hist_n`` poses pushed); none that old: no prediction (the caller knew: ``covers``)."""
@@ -184,6 +194,7 @@ def servo_command(law, flags, consts, points_px, Z, c_T_o, hist_t, hist_T, hist_
     predict = (flags & PREDICT) != 0
     estimate = (flags & ESTIMATE) != 0
     twist = (flags & TWIST) != 0
+    blend = (flags & BLEND) != 0
     K = consts[C_K]
     c_T_e = consts[C_C_T_E]
     e_T_c = consts[C_E_T_C]
@@ -244,6 +255,8 @@ def servo_command(law, flags, consts, points_px, Z, c_T_o, hist_t, hist_T, hist_
         for i in range(3):  # to the base orientation, velocity kept at e's origin
             out[i] = b_T_e[i, 0] * v_e[0] + b_T_e[i, 1] * v_e[1] + b_T_e[i, 2] * v_e[2]
             out[3 + i] = b_T_e[i, 0] * v_e[3] + b_T_e[i, 1] * v_e[4] + b_T_e[i, 2] * v_e[5]
+        if blend:
+            _blend_into(out, 6, blend_offset, blend_factor)
         return float(COMMAND), float(rank), error_x
     if law != PTU:  # any law but ptu: joint velocities through the pseudo-inverse of c_J_q
         J_pinv, j_rank, _c = pinv_rank(c_J_q, RCOND)
@@ -276,4 +289,6 @@ def servo_command(law, flags, consts, points_px, Z, c_T_o, hist_t, hist_T, hist_
             qdot[j] = qdot[j] + acc
     for j in range(n_q):
         out[j] = qdot[j]
+    if blend:
+        _blend_into(out, n_q, blend_offset, blend_factor)
     return float(COMMAND), float(rank), error_x
