@@ -272,9 +272,12 @@ class RecordService:
                     break
                 n += 1
                 self._cycle(np.frombuffer(data, dtype=np.float64))
+            behind = len(self.cycles) > self.cycles.capacity // 4
             for _ in range(2):
-                if not final and self._images.full():
-                    break  # the image thread is behind: the frames wait in the ring
+                if not final and (self._images.full() or behind):
+                    # the image thread is behind, or the cycle records are: they come first (a
+                    # replay needs every one); the frames wait in the ring, which drops and counts
+                    break
                 data = self.frames.pop()
                 if data is None:
                     break
