@@ -74,6 +74,7 @@ class URArm:
         # 50-110 ms stalls and tripped watchdogs with the other core busy)
         self._arm_request = threading.Event()
         self._halt_request = threading.Event()  # halt() from a SCHED_FIFO thread, done here
+        self._retry_now = threading.Event()  # reenable() while reconnecting: no more backoff
         self._wake = threading.Event()
         self._latch: str | None = None
         self._open = False
@@ -210,6 +211,7 @@ class URArm:
         self._watchdog_armed = False
         self._open = True
         self._stop.clear()
+        self._retry_now.clear()
         self._wake.clear()
         self._arm_request.clear()
         self._halt_request.clear()
@@ -226,6 +228,7 @@ class URArm:
         self._open = False
         self._stop.set()
         self._wake.set()
+        self._retry_now.set()
         if self._supervisor is not None:
             self._supervisor.join(timeout=5.0)
         self._connector.stop()
@@ -302,7 +305,10 @@ class URArm:
                 self.events.condition("reconnect", "reconnect_failed",
                                       f"{exc}; retrying with backoff up to {st.backoff_max_s:g} s",
                                       logging.INFO)
-                if self._stop.wait(backoff):
+                # the backoff, cut short by a reenable() (an operator asking now: try now)
+                self._retry_now.wait(backoff)
+                self._retry_now.clear()
+                if self._stop.is_set():
                     return
                 backoff = min(backoff * 2.0, st.backoff_max_s)
                 continue
@@ -655,6 +661,12 @@ class URArm:
         st = self.settings
         deadline = time.monotonic() + (timeout_s if timeout_s is not None else st.reenable_timeout_s)
         link = self._link
+        if link is None and st.reconnect:
+            # still reconnecting (a restarted controller found within the backoff, up to
+            # backoff_max_s): ask the supervisor to try now and wait for it within the timeout
+            self._retry_now.set()
+            while (link := self._link) is None and time.monotonic() < deadline and self._open:
+                time.sleep(0.01)
         if link is None:
             raise HardwareError(f"ur: {st.host} is not connected (reconnecting)")
         r, c = link.receive, link.control

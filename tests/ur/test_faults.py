@@ -282,3 +282,33 @@ def test_a_killed_controller_says_so_and_a_restarted_one_is_reconnected():
         if restarted is not None:
             restarted.close()
         emu.close()
+
+
+def test_reenable_while_reconnecting_cuts_the_backoff_short():
+    """Issue 10, the soak's emulator_killed under load: the controller came back while the
+    supervisor waited out a backoff of seconds, the operator's enable failed at once ("not
+    connected") and the daemon stayed in fault.  reenable() now asks the supervisor to try at
+    once and waits for the link within its timeout."""
+    emu = EmulatedUR(None, ["--unlock-delay", "0.4", "--rt-priority", "70"])
+    address = emu.address
+    arm = make_arm(address, reconnect_backoff_s=[3.0, 5.0])
+    arm.open()
+    restarted = None
+    try:
+        os.kill(emu.proc.pid, signal.SIGKILL)
+        emu.proc.proc.wait(5)
+        wait_mode(arm, lambda m: m == "disconnected", 2.0, "disconnected")
+        t_end = time.monotonic() + 3.0
+        while "reconnect_failed" not in names(events(arm)):  # now in its 3 s backoff
+            assert time.monotonic() < t_end, "no failed reconnect"
+            time.sleep(0.02)
+        restarted = EmulatedUR(address, ["--unlock-delay", "0.4", "--rt-priority", "70"])
+        t0 = time.monotonic()
+        arm.reenable(8.0)
+        assert time.monotonic() - t0 < 2.5  # well before the 3 s backoff ran out
+        assert arm.read_state(0.1).mode == "running"
+    finally:
+        arm.close()
+        if restarted is not None:
+            restarted.close()
+        emu.close()
