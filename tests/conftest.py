@@ -22,7 +22,7 @@ UR_RTDE_NODES = (
     "tests/ur/test_emulator_protocol.py::test_movel_movej_and_stopl",
     "tests/ur/test_emulator_protocol.py::test_servol_mode",
 )
-UR_RTDE_PARAMS = ("ur-emulated", "ur-real", "ur")
+UR_RTDE_PARAMS = {"impl": ("ur-emulated", "ur-real"), "robot": ("ur",)}  # parameter name: values
 
 
 def _needs_ur_rtde(item) -> bool:
@@ -30,10 +30,9 @@ def _needs_ur_rtde(item) -> bool:
         return True
     if item.nodeid.startswith(UR_RTDE_NODES):
         return True
-    callspec = getattr(item, "callspec", None)
-    return callspec is not None and any(
-        getattr(v, "name", v) in UR_RTDE_PARAMS for v in callspec.params.values()
-        if isinstance(v, str) or hasattr(v, "name"))
+    params = getattr(getattr(item, "callspec", None), "params", {})
+    return any(getattr(params[k], "name", params[k]) in values for k, values in UR_RTDE_PARAMS.items()
+               if k in params)
 
 
 def pytest_collection_modifyitems(config, items):
