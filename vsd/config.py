@@ -164,6 +164,7 @@ class RecordConfig:
     rotate_s: float = 0.0  # start a new file after this long (0: never)
     flush_s: float = 1.0  # chunks end at least this often: a SIGKILL loses at most about this much
     chunk_kb: int = 1024  # target uncompressed chunk size
+    compression: str = "zstd"  # zstd | lz4 (faster, larger) | none
 
 
 @dataclass(frozen=True)
@@ -390,6 +391,7 @@ def _record_view(root: Section) -> tuple[RecordConfig, ViewConfig]:
         rotate_s=s.float("rotate_s", d.rotate_s, lo=0.0, hi=1e7),
         flush_s=s.float("flush_s", d.flush_s, lo=0.05, hi=60.0),
         chunk_kb=s.int("chunk_kb", d.chunk_kb, lo=16, hi=1 << 20),
+        compression=s.str("compression", d.compression, choices=("zstd", "lz4", "none")),
     )
     s.finish()
     if record.rotate_mb and record.rotate_mb < 0.1:

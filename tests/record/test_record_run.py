@@ -210,6 +210,7 @@ def test_rotation_by_time_gives_files_each_readable_alone(tmp_path):
     (["--set", "record.images='png'"], "record.images"),
     (["--set", "record.rotate_mb=0.01"], "record.rotate_mb"),
     (["--set", "view.image_scale=2.0"], "view.image_scale"),
+    (["--set", "record.compression='bz2'"], "record.compression"),
     (["--set", "record.enabled=true"], "record.path"),
     (["--record", "/nonexistent-dir/x.mcap"], "record.path"),
     (["--record", "x.mcap", "--set", "telemetry.enabled=false"], "telemetry.enabled"),

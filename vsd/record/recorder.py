@@ -56,11 +56,14 @@ class Recorder:
 
     def _open(self, path: str) -> None:
         import foxglove
-        from foxglove.mcap import MCAPWriteOptions
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
         if os.path.exists(path):
             raise FileExistsError(f"{path} exists")
-        opts = MCAPWriteOptions(chunk_size=self.rcfg.chunk_kb * 1024, compression_threads=0)
+        compression = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4,
+                       "none": None}[self.rcfg.compression]
+        opts = MCAPWriteOptions(chunk_size=self.rcfg.chunk_kb * 1024, compression=compression,
+                                compression_threads=0)
         w = foxglove.open_mcap(path, context=self.ctx, writer_options=opts)
         for name, md in self.metadata.items():
             md = dict(md, file_index=str(self.index)) if name == "vsd" else md
