@@ -111,12 +111,20 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait_status(session, name: str, timeout_s: float, proc) -> bool:
+def _wait_status(session, name: str, timeout_s: float, proc, min_cycles: int = 500) -> bool:
+    """True once the daemon's status says its control loop ran ``min_cycles`` cycles (the bus
+    process answers before the control thread starts: on a loaded machine the vision start-up
+    took >10 s, and an "idle" run then measured one cycle)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and proc.poll() is None:
         for r in session.get(f"vsd/{name}/status", timeout=0.5):
             if r.ok is not None:
-                return True
+                try:
+                    cycles = json.loads(r.ok.payload.to_bytes())["timing"]["cycles"]
+                except (ValueError, KeyError, TypeError):
+                    cycles = 0
+                if cycles >= min_cycles:
+                    return True
         time.sleep(0.1)
     return False
 
@@ -150,7 +158,7 @@ def run_variant(variant: str, duration_s: float, rate_hz: float, pythonpath: str
                 session = client_session(endpoint)
             except Exception:
                 time.sleep(0.3)
-        if session is None or not _wait_status(session, "sim", 40.0, proc):
+        if session is None or not _wait_status(session, "sim", 60.0, proc):
             raise RuntimeError(f"daemon did not start: {(work / 'daemon.err').read_text()[-1500:]}")
         time.sleep(2.0)  # vision start-up and the first convergence, in every variant
         if variant == "idle":
