@@ -170,11 +170,18 @@ def test_rotation_by_time_gives_files_each_readable_alone(tmp_path):
     port = free_port()
     path = tmp_path / "rot.mcap"
     dp = RecordingDaemon(tmp_path, [f"zenoh.listen=['tcp/127.0.0.1:{port}']", "record.rotate_s=1.0",
-                                    "record.images='raw'"], str(path), duration_s=4.0).start()
+                                    "record.images='raw'"], str(path)).start()
+    s = None
     try:
-        rc = dp.proc.wait(120)
+        s = dp.connect(f"tcp/127.0.0.1:{port}")
+        dp.wait_ready(s)
+        # cycle records in at least two files (a starved control loop may take a while)
+        first = _wait_recording(s, lambda r: r["cycles"] > 200)["record"]["file"]
+        _wait_recording(s, lambda r: r["cycles"] > 400 and r["file"] != first, timeout_s=60.0)
     finally:
-        dp.terminate()
+        if s is not None:
+            s.close()
+        rc = dp.terminate()
     assert rc == 0, dp.stderr()[-3000:]
     files = sorted(tmp_path.glob("rot*.mcap"), key=lambda p: (len(p.name), p.name))
     assert len(files) >= 3, files

@@ -18,6 +18,12 @@ import numpy as np
 
 FRAME_HEADER = 6
 FRAMES_CAPACITY = 12  # ~11 MB of 640x480 BGR: 0.4 s at 30 fps of slack for a recorder falling behind
+FRAMES_MAX_BYTES = 64 << 20  # larger images get fewer slots (at least 2)
+
+
+def frames_capacity(record_bytes: int) -> int:
+    """Slots of the frame ring for records of ``record_bytes``: FRAMES_CAPACITY, fewer for big images."""
+    return max(2, min(FRAMES_CAPACITY, FRAMES_MAX_BYTES // max(1, record_bytes)))
 
 
 def frame_record_bytes(width: int, height: int, meas_n: int, channels: int = 3) -> int:

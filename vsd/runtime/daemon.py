@@ -264,7 +264,7 @@ class Daemon:
         """The per-cycle ring, the frame ring and their on/off switch (vsd/record/): the bus
         process's recorder and live view drain them; nothing is written while it wants nothing."""
         from vsd.record.cycle_writer import CycleWriter
-        from vsd.record.frames import FRAMES_CAPACITY, frame_record_bytes
+        from vsd.record.frames import frame_record_bytes, frames_capacity
         from vsd.record.schema import CycleLayout
         from vsd.record.switch import ShmSwitch
 
@@ -274,13 +274,13 @@ class Daemon:
                              self.ch_commands.record_bytes // 8)
         self.ch_record_wanted = ShmSwitch()
         self.ch_cycles = ShmRing(CYCLES_CAPACITY, layout.nbytes)
-        self.ch_frames = ShmRing(FRAMES_CAPACITY, frame_record_bytes(cfg.camera.width, cfg.camera.height,
-                                                                     record_size(n_points)))
+        frame_bytes = frame_record_bytes(cfg.camera.width, cfg.camera.height, record_size(n_points))
+        self.ch_frames = ShmRing(frames_capacity(frame_bytes), frame_bytes)
         self._channels_open += [self.ch_record_wanted, self.ch_cycles, self.ch_frames]
         self.cycle_writer = CycleWriter(layout, self.ch_cycles, self.ch_record_wanted, self.t0_ns)
         return {"cycles": self.ch_cycles.name, "cycles_capacity": CYCLES_CAPACITY,
                 "cycles_record": layout.nbytes, "cycle_layout": layout.as_dict(),
-                "frames": self.ch_frames.name, "frames_capacity": FRAMES_CAPACITY,
+                "frames": self.ch_frames.name, "frames_capacity": self.ch_frames.capacity,
                 "frames_record": self.ch_frames.record_bytes, "record_wanted": self.ch_record_wanted.name,
                 "epoch_t0_ns": time.time_ns() - (self.clock.now_ns() - self.t0_ns),
                 "limiter_ticks": getattr(self.robot, "command_effect_ns", None) is not None}
