@@ -35,6 +35,9 @@ from vsd.telemetry.setpoints import Busy
 log = logging.getLogger("vsd.bus")
 
 STATUS_WAIT_S = 0.25  # how long a status query waits for a fresh status record
+# ... and for the first one (the control process's relay thread may be slow to answer on a loaded
+# machine; without any record the reply would lack the law, gains, timing: wait longer once)
+STATUS_FIRST_WAIT_S = 2.0
 STATUS_FRESH_S = 0.1  # a record younger than this answers without asking for a new one
 
 
@@ -189,13 +192,17 @@ class StatusSource:
         now = time.monotonic()
         if now - self._last_t > STATUS_FRESH_S:
             side.status_wanted.bump()  # "a fresh status record, please"
-            t_end = now + STATUS_WAIT_S
+            t_end = now + (STATUS_WAIT_S if self._last else STATUS_FIRST_WAIT_S)
             while side.status.seq == self._last_seq and time.monotonic() < t_end:
                 time.sleep(0.005)
         seq, data = side.status.read()
         if data is not None and seq != self._last_seq:
             self._last, self._last_seq, self._last_t = json.loads(data), seq, time.monotonic()
         st = dict(self._last)
+        if not self._last:  # say so rather than answer without the control process's part
+            st["control_status"] = f"no status record from the control process within {STATUS_FIRST_WAIT_S:g} s"
+        else:
+            st["control_status_age_s"] = round(time.monotonic() - self._last_t, 3)
         s = side.latest_state()
         mode = s["mode"]
         if s["fault"] and mode not in ("stopped", "disabled"):
