@@ -9,7 +9,7 @@ import json
 
 import pytest
 
-from tests.ops.daemon_proc import free_port
+from tests.ops.daemon_proc import free_port, get_json
 from tests.record.test_record_run import RecordingDaemon
 from vsd.record.watch import watch
 
@@ -34,6 +34,7 @@ def test_live_view_serves_the_channels_with_throttled_images(tmp_path):
         s = dp.connect(f"tcp/127.0.0.1:{port}")
         dp.wait_ready(s)  # the control loop cycles (vision and the view start seconds before it)
         channels, got = _watch(f"ws://127.0.0.1:{view_port}", seconds=4.0)
+        st = get_json(s, "vsd/sim/status") or {}
     finally:
         if s is not None:
             s.close()
@@ -43,7 +44,7 @@ def test_live_view_serves_the_channels_with_throttled_images(tmp_path):
     assert channels["/camera/image"]["schemaName"] == "foxglove.CompressedImage"
     assert channels["/vsd/command"]["encoding"] == "json"
     for topic in WANTED:
-        assert got[topic], f"nothing received on {topic}"
+        assert got[topic], f"nothing received on {topic}; recorder status {st.get('record')}"
     # downscaled by view.image_scale: the JPEG inside the CompressedImage is 320x240
     import cv2
     import numpy as np
