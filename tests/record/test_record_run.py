@@ -184,7 +184,9 @@ def test_rotation_by_time_gives_files_each_readable_alone(tmp_path):
         rc = dp.terminate()
     assert rc == 0, dp.stderr()[-3000:]
     files = sorted(tmp_path.glob("rot*.mcap"), key=lambda p: (len(p.name), p.name))
-    assert len(files) >= 3, files
+    # two at least: the one the first 200 cycles went to and a later one (on a loaded machine the
+    # start-up can fill a first file with frames only, then there are three)
+    assert len(files) >= 2, files
     assert files[0] == path and files[1].name == "rot.1.mcap"
     total = with_cycles = 0
     last = -1
