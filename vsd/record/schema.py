@@ -25,6 +25,8 @@ import math
 
 import numpy as np
 
+from vsd.telemetry.codec import clean  # noqa: F401  (the one JSON cleaner; schema.clean for callers)
+
 from vsd.modes import SERVO_MODES
 from vsd.interfaces import ROBOT_MODES
 
@@ -72,23 +74,6 @@ def _ts(t_s: float, epoch_t0_ns: int):
 def finite_or_none(x: float):
     x = float(x)
     return x if math.isfinite(x) else None
-
-
-def clean(obj):
-    """A JSON-ready copy: numpy scalars/arrays to Python, non-finite floats to None."""
-    if isinstance(obj, dict):
-        return {str(k): clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return clean(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return finite_or_none(obj)
-    return obj
 
 
 # -- the per-cycle record -------------------------------------------------------------------------

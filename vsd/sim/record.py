@@ -26,13 +26,14 @@ import time
 import numpy as np
 
 from vsd.record import schema as sc
+from vsd.telemetry import codec
 
 RECORDER = "vsd sim"  # the ``recorder`` entry of the vsd metadata
 CANVAS_GREY = 96
 
 
 def _dumps(obj) -> bytes:
-    return json.dumps(sc.clean(obj), separators=(",", ":")).encode()
+    return codec.dumps(obj).encode()
 
 
 def _jpeg(image: np.ndarray, quality: int = 85) -> bytes:

@@ -8,13 +8,14 @@ import math
 import numpy as np
 
 
-def _clean(x):
+def clean(x):
+    """A JSON-ready copy: numpy scalars/arrays to Python, non-finite floats to None."""
     if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
+        return {str(k): clean(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
+        return [clean(v) for v in x]
     if isinstance(x, np.ndarray):
-        return _clean(x.tolist())
+        return clean(x.tolist())
     if isinstance(x, (np.floating, float)):
         f = float(x)
         return f if math.isfinite(f) else None
@@ -26,4 +27,4 @@ def _clean(x):
 
 
 def dumps(obj) -> str:
-    return json.dumps(_clean(obj), separators=(",", ":"), allow_nan=False)
+    return json.dumps(clean(obj), separators=(",", ":"), allow_nan=False)
