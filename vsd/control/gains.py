@@ -142,6 +142,15 @@ class StartupBlend:
         if self.time_constant_s <= 0.0:
             self._out[:] = v_law
             return self._out
+        self._join(v_law, t_s)
+        decay = math.exp(-(t_s - self._t0) / self.time_constant_s)
+        np.multiply(self._offset, -decay, out=self._out)
+        self._out += v_law
+        return self._out
+
+    def _join(self, v_law, t_s: float) -> None:
+        """Fix t0 and the offset at the first command after arming (``v_law - v_prev``), or from
+        rest when never started; ``v_law``: (n,) array or list of floats."""
         if self._armed:
             self._t0 = t_s
             np.subtract(v_law, self._prev, out=self._offset)
@@ -151,10 +160,6 @@ class StartupBlend:
             self._t0 = t_s
             self._offset[:] = v_law
             self._offset_values = self._offset.tolist()
-        decay = math.exp(-(t_s - self._t0) / self.time_constant_s)
-        np.multiply(self._offset, -decay, out=self._out)
-        self._out += v_law
-        return self._out
 
     @property
     def offset(self) -> np.ndarray:
@@ -175,14 +180,6 @@ class StartupBlend:
         per-cycle path: no numpy call on 6 numbers).  The same arithmetic bit for bit."""
         if self.time_constant_s <= 0.0:
             return list(v_law)
-        if self._armed:
-            self._t0 = t_s
-            self._offset[:] = [v - p for v, p in zip(v_law, self._prev.tolist())]
-            self._offset_values = self._offset.tolist()
-            self._armed = False
-        if self._t0 is None:  # never started: behave as started now from rest
-            self._t0 = t_s
-            self._offset[:] = v_law
-            self._offset_values = self._offset.tolist()
+        self._join(v_law, t_s)
         nd = -math.exp(-(t_s - self._t0) / self.time_constant_s)
         return [o * nd + v for o, v in zip(self._offset_values, v_law)]
