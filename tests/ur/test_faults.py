@@ -181,6 +181,17 @@ def test_dropped_connections_name_the_loss_and_recover_after_reconnect_and_reena
     assert arm.read_state(0.1).mode == "running"
 
 
+def drop_and_wait_for_reconnect(arm, emulator, timeout_s: float = 10.0) -> None:
+    """The emulator drops the RTDE connections (refusing new ones for 0.2 s); wait until the
+    driver's supervisor has reconnected once more."""
+    n = arm.counters["reconnects"]
+    emulator.faults.call("drop_connections", refuse_s=0.2)
+    t_end = time.monotonic() + timeout_s
+    while arm.counters["reconnects"] == n:
+        assert time.monotonic() < t_end, "no reconnect"
+        time.sleep(0.01)
+
+
 def test_reconnects_reuse_the_rtde_objects_so_no_descriptor_or_object_accumulates(arm, emulator):
     """Issue 10, the soak's RSS growth: every reconnect built a new ur-rtde pair and kept the old
     one until close() (its destructor holds the GIL for ~1 s): 24 file descriptors and ~70 kB
@@ -192,12 +203,7 @@ def test_reconnects_reuse_the_rtde_objects_so_no_descriptor_or_object_accumulate
 
     before = fds()
     for _ in range(4):
-        n = arm.counters["reconnects"]
-        emulator.faults.call("drop_connections", refuse_s=0.2)
-        t_end = time.monotonic() + 10.0
-        while arm.counters["reconnects"] == n:
-            assert time.monotonic() < t_end, "no reconnect"
-            time.sleep(0.01)
+        drop_and_wait_for_reconnect(arm, emulator)
     assert fds() <= before + 2, (before, fds())  # was +24 per reconnect
     assert arm._retired == []
     arm.reenable()
@@ -223,12 +229,7 @@ def test_a_lost_link_starts_no_python_thread(arm, emulator, monkeypatch):
 
     monkeypatch.setattr(threading.Thread, "start", counting_start)
     for _ in range(2):
-        n = arm.counters["reconnects"]
-        emulator.faults.call("drop_connections", refuse_s=0.2)
-        t_end = time.monotonic() + 10.0
-        while arm.counters["reconnects"] == n:
-            assert time.monotonic() < t_end, "no reconnect"
-            time.sleep(0.01)
+        drop_and_wait_for_reconnect(arm, emulator)
     assert started == []
 
 

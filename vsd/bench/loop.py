@@ -32,7 +32,7 @@ import sys
 import threading
 import time
 
-from vsd.bench import missed_pct
+from vsd.bench import missed_pct, parse_variants
 from vsd.cli.helptext import doc_summary
 from vsd.config import load_config
 from vsd.runtime.clock import MonotonicClock
@@ -347,14 +347,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--config", help="daemon config (default: the embedded simulated default)")
     p.add_argument("--json", metavar="FILE")
     a = p.parse_args(argv)
-    names = [n.strip() for n in a.variants.split(",") if n.strip()]
-    bad = [n for n in names if n not in VARIANTS]
-    if bad or not names:
-        print(f"vsd bench loop: unknown variant {bad[0] if bad else ''!r} (known: {', '.join(VARIANTS)})",
-              file=sys.stderr)
-        return 2
-    if not a.duration > 0:
-        print("vsd bench loop: --duration must be > 0", file=sys.stderr)
+    names = parse_variants("loop", a.variants, VARIANTS, a.duration)
+    if names is None:
         return 2
     results = {}
     for i, name in enumerate(names, 1):
@@ -364,7 +358,7 @@ def main(argv: list[str]) -> int:
         lat, cpu = r["lateness_us"], r.get("cpu") or {}
         print(f"{name:13s} cycles {r['cycles']:6d}  lateness p50 {lat['p50']:7.1f} p99 {lat['p99']:7.1f} "
               f"p99.9 {lat['p999']:7.1f} max {lat['max']:8.1f} us  >100us {r['late_over_100us_pct']:.3f} %  "
-              f"missed {r['missed_deadlines']} ({r['missed_pct']} %)  compute p50 {r['compute_us']['p50']:.1f} "
+              f"missed {r['missed_deadlines']} ({r['missed_pct']:.4f} %)  compute p50 {r['compute_us']['p50']:.1f} "
               f"p99 {r['compute_us']['p99']:.1f} us  cpu process {cpu.get('process_pct', float('nan')):.1f} % "
               f"thread {cpu.get('control_thread_pct', float('nan')):.1f} %  "
               f"spin window mean {r['spin_window_us']['mean']:.0f} us"

@@ -27,7 +27,7 @@ import sys
 import tempfile
 import time
 
-from vsd.bench import missed_pct
+from vsd.bench import missed_pct, parse_variants
 from vsd.bench.loop import CpuMeter, _control_tid, _free_port, cpu_pct
 from vsd.cli.helptext import doc_summary
 from vsd.config import load_config
@@ -139,14 +139,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--kill", action="store_true",
                    help="after each recording variant, SIGKILL the recorder and read the file: seconds lost")
     a = p.parse_args(argv)
-    names = [n.strip() for n in a.variants.split(",") if n.strip()]
-    bad = [n for n in names if n not in VARIANTS]
-    if bad or not names:
-        print(f"vsd bench record: unknown variant {bad[0] if bad else ''!r} (known: {', '.join(VARIANTS)})",
-              file=sys.stderr)
-        return 2
-    if not a.duration > 0:
-        print("vsd bench record: --duration must be > 0", file=sys.stderr)
+    names = parse_variants("record", a.variants, VARIANTS, a.duration)
+    if names is None:
         return 2
     results: dict = {}
     with tempfile.TemporaryDirectory(prefix="vsd-bench-record-") as workdir:
@@ -157,7 +151,7 @@ def main(argv: list[str]) -> int:
             extra = (f"  mcap {r['mcap_mb_per_min']} MB/min ({r['frames_recorded_per_s']} frames/s recorded)"
                      if "mcap_mb_per_min" in r else "")
             rec = r["recorder"]
-            print(f"{key:8s} cycles {r['cycles']:6d}  missed {r['missed']} ({r['missed_pct']} %)  lateness p50 "
+            print(f"{key:8s} cycles {r['cycles']:6d}  missed {r['missed']} ({r['missed_pct']:.4f} %)  lateness p50 "
                   f"{lat['p50']:.1f} p99 {lat['p99']:.1f} max {lat['max']:.1f} us  camera dropped "
                   f"{r['camera_frames_dropped']}/{r['frames']}  ring: cycles dropped {rec.get('cycles_dropped', 0)}, "
                   f"frames sent {rec.get('frames_sent', 0)} dropped {rec.get('frames_dropped', 0)}{extra}", flush=True)
