@@ -1,0 +1,254 @@
+"""A Kalman observer of the target's motion in the robot base frame b (the course's ``lqe``).
+
+State (derivative-major, 6 axes each): translation ``b_p_o`` (m) and a rotation vector
+``delta`` (rad, about b's axes) with their first (and for the constant-acceleration model second)
+time derivatives::
+
+    x = [p(3), delta(3), v(3), w(3) (, a(3), alpha(3))]      n = 12 (CV) or 18 (CA)
+
+The orientation is ``b_R_o = exp([delta]x) R_ref``: ``delta`` is a small base-frame rotation
+about a reference ``R_ref`` that is folded in (and ``delta`` zeroed) after every update, so the
+filter stays linear (a multiplicative, error-state Kalman filter for the rotation); ``w`` is the
+target's angular velocity in b.
+
+Process model per axis (white noise of the highest derivative with spectral density ``q``,
+discretised exactly over ``dt``): constant velocity ``F = [[1, dt], [0, 1]]``, constant
+acceleration ``F = [[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]]``.
+
+Latency: a measurement is the pose at its capture time.  The filter keeps its posterior at the
+last capture time; a new measurement predicts that posterior to its capture time, updates it
+(after the gate), and :meth:`TargetObserver.predict` gives the estimate at any later time (the
+control cycle's now) without changing the posterior.
+
+Gating: the innovation's squared Mahalanobis distance ``y^T S^-1 y`` above ``gate_chi2``
+(chi-square, 6 degrees of freedom) rejects the measurement; rejects are counted.  After
+``max_consecutive_rejects`` rejects in a row the target really moved (a step): the filter
+starts again from the measurement.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from vsd.geometry.se3 import rot_from_thetau, thetau_from_rot
+
+MODELS = ("constant_velocity", "constant_acceleration")
+#: chi-square quantile, 6 degrees of freedom, P = 0.999: a correct measurement is rejected once in 1000
+GATE_CHI2_6DOF_999 = 22.458
+MAX_GAP_S = 0.5  # a gap between measurements longer than this: start again (as the low-pass estimate)
+
+
+def model_order(model: str) -> int:
+    """Derivatives per axis kept in the state, counting the value: 2 (CV) or 3 (CA)."""
+    if model not in MODELS:
+        raise ValueError(f"unknown target model {model!r} (known: {', '.join(MODELS)})")
+    return 2 if model == "constant_velocity" else 3
+
+
+def axis_transition(order: int, dt: float) -> np.ndarray:
+    """(order, order) transition of one axis over ``dt`` (s)."""
+    F = np.eye(order)
+    F[0, 1] = dt
+    if order == 3:
+        F[0, 2] = 0.5 * dt * dt
+        F[1, 2] = dt
+    return F
+
+
+def axis_process_noise(order: int, dt: float) -> np.ndarray:
+    """(order, order) discrete process noise of one axis over ``dt`` for a unit spectral density
+    of the highest derivative's white noise (the exact integral, not a first-order guess)."""
+    if order == 2:
+        return np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+    return np.array([[dt**5 / 20.0, dt**4 / 8.0, dt**3 / 6.0],
+                     [dt**4 / 8.0, dt**3 / 3.0, dt**2 / 2.0],
+                     [dt**3 / 6.0, dt**2 / 2.0, dt]])
+
+
+def transition(order: int, dt: float) -> np.ndarray:
+    """(6 order, 6 order) transition of the full state (derivative-major layout)."""
+    return np.kron(axis_transition(order, dt), np.eye(6))
+
+
+def process_noise(order: int, dt: float, q_translation: float, q_rotation: float) -> np.ndarray:
+    """(6 order, 6 order) process noise; ``q_translation`` in m^2/s^(2 order - 1), ``q_rotation``
+    in rad^2/s^(2 order - 1) (spectral densities of the highest derivative's white noise)."""
+    q = np.array([q_translation] * 3 + [q_rotation] * 3)
+    return np.kron(axis_process_noise(order, dt), np.diag(q))
+
+
+def pose_noise_from_pixels(pixel_noise_px: float, focal_px: float, depth_m: float, size_m: float,
+                           n_points: int) -> np.ndarray:
+    """(6,) standard deviations of a PnP pose in the camera frame from the pixel noise: position
+    x, y, z (m) and rotation about x, y, z (rad).
+
+    First-order rules for a planar target of side ``size_m`` seen face-on at ``depth_m`` with
+    ``n_points`` points, each image coordinate noisy with ``pixel_noise_px`` (px, 1 sigma):
+    lateral ``sigma Z / (f sqrt(N))``; depth from the image scale ``sigma Z^2 / (f s) sqrt(2/N)``;
+    rotation about the optical axis ``2 sigma Z / (f s) sqrt(2/N)``; the two tilts are seen only
+    through foreshortening, ``Z / s`` times worse."""
+    n = max(int(n_points), 1)
+    lateral = pixel_noise_px * depth_m / (focal_px * math.sqrt(n))
+    depth = pixel_noise_px * depth_m**2 / (focal_px * size_m) * math.sqrt(2.0 / n)
+    roll = 2.0 * pixel_noise_px * depth_m / (focal_px * size_m) * math.sqrt(2.0 / n)
+    tilt = roll * max(depth_m / size_m, 1.0)
+    return np.array([lateral, lateral, depth, tilt, tilt, roll])
+
+
+def measurement_covariance(b_R_c: np.ndarray, sigma_c: np.ndarray) -> np.ndarray:
+    """(6,6) covariance in the base frame of a pose measured in the camera frame with the (6,)
+    standard deviations ``sigma_c`` (:func:`pose_noise_from_pixels`), camera orientation b_R_c."""
+    Rm = np.zeros((6, 6))
+    for i in (0, 3):
+        C = np.diag(sigma_c[i:i + 3] ** 2)
+        Rm[i:i + 3, i:i + 3] = b_R_c @ C @ b_R_c.T
+    return Rm
+
+
+@dataclass(frozen=True)
+class ObserverParams:
+    """``model``: one of :data:`MODELS`; ``q_translation`` / ``q_rotation``: process-noise spectral
+    densities (see :func:`process_noise`); ``gate_chi2``: the innovation gate (0: no gate);
+    ``max_consecutive_rejects``: rejects in a row after which the filter restarts at the
+    measurement; ``initial_velocity_sigma`` (m/s and rad/s) and ``initial_acceleration_sigma``
+    (m/s^2 and rad/s^2): the prior of the derivatives at a (re)start."""
+
+    model: str = "constant_velocity"
+    q_translation: float = 0.01
+    q_rotation: float = 0.1
+    gate_chi2: float = GATE_CHI2_6DOF_999
+    max_consecutive_rejects: int = 3
+    initial_velocity_sigma: float = 0.5
+    initial_acceleration_sigma: float = 2.0
+
+
+@dataclass(frozen=True)
+class TargetEstimate:
+    """The observer at time ``t_s``: ``b_T_o`` (4,4), ``v`` (3,) m/s and ``w`` (3,) rad/s in b,
+    ``a`` (3,) m/s^2 (zero for CV), ``P`` (n,n) the state covariance (layout in the module
+    docstring; the rotation entries are about the pose's own orientation)."""
+
+    t_s: float
+    b_T_o: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    a: np.ndarray
+    P: np.ndarray
+
+
+class TargetObserver:
+    """The Kalman filter of the module docstring.  Not thread-safe: one control thread owns it."""
+
+    def __init__(self, params: ObserverParams):
+        self.params = params
+        self.order = model_order(params.model)
+        self.n = 6 * self.order
+        self.H = np.zeros((6, self.n))
+        self.H[:, :6] = np.eye(6)
+        self.accepted = 0
+        self.rejected = 0
+        self.restarts = 0
+        self.last_nis = float("nan")  # normalized innovation squared of the last measurement
+        self._consecutive = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the target (the next measurement starts the filter)."""
+        self.t_s: float | None = None
+        self.x = np.zeros(self.n)
+        self.P = np.zeros((self.n, self.n))
+        self.R_ref = np.eye(3)
+
+    @property
+    def initialised(self) -> bool:
+        return self.t_s is not None
+
+    def _start(self, t_s: float, b_T_o: np.ndarray, R_meas: np.ndarray) -> None:
+        p = self.params
+        self.t_s = t_s
+        self.x[:] = 0.0
+        self.x[:3] = b_T_o[:3, 3]
+        self.R_ref = b_T_o[:3, :3].copy()
+        self.P[:] = 0.0
+        self.P[:6, :6] = R_meas
+        self.P[6:12, 6:12] = np.eye(6) * p.initial_velocity_sigma**2
+        if self.order == 3:
+            self.P[12:, 12:] = np.eye(6) * p.initial_acceleration_sigma**2
+        self._consecutive = 0
+
+    def _propagate(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        F = transition(self.order, dt)
+        Q = process_noise(self.order, dt, self.params.q_translation, self.params.q_rotation)
+        return F @ self.x, F @ self.P @ F.T + Q
+
+    def update(self, capture_s: float, b_T_o: np.ndarray, R_meas: np.ndarray) -> bool:
+        """One measurement: the target pose ``b_T_o`` (4,4) captured at ``capture_s`` (s) with
+        covariance ``R_meas`` (6,6; position m^2, rotation rad^2, base frame).  Returns True
+        when it was used (accepted or a restart), False when the gate rejected it or it is not
+        newer than the last one (latency reorders nothing: older measurements are dropped)."""
+        if not (np.all(np.isfinite(b_T_o)) and np.all(np.isfinite(R_meas))):
+            self.rejected += 1
+            return False
+        if self.t_s is None or capture_s - self.t_s > MAX_GAP_S:
+            self._start(capture_s, b_T_o, R_meas)
+            self.accepted += 1
+            return True
+        dt = capture_s - self.t_s
+        if dt <= 0.0:
+            return False
+        x, P = self._propagate(dt)
+        R_pred = rot_from_thetau(x[3:6]) @ self.R_ref
+        y = np.concatenate([b_T_o[:3, 3] - x[:3], thetau_from_rot(b_T_o[:3, :3] @ R_pred.T)])
+        S = P[:6, :6] + R_meas
+        try:
+            S_inv_y = np.linalg.solve(S, y)
+        except np.linalg.LinAlgError:
+            self.rejected += 1
+            return False
+        nis = float(y @ S_inv_y)
+        self.last_nis = nis
+        gate = self.params.gate_chi2
+        if gate > 0.0 and nis > gate:
+            self._consecutive += 1
+            if self._consecutive >= self.params.max_consecutive_rejects:
+                self.restarts += 1  # not a reject: this measurement is used
+                self._start(capture_s, b_T_o, R_meas)
+                return True
+            self.rejected += 1
+            return False
+        self._consecutive = 0
+        # K = P H^T S^-1 (H selects the first 6 states); Joseph form keeps P symmetric positive
+        PHt = P[:, :6]
+        K = np.linalg.solve(S, PHt.T).T
+        x = x + K @ y
+        IKH = np.eye(self.n)
+        IKH[:, :6] -= K
+        P = IKH @ P @ IKH.T + K @ R_meas @ K.T
+        # fold the rotation increment into the reference (its covariance is kept: first order)
+        self.R_ref = rot_from_thetau(x[3:6]) @ self.R_ref
+        x[3:6] = 0.0
+        self.x, self.P, self.t_s = x, 0.5 * (P + P.T), capture_s
+        self.accepted += 1
+        return True
+
+    def predict(self, t_s: float) -> TargetEstimate | None:
+        """The estimate at ``t_s`` (s; normally the control cycle's now, after the last capture);
+        None before the first measurement.  The posterior is not changed."""
+        if self.t_s is None:
+            return None
+        dt = t_s - self.t_s
+        x, P = self._propagate(dt) if dt > 0.0 else (self.x, self.P)
+        T = np.eye(4)
+        T[:3, :3] = rot_from_thetau(x[3:6]) @ self.R_ref
+        T[:3, 3] = x[:3]
+        a = x[12:15].copy() if self.order == 3 else np.zeros(3)
+        return TargetEstimate(t_s=t_s, b_T_o=T, v=x[6:9].copy(), w=x[9:12].copy(), a=a, P=P)
+
+    def counters(self) -> dict:
+        """Plain values for telemetry: measurements accepted, rejected by the gate, restarts,
+        and the last normalized innovation squared."""
+        return {"accepted": self.accepted, "rejected": self.rejected, "restarts": self.restarts,
+                "last_nis": self.last_nis}
