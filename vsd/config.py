@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from vsd.config_reader import Section
+from vsd.control.safety_config import SafetyConfig, parse_safety
 from vsd.errors import ConfigError
 from vsd.geometry.camera import intrinsics
 
@@ -196,6 +197,7 @@ class Config:
     raw: dict = field(default_factory=dict, repr=False)
     record: RecordConfig = field(default_factory=RecordConfig)
     view: ViewConfig = field(default_factory=ViewConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)  # [safety] (vsd/control/safety_config.py)
 
 
 def _limits(s: Section, n: int) -> Limits:
@@ -366,6 +368,7 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
     )
     rt.finish()
     record, view = _record_view(root)
+    safety = parse_safety(root, n_axes)
     root.finish()
     if not telemetry.enabled and (record.enabled or view.enabled):
         key = "record.enabled" if record.enabled else "view.enabled"
@@ -373,7 +376,8 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
 
     return Config(name=name, robot=robot, camera=camera, target=target, goal=goal,
                   control=control, vision=vision, sim=sim, zenoh=zenoh, telemetry=telemetry,
-                  runtime=runtime, source=source, raw=data, record=record, view=view)
+                  runtime=runtime, source=source, raw=data, record=record, view=view,
+                  safety=safety)
 
 
 def _record_view(root: Section) -> tuple[RecordConfig, ViewConfig]:
@@ -491,6 +495,9 @@ def check_against_robot(cfg: Config, info) -> None:
     if cfg.robot.limits.velocity.size != n:
         raise ConfigError("robot.axes", f"robot.driver = {driver!r} has {n} command axes; robot.axes and "
                                         f"robot.limits have {cfg.robot.limits.velocity.size}")
+    from vsd.control.safety import check_safety_against_robot  # noqa: PLC0415
+
+    check_safety_against_robot(cfg, info)
 
 
 def _marker_dictionary(t: Section) -> str:

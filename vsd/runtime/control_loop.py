@@ -67,6 +67,7 @@ class StateWriter:
         r[S["feature_error_px"]] = st.feature_error_px
         r[S["measurement_age_s"]] = st.measurement_age_s
         r[S["limits_hit"]] = st.limits_hit
+        r[S["limits_reason"]] = st.limits_reason
         r[S["gain"]] = st.gain
         r[S["gain_bound"]] = st.gain_bound
         r[S["gain_clamped"]] = st.gain_clamped

@@ -38,6 +38,7 @@ from vsd.control.kernels.prepare import load_servo_command
 from vsd.control.laws import Features, Goal, get_law
 from vsd.control.limiter import VelocityLimiter
 from vsd.control.pinv import pinv_rank
+from vsd.control.safety import SafetyGuard
 from vsd.geometry.camera import pixels_to_normalized, project, transform_points
 from vsd.geometry.se3 import inv, twist_transform
 from vsd.interfaces import RobotInfo, RobotState
@@ -60,6 +61,7 @@ class StepStatus:
     gain_clamped: bool = False
     rank: int = 0
     limits_hit: bool = False
+    limits_reason: int = 0  # bit mask of vsd.control.envelope.REASON_BITS: what limited the command
 
 
 class PoseHistory:
@@ -161,6 +163,8 @@ class ServoController:
         self.first_converged_s: float | None = None
         self._servoing = False
         self.blend = StartupBlend(cfg.control.startup_time_constant_s, n)
+        # [safety]: envelope, joint margins, singularity guard around the limiter (issue 13)
+        self.safety = SafetyGuard(cfg, info, 1.0 / cfg.robot.rate_hz) if cfg.safety.active else None
         self.delay_aware = cfg.control.delay_aware
         self.predict = cfg.control.predict
         self.rcond = cfg.control.rcond
@@ -359,9 +363,17 @@ class ServoController:
                 st.mode = "servoing"
         if st.mode != "servoing":
             self._servoing = False
+        safety = self.safety
+        if safety is not None:
+            target = safety.constrain(target, state, self.limiter)
         self._target = target
         out = self.limiter.update(target, now_s if self.command_time_s is None else self.command_time_s())
-        st.limits_hit = self.limiter.limits_hit
+        if safety is not None:
+            out = safety.check_output(out, self.limiter)
+            st.limits_reason = safety.reasons
+        else:
+            st.limits_reason = 1 if self.limiter.limits_hit else 0  # REASON_BITS["velocity"]
+        st.limits_hit = st.limits_reason != 0
         self._track_convergence(now_s, fresh)
         if st.mode == "servoing" and self.converged_since_s is not None:
             st.mode = "converged"

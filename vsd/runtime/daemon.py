@@ -592,6 +592,7 @@ class Daemon:
             "ended_by_fault": self.terminal,
             "bus_restarts": self.bus_restarts,
             "recording": self._record_counts(),
+            "safety": ctl.safety.summary() if ctl is not None and ctl.safety is not None else None,
         }
 
     def _record_counts(self) -> dict | None:

@@ -16,6 +16,7 @@ import math
 import numpy as np
 
 from vsd.config import AdaptiveGain
+from vsd.control.envelope import reason_names
 from vsd.control.laws import LAWS
 from vsd.modes import SERVO_MODES
 
@@ -24,7 +25,7 @@ LAW_NAMES = tuple(sorted(LAWS))
 # Scalar slots of the state record, in order; then command (n), then b_T_e (16).
 _SCALARS = ("t_s", "cycle", "mode", "law", "feature_error_px", "measurement_age_s", "limits_hit",
             "gain", "gain_bound", "gain_clamped", "rank", "lateness_us", "compute_us", "missed",
-            "frames", "frames_dropped", "meas_valid", "fault", "has_pose")
+            "frames", "frames_dropped", "meas_valid", "fault", "has_pose", "limits_reason")
 S = {name: i for i, name in enumerate(_SCALARS)}
 
 
@@ -40,7 +41,7 @@ class StateLayout:
     def decode(self, rec: np.ndarray) -> dict:
         """The record as plain values (mode/law names, NaN kept as float nan)."""
         out = {name: float(rec[i]) for name, i in S.items()}
-        for k in ("cycle", "rank", "missed", "frames", "frames_dropped"):
+        for k in ("cycle", "rank", "missed", "frames", "frames_dropped", "limits_reason"):
             out[k] = int(out[k])
         for k in ("limits_hit", "gain_clamped", "meas_valid", "fault", "has_pose"):
             out[k] = bool(out[k])
@@ -58,7 +59,8 @@ def state_message(s: dict, command_space: str) -> dict:
         "t_s": s["t_s"], "cycle": s["cycle"], "mode": s["mode"], "law": s["law"],
         "feature_error_px": s["feature_error_px"], "measurement_age_s": s["measurement_age_s"],
         "command": s["command"], "command_space": command_space,
-        "limits_hit": s["limits_hit"], "gain": s["gain"], "rank": s["rank"],
+        "limits_hit": s["limits_hit"], "limits_reason": reason_names(s["limits_reason"]),
+        "gain": s["gain"], "rank": s["rank"],
         "gain_bound": s["gain_bound"], "gain_clamped": s["gain_clamped"],
         "timing": {"lateness_us": s["lateness_us"], "compute_us": s["compute_us"], "missed": s["missed"]},
         "b_T_e": s["b_T_e"], "frames": s["frames"], "frames_dropped": s["frames_dropped"],
