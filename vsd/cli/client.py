@@ -35,19 +35,27 @@ class ClientError(Exception):
         self.code = code
 
 
-def add_parsers(subparsers) -> None:
-    """Register status, set, watch, enable, disable and stop."""
-    from vsd.telemetry.setpoints import field_help
-
+def connection_options(default_name: str = DEFAULT_NAME, name_help: str = "") -> argparse.ArgumentParser:
+    """The parent parser of every client command: --connect, --name, --zenoh-config, --timeout."""
     common = argparse.ArgumentParser(add_help=False)
     g = common.add_argument_group("connection")
     g.add_argument("--connect", "-e", default=DEFAULT_CONNECT, metavar="ENDPOINT",
-                   help=f"zenoh endpoint of the daemon (default {DEFAULT_CONNECT}; e.g. tls/robot-pc:7447)")
-    g.add_argument("--name", "-n", default=DEFAULT_NAME, help=f"the daemon's robot name (default {DEFAULT_NAME})")
+                   help=f"zenoh endpoint of the daemon or router (default {DEFAULT_CONNECT}; e.g. tls/robot-pc:7447)")
+    g.add_argument("--name", "-n", default=default_name,
+                   help=name_help or f"the daemon's robot name (default {default_name}); status and watch also "
+                                     "take a pattern: '*' (every daemon) or e.g. 'cell-a-*'")
     g.add_argument("--zenoh-config", metavar="FILE",
                    help="zenoh JSON5 client config merged first (TLS certificates, user/password)")
     g.add_argument("--timeout", type=float, default=3.0, metavar="S",
                    help="seconds to wait for the connection and for each answer (default 3)")
+    return common
+
+
+def add_parsers(subparsers) -> None:
+    """Register status, set, watch, enable, disable and stop."""
+    from vsd.telemetry.setpoints import field_help
+
+    common = connection_options()
 
     p = subparsers.add_parser("status", parents=[common], help="print the daemon's status")
     p.add_argument("--json", action="store_true", help="print the raw JSON")
@@ -165,10 +173,17 @@ def check_arguments(args) -> None:
     """Usage errors (exit 2) before any connection is attempted."""
     if not args.timeout > 0 or not math.isfinite(args.timeout):
         raise ClientError("--timeout must be a positive number of seconds", EXIT_USAGE)
-    _check_chunk(args.name, "--name")
-    if getattr(args, "field", None) is not None:
+    if getattr(args, "field", None) is not None:  # a setpoint goes to one daemon, never a pattern
+        _check_chunk(args.name, "--name")
         _check_chunk(args.field, "FIELD")
         _check_value_given(args.field, getattr(args, "value", ""))
+    else:
+        from vsd.plant.listing import name_pattern
+
+        args.key_name = name_pattern(args.name)
+        if args.key_name is None:
+            raise ClientError(f"--name must be a single key chunk or a pattern such as '*' or 'cell-a-*' "
+                              f"(no / ? # $ ** or spaces), got {args.name!r}", EXIT_USAGE)
     if hasattr(args, "count") and (args.count < 0 or args.duration < 0 or not args.rate > 0):
         raise ClientError("--count and --duration must be >= 0 and --rate > 0", EXIT_USAGE)
 
@@ -195,6 +210,8 @@ def _run(args, fn) -> int:
 def _status(session, args) -> int:
     from vsd.telemetry import keys
 
+    if "*" in args.name:
+        return _status_many(session, args)
     replies = query(session, keys.status(args.name), None, args.timeout)
     if not replies:
         raise _no_answer(session, args, "the status query")
@@ -209,6 +226,20 @@ def _status(session, args) -> int:
         print(json.dumps(status, indent=2))
     else:
         print(format_status(status))
+    return EXIT_OK
+
+
+def _status_many(session, args) -> int:
+    """``--name`` a pattern: every matching daemon's status, each from its own key."""
+    from vsd.plant.listing import statuses
+
+    found = {n: st for n, st in statuses(session, args.key_name, args.timeout).items() if isinstance(st, dict)}
+    if not found:
+        raise ClientError(f"no vsd daemon matching {args.name!r} answered at {args.connect} within {args.timeout:g} s")
+    if args.json:
+        print(json.dumps(found, indent=2))
+    else:
+        print("\n\n".join(f"== {n} ==\n{format_status(found[n])}" for n in sorted(found)))
     return EXIT_OK
 
 
@@ -243,6 +274,8 @@ def _set(session, args) -> int:
 def _watch(session, args) -> int:
     from vsd.telemetry import keys
 
+    if "*" in args.name:
+        return _watch_many(session, args)
     if not daemon_alive(session, args.name, args.timeout):
         raise ClientError(f"no vsd daemon named {args.name!r} is alive at {args.connect}")
     done = threading.Event()
@@ -331,6 +364,89 @@ def _watch(session, args) -> int:
                 pass
     if gone:
         raise ClientError(f"daemon {args.name!r} went away")
+    return EXIT_OK
+
+
+def _watch_many(session, args) -> int:
+    """``--name`` a pattern: the state and events of every matching daemon, each line prefixed
+    by its name (``--json``: each message with a ``name`` key added).  A daemon that goes away
+    is reported and the watch goes on; ``--count`` counts states of all daemons together."""
+    import zenoh
+
+    from vsd.plant.listing import name_of
+    from vsd.telemetry import keys
+
+    if not daemon_alive(session, args.key_name, args.timeout):
+        raise ClientError(f"no vsd daemon matching {args.name!r} is alive at {args.connect}")
+    done = threading.Event()
+    lock = threading.Lock()
+    latest: dict[str, dict] = {}
+    counts = {"state": 0}
+
+    def emit(line: str) -> None:
+        with lock:
+            try:
+                sys.stdout.write(line + "\n")
+                sys.stdout.flush()
+            except (BrokenPipeError, ValueError):
+                done.set()
+
+    def tagged(name: str, raw: bytes) -> dict | None:
+        try:
+            msg = json.loads(raw)
+        except ValueError:
+            return None
+        return {"name": name, **msg} if isinstance(msg, dict) else {"name": name, "value": msg}
+
+    def count_state() -> bool:
+        with lock:
+            if done.is_set():
+                return False
+            counts["state"] += 1
+            if args.count and counts["state"] >= args.count:
+                done.set()
+            return True
+
+    def on_state(sample) -> None:
+        name = name_of(sample.key_expr)
+        msg = tagged(name, sample.payload.to_bytes())
+        if msg is None:
+            return
+        if not args.json:
+            latest[name] = msg
+        elif count_state():
+            emit(json.dumps(msg))
+
+    def on_event(sample) -> None:
+        name = name_of(sample.key_expr)
+        msg = tagged(name, sample.payload.to_bytes())
+        if msg is not None:
+            emit(json.dumps(msg) if args.json else f"{name}: event: {json.dumps(msg)}")
+
+    def on_alive(sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            name = name_of(sample.key_expr)
+            emit(json.dumps({"name": name, "event": "daemon_gone"}) if args.json else f"{name}: went away")
+
+    subs = [session.declare_subscriber(keys.state(args.key_name), on_state),
+            session.declare_subscriber(keys.events(args.key_name), on_event),
+            session.liveliness().declare_subscriber(keys.alive(args.key_name), on_alive)]
+    try:
+        deadline = time.monotonic() + args.duration if args.duration else math.inf
+        shown: dict[str, dict] = {}
+        while not done.is_set() and time.monotonic() < deadline:
+            done.wait(min(1.0 / args.rate, max(0.0, deadline - time.monotonic())))
+            for name in sorted(latest):
+                state = latest[name]
+                if not args.json and state is not shown.get(name) and count_state():
+                    shown[name] = state
+                    emit(f"{name:16s} {format_state(state)}")
+    finally:
+        for s in subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
     return EXIT_OK
 
 

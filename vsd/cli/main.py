@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     ("vsd.cli.emulate", "add_parser"),
     ("vsd.cli.calibrate", "add_parser"),
     ("vsd.cli.client", "add_parsers"),
+    ("vsd.cli.plant", "add_parser"),
     ("vsd.cli.soak", "add_parser"),
     ("vsd.cli.completion", "add_parser"),
 ]

@@ -19,6 +19,7 @@ import json
 import logging
 import os
 import signal
+import socket
 import time
 from dataclasses import dataclass
 
@@ -266,7 +267,7 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
 
         cfg = parse_config(raw_config, source)
         side = BusSide(channels)
-        static = {"name": cfg.name, "config": source, "versions": _versions()}
+        static = {"name": cfg.name, "host": socket.gethostname(), "config": source, "versions": _versions()}
         status_fn = StatusSource(side, static)
 
         limits = dict(zip(("velocity", "acceleration", "jerk"), facts.limits))
@@ -328,6 +329,7 @@ def _publish_loop(bus, side: BusSide, facts: DaemonFacts, rate_hz: float, record
     nxt = time.monotonic()
     while True:
         stopping = side.stop.changed()
+        bus.poll_link()  # a lost/regained router: status and an event (vsd/plant/link.py)
         while (ev := side.events.pop()) is not None:
             bus.publish_event(ev)
             if record is not None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
 from typing import Callable
 
 import zenoh
@@ -25,8 +26,12 @@ from vsd.errors import ConfigError, HardwareError
 from vsd.telemetry import keys
 from vsd.ops.journal import format_event
 from vsd.telemetry.codec import dumps
+from vsd.plant.link import RouterLink
 
 log = logging.getLogger("vsd.bus")
+
+RETRY_OPEN_S = 1.0  # a client with no router at start-up tries again this often
+CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
 def is_wildcard(key: str) -> bool:
@@ -48,6 +53,9 @@ def zenoh_config(zcfg) -> "zenoh.Config":
         conf.insert_json5("listen/endpoints", json.dumps(zcfg.listen))
         conf.insert_json5("connect/endpoints", json.dumps(zcfg.connect))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(zcfg.multicast_scouting))
+        if zcfg.connect and conf.get_json("connect/retry") in ("null", ""):
+            # back to a restarted router within ~1 s (zenoh's default backoff reaches 4 s)
+            conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     except Exception as exc:
         raise ConfigError("zenoh", f"invalid zenoh setting: {exc}") from None
     return conf
@@ -67,17 +75,47 @@ class TelemetryBus:
         self.published = 0
         self.rejected_setpoints = 0
         self._closing = False
+        self._state_pub = self._events_pub = self._token = None
+        self.link: RouterLink | None = None
+        self._lock = threading.Lock()
+        self._stop_retry = threading.Event()
+        self._retry: threading.Thread | None = None
 
     def open(self) -> None:
+        """Open the session and declare the keys.  A client whose routers are all down at
+        start-up (zenoh refuses to open a client session then) keeps trying in the background
+        instead of failing the daemon: the network is never needed for the control loop."""
+        conf = zenoh_config(self.zcfg)
         try:
-            self.session = zenoh.open(zenoh_config(self.zcfg))
-        except ConfigError:
-            raise
+            session = zenoh.open(conf)
         except Exception as exc:
-            # e.g. the port is taken: an environment problem (exit 1), not a config typo.
             reason = str(exc).split(" at /")[0].replace("\n", " ")
+            if self.zcfg.mode == "client" and self.zcfg.connect and "connect" in reason:
+                log.warning("zenoh: no router reachable at %s (%s); retrying in the background",
+                            ", ".join(self.zcfg.connect), reason)
+                self._retry = threading.Thread(target=self._open_later, args=(conf,), name="zenoh-connect",
+                                               daemon=True)
+                self._retry.start()
+                return
+            # e.g. the port is taken: an environment problem (exit 1), not a config typo.
             raise HardwareError(f"zenoh: cannot open the session (listen {', '.join(self.zcfg.listen)}): {reason}") from None
-        s = self.session
+        self._declare(session)
+
+    def _open_later(self, conf) -> None:
+        while not self._stop_retry.wait(RETRY_OPEN_S):
+            try:
+                session = zenoh.open(conf)
+            except Exception:
+                continue
+            with self._lock:
+                if self._closing:
+                    session.close()
+                    return
+                self._declare(session)
+            log.warning("zenoh: connected to a router at %s", ", ".join(self.zcfg.connect))
+            return
+
+    def _declare(self, s) -> None:
         enc = zenoh.Encoding.APPLICATION_JSON
         self._state_pub = s.declare_publisher(keys.state(self.name), encoding=enc,
                                               congestion_control=zenoh.CongestionControl.DROP, express=True)
@@ -87,15 +125,29 @@ class TelemetryBus:
         self._decl.append(s.declare_queryable(keys.setpoint(self.name), self._on_setpoint_query))
         self._decl.append(s.declare_subscriber(keys.setpoint(self.name), self._on_setpoint_put))
         self._token = s.liveliness().declare_token(keys.alive(self.name))
+        self.link = RouterLink(s, self.zcfg.mode, self.zcfg.connect)
+        self.session = s
+
+    def poll_link(self) -> None:
+        """Notice a lost or regained router (cheap; call from the publish loop): logged, and
+        published as an event (a ``router_lost`` one reaches only local subscribers)."""
+        if self.link is None:
+            return
+        ev = self.link.poll()
+        if ev is not None:
+            log.warning("%s", format_event(ev))
+            self.publish_event(ev)
 
     # -- outgoing ---------------------------------------------------------------------------
     def publish_state(self, state: dict) -> None:
+        if self._state_pub is None:  # a client still waiting for its router
+            return
         self._state_pub.put(dumps(state))
         self.published += 1
 
     def publish_event(self, event: "dict | str | bytes") -> None:
         """``event``: a dict, or an already encoded JSON text."""
-        if self._closing:
+        if self._closing or self._events_pub is None:
             return
         try:
             self._events_pub.put(event if isinstance(event, (str, bytes)) else dumps(event))
@@ -105,7 +157,10 @@ class TelemetryBus:
     # -- incoming ---------------------------------------------------------------------------
     def _on_status(self, query) -> None:
         try:
-            payload = dumps(self.status_fn())
+            status = self.status_fn()
+            if self.link is not None:
+                status["zenoh"] = self.link.status()
+            payload = dumps(status)
             query.reply(keys.status(self.name), payload, encoding=zenoh.Encoding.APPLICATION_JSON)
         except Exception as exc:
             try:
@@ -158,9 +213,13 @@ class TelemetryBus:
             log.exception("setpoint put failed")
 
     def close(self) -> None:
+        self._stop_retry.set()
+        with self._lock:
+            self._closing = True  # callbacks still in flight answer "stopping" and publish nothing
+        if self._retry is not None:
+            self._retry.join(timeout=RETRY_OPEN_S + 5.0)
         if self.session is None:
             return
-        self._closing = True  # callbacks still in flight answer "stopping" and publish nothing
         try:
             self._token.undeclare()
         except Exception:

@@ -1,0 +1,106 @@
+"""A plant for tests: ``vsd router`` with the shipped per-cell ACL (configs/plant/) and real
+daemons (``vsd run`` on simulated hardware) connected to it as clients.  Everything runs on
+127.0.0.1 with free ports; every process is stopped by PID."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from tests.ops.daemon_proc import DaemonProcess, free_port
+
+REPO = Path(__file__).resolve().parents[2]
+PLANT_CONFIGS = REPO / "configs" / "plant"
+# lighter than production on the shared 2-core machine: 125 Hz control, 15 fps camera
+LIGHT = ["robot.rate_hz=125.0", "camera.fps=15.0", "telemetry.state_rate_hz=25.0"]
+
+
+def install(root: Path) -> Path:
+    """configs/plant/* with /etc/vsd/ pointing into ``root``, and the example users file."""
+    etc = root / "etc" / "vsd"
+    (etc / "plant").mkdir(parents=True)
+    for f in PLANT_CONFIGS.glob("*.json5"):
+        (etc / "plant" / f.name).write_text(f.read_text().replace("/etc/vsd/", f"{etc}/"))
+    (etc / "plant-users.txt").write_text((PLANT_CONFIGS / "plant-users.example.txt").read_text())
+    return etc / "plant"
+
+
+class RouterProcess:
+    """``vsd router`` as a child process, restartable on the same endpoint."""
+
+    def __init__(self, workdir: Path, endpoint: str, config_file: Path | None = None):
+        self.workdir, self.endpoint, self.config_file = Path(workdir), endpoint, config_file
+        self.proc: subprocess.Popen | None = None
+        self.starts = 0
+
+    def start(self, timeout_s: float = 30.0) -> "RouterProcess":
+        argv = [sys.executable, "-m", "vsd.cli.main", "router", "--listen", self.endpoint]
+        if self.config_file:
+            argv += ["--zenoh-config", str(self.config_file)]
+        self.starts += 1
+        out = open(self.workdir / f"router{self.starts}.out", "wb")
+        self.proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     cwd=str(self.workdir))
+        out.close()
+        deadline = time.monotonic() + timeout_s
+        while b"listening on" not in (self.workdir / f"router{self.starts}.out").read_bytes():
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                raise AssertionError(f"router did not start: {self.output()}")
+            time.sleep(0.05)
+        return self
+
+    def output(self) -> str:
+        return (self.workdir / f"router{self.starts}.out").read_text(errors="replace")
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self.proc = None
+
+
+def plant_daemon(workdir: Path, name: str, endpoint: str, config_file: Path | None, extra=()) -> DaemonProcess:
+    """A daemon named ``name`` connecting as a zenoh client to ``endpoint`` (not started)."""
+    d = Path(workdir) / name
+    d.mkdir(exist_ok=True)
+    overrides = LIGHT + [f"name='{name}'", "zenoh.mode='client'", f"zenoh.connect=['{endpoint}']",
+                         "zenoh.listen=[]"] + list(extra)
+    if config_file:
+        overrides.append(f"zenoh.config_file='{config_file}'")
+    return DaemonProcess(d, overrides, duration_s=170.0)
+
+
+def session(endpoint: str, config_file: Path | None = None, timeout_s: float = 3.0):
+    conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("connect/timeout_ms", str(int(timeout_s * 1000)))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
+
+
+def statuses(sess, pattern: str = "*", timeout_s: float = 3.0) -> dict:
+    from vsd.plant.listing import statuses as _statuses
+
+    return {n: s for n, s in _statuses(sess, pattern, timeout_s).items() if isinstance(s, dict)}
+
+
+def wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.2):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(interval_s)
