@@ -24,6 +24,7 @@ setup(
     packages=packages,
     package_dir=package_dir,
     package_data={"": ["*.toml", "*.json", "*.png", "*.json5"],
-                  "vsd.configs": ["*.service", "cases/*.toml", "zenoh/*.json5", "zenoh/*.txt", "zenoh/*.md"]},
+                  "vsd.configs": ["*.service", "cases/*.toml", "zenoh/*.json5", "zenoh/*.txt", "zenoh/*.md",
+                                  "plant/*.json5", "plant/*.txt"]},
     include_package_data=True,
 )
