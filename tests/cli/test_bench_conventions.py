@@ -13,7 +13,7 @@ from vsd.cli.main import main as vsd_main
 from vsd.cli.run import format_summary
 
 
-@pytest.mark.parametrize("name", ["loop", "laws", "tracker", "ur", "step", "flood", "dynamixel", "wake", "record"])
+@pytest.mark.parametrize("name", ["loop", "laws", "tracker", "ur", "step", "flood", "dynamixel", "wake", "record", "plant"])
 def test_an_unwritable_json_path_is_refused_before_the_benchmark_runs(name, capsys):
     t0 = time.monotonic()
     assert vsd_main(["bench", name, "--json", "/nonexistent/dir/out.json"]) == 2

@@ -5,15 +5,12 @@ daemons (``vsd run`` on simulated hardware) connected to it as clients.  Everyth
 from __future__ import annotations
 
 import json
-import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import zenoh
 
-from tests.ops.daemon_proc import DaemonProcess, free_port
+from tests.ops.daemon_proc import DaemonProcess
 
 REPO = Path(__file__).resolve().parents[2]
 PLANT_CONFIGS = REPO / "configs" / "plant"
@@ -29,44 +26,6 @@ def install(root: Path) -> Path:
         (etc / "plant" / f.name).write_text(f.read_text().replace("/etc/vsd/", f"{etc}/"))
     (etc / "plant-users.txt").write_text((PLANT_CONFIGS / "plant-users.example.txt").read_text())
     return etc / "plant"
-
-
-class RouterProcess:
-    """``vsd router`` as a child process, restartable on the same endpoint."""
-
-    def __init__(self, workdir: Path, endpoint: str, config_file: Path | None = None):
-        self.workdir, self.endpoint, self.config_file = Path(workdir), endpoint, config_file
-        self.proc: subprocess.Popen | None = None
-        self.starts = 0
-
-    def start(self, timeout_s: float = 30.0) -> "RouterProcess":
-        argv = [sys.executable, "-m", "vsd.cli.main", "router", "--listen", self.endpoint]
-        if self.config_file:
-            argv += ["--zenoh-config", str(self.config_file)]
-        self.starts += 1
-        out = open(self.workdir / f"router{self.starts}.out", "wb")
-        self.proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     cwd=str(self.workdir))
-        out.close()
-        deadline = time.monotonic() + timeout_s
-        while b"listening on" not in (self.workdir / f"router{self.starts}.out").read_bytes():
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                raise AssertionError(f"router did not start: {self.output()}")
-            time.sleep(0.05)
-        return self
-
-    def output(self) -> str:
-        return (self.workdir / f"router{self.starts}.out").read_text(errors="replace")
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self.proc = None
 
 
 def plant_daemon(workdir: Path, name: str, endpoint: str, config_file: Path | None, extra=()) -> DaemonProcess:

@@ -11,8 +11,10 @@ import time
 import pytest
 
 from tests.ops.daemon_proc import free_port
-from tests.plant.plant import RouterProcess, install, plant_daemon, session, statuses, wait_for
+from tests.plant.plant import install, plant_daemon, session, statuses, wait_for
 from vsd.cli.main import main as vsd_main
+from vsd.plant import stamp
+from vsd.plant.router import RouterProcess
 from vsd.modes import SERVO_MODES
 
 NAMES = ("cell-a-r1", "cell-b-r1")
@@ -23,7 +25,7 @@ def plant(tmp_path_factory):
     root = tmp_path_factory.mktemp("plant")
     cfg = install(root)
     ep = f"tcp/127.0.0.1:{free_port()}"
-    router = RouterProcess(root, ep, cfg / "router-cells-acl.json5")
+    router = RouterProcess(root, [ep], cfg / "router-cells-acl.json5")
     # cell A's daemon starts before any router is up: a client keeps trying in the background
     a = plant_daemon(root, NAMES[0], ep, cfg / "cell-a.json5").start()
     daemons = [a]
@@ -74,6 +76,26 @@ def test_list_status_and_watch_every_daemon(plant, capsys):
     seen = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert {m["name"] for m in seen if "t_s" in m} == set(NAMES)
     assert cli("list", *conn, "--name", "cell-c-*") == 1
+
+
+@pytest.mark.timeout(120)
+def test_state_carries_sequence_and_publication_time(plant):
+    got = {n: [] for n in NAMES}
+
+    def on_state(sample):
+        att = stamp.unpack(sample.attachment.to_bytes() if sample.attachment is not None else None)
+        got[str(sample.key_expr).split("/")[1]].append((att, time.time_ns()))
+
+    sub = plant["op"].declare_subscriber("vsd/*/state", on_state)
+    try:
+        wait_for(lambda: all(len(v) >= 20 for v in got.values()), 60, "20 states from each daemon")
+    finally:
+        sub.undeclare()
+    for n, samples in got.items():
+        assert all(att is not None for att, _ in samples), n
+        seqs = [att[0] for att, _ in samples]
+        assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), n
+        assert all(0 <= t_rx - att[1] < 5e9 for att, t_rx in samples), n  # same clock, after publication
 
 
 @pytest.mark.timeout(240)

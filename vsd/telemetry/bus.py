@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 from typing import Callable
 
 import zenoh
@@ -26,6 +27,7 @@ from vsd.errors import ConfigError, HardwareError
 from vsd.telemetry import keys
 from vsd.ops.journal import format_event
 from vsd.telemetry.codec import dumps
+from vsd.plant import stamp
 from vsd.plant.link import RouterLink
 
 log = logging.getLogger("vsd.bus")
@@ -142,8 +144,9 @@ class TelemetryBus:
     def publish_state(self, state: dict) -> None:
         if self._state_pub is None:  # a client still waiting for its router
             return
-        self._state_pub.put(dumps(state))
         self.published += 1
+        # seq and publication time (vsd/plant/stamp.py): latency and losses for a subscriber
+        self._state_pub.put(dumps(state), attachment=stamp.pack(self.published, time.time_ns()))
 
     def publish_event(self, event: "dict | str | bytes") -> None:
         """``event``: a dict, or an already encoded JSON text."""
