@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from vsd.config_reader import Section
+from vsd.control.tracking_config import LQConfig, ObserverConfig, parse_lq, parse_observer
 from vsd.control.safety_config import SafetyConfig, parse_safety
 from vsd.errors import ConfigError
 from vsd.geometry.camera import intrinsics
@@ -97,6 +98,9 @@ class ControlConfig:
     predict: bool  # move measured features to "now" with the robot's own motion
     target_motion: str  # "estimate": estimate the target's velocity, predict it and feed it forward
     target_velocity_filter_s: float  # time constant of that estimate's low-pass filter
+    # "kalman": the target observer's table; the LQ servo's table (vsd/control/tracking_config.py)
+    observer: ObserverConfig = field(default_factory=ObserverConfig)
+    lq: LQConfig = field(default_factory=LQConfig)
 
 
 @dataclass(frozen=True)
@@ -308,8 +312,10 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
         rcond=k.float("rcond", 1e-6, lo=0.0, lo_open=True, hi=0.5),
         delay_aware=k.bool("delay_aware", True),
         predict=k.bool("predict", True),
-        target_motion=k.str("target_motion", "estimate", choices=("estimate", "none")),
+        target_motion=k.str("target_motion", "estimate", choices=("estimate", "kalman", "none")),
         target_velocity_filter_s=k.float("target_velocity_filter_s", 0.3, lo=0.0, lo_open=True, hi=60.0),
+        observer=parse_observer(k),
+        lq=parse_lq(k),
     )
     k.finish()
     _check_law(control.law)

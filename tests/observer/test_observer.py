@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from vsd.control.observer import (ObserverParams, TargetObserver, axis_process_noise, measurement_covariance,
-                                  pose_noise_from_pixels, process_noise, transition)
+from vsd.control.observer import (ObserverParams, TargetObserver, axis_process_noise, covariance_in_base,
+                                  pose_covariance_from_pixels, process_noise, transition)
 from vsd.geometry.se3 import hom, rot_from_thetau, thetau_from_rot
 
 SIGMA = np.array([0.5e-3] * 3 + [2e-3] * 3)  # m and rad
@@ -115,13 +115,29 @@ def test_bad_or_old_measurements_change_nothing():
         TargetObserver(ObserverParams(model="jerky"))
 
 
-def test_pose_noise_from_pixels_scales_and_rotates():
-    s1 = pose_noise_from_pixels(0.5, 600.0, 0.5, 0.1, 4)
-    s2 = pose_noise_from_pixels(1.0, 600.0, 1.0, 0.1, 4)
-    np.testing.assert_allclose(s2[:2], 4 * s1[:2])  # lateral: sigma Z
-    np.testing.assert_allclose(s2[2], 8 * s1[2])  # depth: sigma Z^2
-    assert s1[2] > s1[0] and s1[3] > s1[5]  # depth and tilts are the weak directions
+def test_pose_covariance_from_pixels_matches_pnp_where_it_is_linear():
+    import cv2
+
+    from vsd.geometry.camera import project, transform_points
+
+    K = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
+    pts = np.array([[-0.045, -0.045, 0], [0.045, -0.045, 0], [0.045, 0.045, 0], [-0.045, 0.045, 0]])
+    c_T_o = hom(rot_from_thetau([0.1, -0.1, 0.3]), [0.01, -0.02, 0.45])
+    C = pose_covariance_from_pixels(K, c_T_o, pts, 0.5)
+    rng = np.random.default_rng(5)
+    uv0 = project(K, transform_points(c_T_o, pts))
+    err = []
+    for _ in range(400):
+        ok, rvec, tvec = cv2.solvePnP(pts, uv0 + rng.normal(0, 0.5, uv0.shape), K, None, flags=cv2.SOLVEPNP_IPPE)
+        err.append(tvec.reshape(3) - c_T_o[:3, 3])
+    emp = np.std(err, axis=0)
+    # depth: first order holds (the lateral position is coupled to the poorly seen tilt: wider)
+    assert emp[2] == pytest.approx(np.sqrt(C[2, 2]), rel=0.2)
+    assert np.all(emp[:2] >= 0.8 * np.sqrt(np.diag(C)[:2]))
+    # rotating into the base frame keeps it a covariance and moves the depth axis
     R = rot_from_thetau([0.0, np.pi / 2, 0.0])  # camera z along base x
-    C = measurement_covariance(R, s1)
-    np.testing.assert_allclose(C[0, 0], s1[2] ** 2)
-    np.testing.assert_allclose(C[:3, :3], C[:3, :3].T)
+    Cb = covariance_in_base(R, C)
+    np.testing.assert_allclose(Cb[0, 0], C[2, 2])
+    np.testing.assert_allclose(Cb, Cb.T, atol=1e-18)
+    with pytest.raises(ValueError):  # one point: no pose
+        pose_covariance_from_pixels(K, c_T_o, pts[:1], 0.5)

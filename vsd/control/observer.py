@@ -20,8 +20,11 @@ last capture time; a new measurement predicts that posterior to its capture time
 (after the gate), and :meth:`TargetObserver.predict` gives the estimate at any later time (the
 control cycle's now) without changing the posterior.
 
-Gating: the innovation's squared Mahalanobis distance ``y^T S^-1 y`` above ``gate_chi2``
-(chi-square, 6 degrees of freedom) rejects the measurement; rejects are counted.  After
+Gating: the position innovation's squared Mahalanobis distance ``y^T S^-1 y`` above
+``gate_chi2`` (chi-square, 3 degrees of freedom) rejects the measurement; rejects are counted.
+Position only: the tilt of a small planar target is the least reliable part of a PnP pose, its
+spread is about twice what the first-order covariance says (4 points, 0.5 px: 86 vs 42 mrad
+measured), and a wrong detection (a shifted or swapped point) shows in the position anyway.  After
 ``max_consecutive_rejects`` rejects in a row the target really moved (a step): the filter
 starts again from the measurement.
 """
@@ -33,11 +36,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vsd.geometry.se3 import rot_from_thetau, thetau_from_rot
+from vsd.geometry.camera import transform_points
+from vsd.geometry.se3 import rot_from_thetau, skew, thetau_from_rot
 
 MODELS = ("constant_velocity", "constant_acceleration")
-#: chi-square quantile, 6 degrees of freedom, P = 0.999: a correct measurement is rejected once in 1000
-GATE_CHI2_6DOF_999 = 22.458
+#: chi-square quantile, 3 degrees of freedom, P = 0.999: a correct measurement is rejected once in 1000
+GATE_CHI2_3DOF_999 = 16.266
 MAX_GAP_S = 0.5  # a gap between measurements longer than this: start again (as the low-pass estimate)
 
 
@@ -80,32 +84,33 @@ def process_noise(order: int, dt: float, q_translation: float, q_rotation: float
     return np.kron(axis_process_noise(order, dt), np.diag(q))
 
 
-def pose_noise_from_pixels(pixel_noise_px: float, focal_px: float, depth_m: float, size_m: float,
-                           n_points: int) -> np.ndarray:
-    """(6,) standard deviations of a PnP pose in the camera frame from the pixel noise: position
-    x, y, z (m) and rotation about x, y, z (rad).
+def pose_covariance_from_pixels(K: np.ndarray, c_T_o: np.ndarray, points_o: np.ndarray,
+                                pixel_noise_px: float) -> np.ndarray:
+    """(6,6) covariance, in the camera frame, of a pose fitted to ``points_o`` (N,3) seen at
+    ``c_T_o`` through ``K`` when each image coordinate has the noise ``pixel_noise_px`` (1 sigma):
+    ``sigma^2 (J^T J)^-1``, J (2N,6) the image motion per pose change (position of o's origin
+    in c, m; rotation about c's axes at o's origin, rad) -- the first-order covariance of a
+    least-squares PnP.  Raises ValueError for a degenerate view (J of rank < 6)."""
+    p_c = transform_points(c_T_o, points_o)
+    rp = p_c - c_T_o[:3, 3]  # the points about o's origin, camera axes
+    J = np.zeros((2 * len(p_c), 6))
+    fx, fy = K[0, 0], K[1, 1]
+    for i, (X, Y, Z) in enumerate(p_c):
+        d = np.array([[fx / Z, 0.0, -fx * X / Z**2], [0.0, fy / Z, -fy * Y / Z**2]])  # d uv / d p_c
+        J[2 * i:2 * i + 2, :3] = d
+        J[2 * i:2 * i + 2, 3:] = -d @ skew(rp[i])  # d p_c / d theta = -[r]x
+    JtJ = J.T @ J
+    if np.linalg.matrix_rank(JtJ) < 6:
+        raise ValueError("degenerate view: the pose is not observable from these points")
+    return pixel_noise_px**2 * np.linalg.inv(JtJ)
 
-    First-order rules for a planar target of side ``size_m`` seen face-on at ``depth_m`` with
-    ``n_points`` points, each image coordinate noisy with ``pixel_noise_px`` (px, 1 sigma):
-    lateral ``sigma Z / (f sqrt(N))``; depth from the image scale ``sigma Z^2 / (f s) sqrt(2/N)``;
-    rotation about the optical axis ``2 sigma Z / (f s) sqrt(2/N)``; the two tilts are seen only
-    through foreshortening, ``Z / s`` times worse."""
-    n = max(int(n_points), 1)
-    lateral = pixel_noise_px * depth_m / (focal_px * math.sqrt(n))
-    depth = pixel_noise_px * depth_m**2 / (focal_px * size_m) * math.sqrt(2.0 / n)
-    roll = 2.0 * pixel_noise_px * depth_m / (focal_px * size_m) * math.sqrt(2.0 / n)
-    tilt = roll * max(depth_m / size_m, 1.0)
-    return np.array([lateral, lateral, depth, tilt, tilt, roll])
 
-
-def measurement_covariance(b_R_c: np.ndarray, sigma_c: np.ndarray) -> np.ndarray:
-    """(6,6) covariance in the base frame of a pose measured in the camera frame with the (6,)
-    standard deviations ``sigma_c`` (:func:`pose_noise_from_pixels`), camera orientation b_R_c."""
-    Rm = np.zeros((6, 6))
-    for i in (0, 3):
-        C = np.diag(sigma_c[i:i + 3] ** 2)
-        Rm[i:i + 3, i:i + 3] = b_R_c @ C @ b_R_c.T
-    return Rm
+def covariance_in_base(b_R_c: np.ndarray, C_c: np.ndarray) -> np.ndarray:
+    """(6,6) a pose covariance in the camera frame (position, rotation) turned into the base
+    frame of camera orientation ``b_R_c`` (both blocks rotate with it)."""
+    G = np.zeros((6, 6))
+    G[:3, :3] = G[3:, 3:] = b_R_c
+    return G @ C_c @ G.T
 
 
 @dataclass(frozen=True)
@@ -118,8 +123,8 @@ class ObserverParams:
 
     model: str = "constant_velocity"
     q_translation: float = 0.01
-    q_rotation: float = 0.1
-    gate_chi2: float = GATE_CHI2_6DOF_999
+    q_rotation: float = 1e-3
+    gate_chi2: float = GATE_CHI2_3DOF_999
     max_consecutive_rejects: int = 3
     initial_velocity_sigma: float = 0.5
     initial_acceleration_sigma: float = 2.0
@@ -204,11 +209,11 @@ class TargetObserver:
         y = np.concatenate([b_T_o[:3, 3] - x[:3], thetau_from_rot(b_T_o[:3, :3] @ R_pred.T)])
         S = P[:6, :6] + R_meas
         try:
-            S_inv_y = np.linalg.solve(S, y)
+            np.linalg.cholesky(S)
         except np.linalg.LinAlgError:
             self.rejected += 1
             return False
-        nis = float(y @ S_inv_y)
+        nis = float(y[:3] @ np.linalg.solve(S[:3, :3], y[:3]))  # the gate's: position (module doc)
         self.last_nis = nis
         gate = self.params.gate_chi2
         if gate > 0.0 and nis > gate:

@@ -37,6 +37,8 @@ from vsd.control.kernels.codes import NOT_FINITE as STEP_NOT_FINITE
 from vsd.control.kernels.prepare import load_servo_command
 from vsd.control.laws import Features, Goal, get_law
 from vsd.control.limiter import VelocityLimiter
+from vsd.control.lq import design as lq_design
+from vsd.control.observer import TargetObserver, covariance_in_base, pose_covariance_from_pixels
 from vsd.control.pinv import pinv_rank
 from vsd.control.safety import SafetyGuard
 from vsd.geometry.camera import pixels_to_normalized, project, transform_points
@@ -174,7 +176,21 @@ class ServoController:
         self._last_meas: Measurement | None = None
         self._target = [0.0] * n  # the limiter's input this cycle (floats)
         self._rest = [0.0] * n
-        self.estimate_target = cfg.control.target_motion == "estimate"
+        # "kalman": the target observer (vsd/control/observer.py) replaces the low-pass estimate;
+        # the law runs on the features of its pose predicted to now (gated outliers never reach it)
+        self.estimate_target = cfg.control.target_motion in ("estimate", "kalman")
+        self.observer = (TargetObserver(cfg.control.observer.params())
+                         if cfg.control.target_motion == "kalman" else None)
+        self._pixel_noise_px = cfg.control.observer.pixel_noise_px
+        # [control.lq]: LQ gains per delay (vsd/control/lq.py); the in-flight terms run on the
+        # numpy step only (the compiled kernel has none)
+        self.lq = cfg.control.lq if cfg.control.lq.enabled else None
+        self._lq_designs = ({d: lq_design(self.period_s, d, self.lq.q_error, self.lq.r_command)
+                             for d in range(3)} if self.lq is not None else {})
+        self._lq_in_flight: list = []
+        self._lq_design = None  # the design of this cycle's delay (set by _lq_gain)
+        if self.lq is not None:
+            kernels = "numpy"
         self.target_filter_s = cfg.control.target_velocity_filter_s
         self.v_target_b = np.zeros(3)  # estimated target velocity, base frame (m/s)
         self._target_prev: tuple[float, np.ndarray] | None = None  # (capture_s, b_p_o)
@@ -302,6 +318,8 @@ class ServoController:
     def current_gain(self, error_x: float) -> float:
         """The gain for this cycle: fixed or adaptive in ``error_x`` (= ||e||_inf), clamped to
         the delay-aware oscillation-free bound for the control period and the feedback delay."""
+        if self.lq is not None:
+            return self._lq_gain()
         a = self.adaptive
         lam = self.gain if a is None else adaptive_gain(error_x, a.lambda_0, a.lambda_inf, a.slope_0)
         st = self.status
@@ -394,6 +412,9 @@ class ServoController:
 
     def _update_target_velocity(self, meas: Measurement) -> None:
         """Track the target's velocity in the base frame from consecutive valid measurements."""
+        if self.observer is not None:
+            self._observe(meas)
+            return
         b_T_e_cap = self.history.at(meas.capture_s) if meas.valid and meas.c_T_o is not None else None
         if b_T_e_cap is None:
             self._target_prev = None
@@ -412,6 +433,10 @@ class ServoController:
         self.v_target_b += alpha * ((b_p_o - prev[1]) / dt - self.v_target_b)
 
     def _servo_command(self, now_s: float, state: RobotState, meas: Measurement) -> np.ndarray | None:
+        if self.observer is not None:
+            meas = self._observed_now(now_s, state, meas)
+            if meas is None:
+                return None
         if self._servo_kernel is not None:
             return self._servo_command_compiled(now_s, state, meas)
         xy = pixels_to_normalized(self.K, meas.points_px)
@@ -454,6 +479,8 @@ class ServoController:
         v_c = out.v_c
         if not np.all(np.isfinite(v_c)):
             return None
+        if self.lq is not None and self.info.command_space == "twist":
+            v_c = self._lq_feedback(v_c)
         qdot_ff = None
         if self.estimate_target and b_T_e_cap is not None:
             # Feed-forward: moving with the target (camera twist [u_c, 0]) keeps every feature
@@ -476,7 +503,62 @@ class ServoController:
         else:
             J_pinv, _, _ = pinv_rank(c_J_q)
             qdot = np.matmul(J_pinv, v_c)
+        if self.lq is not None:
+            qdot = self._lq_feedback(qdot)
         return qdot if qdot_ff is None else qdot + qdot_ff
+
+    # -- moving targets: the observer and the LQ servo (issue 16) ------------------------------
+    def _observe(self, meas: Measurement) -> None:
+        """One measurement into the observer: the target pose in the base frame at its capture
+        time (camera pose from the pose history), its covariance from the pixel noise."""
+        b_T_e_cap = self.history.at(meas.capture_s) if meas.valid and meas.c_T_o is not None else None
+        if b_T_e_cap is None:
+            return
+        b_T_c = b_T_e_cap @ self.e_T_c
+        try:
+            C_c = pose_covariance_from_pixels(self.K, meas.c_T_o, self.points_o, self._pixel_noise_px)
+        except ValueError:  # a degenerate view: the pose says nothing reliable
+            return
+        self.observer.update(meas.capture_s, b_T_c @ meas.c_T_o, covariance_in_base(b_T_c[:3, :3], C_c))
+
+    def _observed_now(self, now_s: float, state: RobotState, meas: Measurement) -> Measurement | None:
+        """The measurement the law runs on with the observer: the target's points projected from
+        its pose predicted to ``now_s`` (captured "now", so no further prediction), and its
+        velocity for the feed-forward.  None before the observer has a pose or behind the camera."""
+        est = self.observer.predict(now_s)
+        if est is None:
+            return None
+        c_T_o = self.c_T_e @ inv(state.b_T_e) @ est.b_T_o
+        p_c = transform_points(c_T_o, self.points_o)
+        if np.any(p_c[:, 2] <= 1e-3) or not np.all(np.isfinite(p_c)):
+            return None
+        self.v_target_b[:] = est.v
+        return Measurement(valid=True, seq=meas.seq, capture_s=now_s, done_s=meas.done_s,
+                           points_px=project(self.K, p_c), Z=p_c[:, 2].copy(), c_T_o=c_T_o)
+
+    def _lq_gain(self) -> float:
+        """The LQ gain lambda for this cycle's delay in whole periods (held to the delay-aware
+        bound by vsd.control.lq.design)."""
+        d = delay_periods(self.period_s, self._delay_s)
+        dsn = self._lq_designs.get(d)
+        if dsn is None:  # a delay of 3+ periods: designed once, then cached
+            dsn = self._lq_designs[d] = lq_design(self.period_s, d, self.lq.q_error, self.lq.r_command)
+        self._lq_design = dsn
+        self.status.gain_bound, self.status.gain_clamped = dsn.bound, dsn.clamped
+        return dsn.gain
+
+    def _lq_feedback(self, u: np.ndarray) -> np.ndarray:
+        """``u_fb = lambda e - sum_i c_i u_fb[k-i]``: ``u`` is the law's command at the LQ gain
+        (lambda e, in the command space), the commands in flight are this loop's previous ones
+        (cleared at a (re)start)."""
+        if not self._servoing:
+            self._lq_in_flight = []
+        dsn = self._lq_design
+        fb = u.copy()
+        for c, prev in zip(dsn.in_flight, self._lq_in_flight):
+            fb -= c * prev
+        self._lq_in_flight = ([fb.copy()] + self._lq_in_flight)[:dsn.delay_periods]
+        return fb
 
     def _servo_command_compiled(self, now_s: float, state: RobotState, meas: Measurement) -> np.ndarray | None:
         """:meth:`_servo_command` in one compiled call (same result to rounding; the returned
