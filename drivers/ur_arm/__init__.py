@@ -2,7 +2,8 @@
 ``vsd.drivers.ur_arm:URArm``).
 
 Modules: options (``[robot.options]``, parsed before any connection), link (probe, building
-the ur-rtde pair within a deadline, naming what happened to a lost link), safety (UR modes,
+the ur-rtde pair within a deadline, naming what happened to a lost link), rtde_process (the
+pair in a child process, so ur-rtde's own crashes are lost links), safety (UR modes,
 the hard limiter, the re-enable procedure), events (reported once, repeats summarised),
 driver (the RobotDriver: control-thread calls and the supervisor thread).
 
@@ -10,7 +11,7 @@ Options (``[robot.options]``): host (required), series "e-series" | "cb3", comma
 speedl_acceleration, speedl_time, stop_acceleration, servo_lookahead_s, servo_gain,
 watchdog_hz, connect_timeout_s, reconnect, reconnect_backoff_s [min, max],
 remote_control_check, upper_range_registers, reenable_timeout_s, rtde_thread_priority,
-max_state_age_s, tcp_nodelay, start_emulator, emulator_args.  See configs/ur-eseries.toml.
+max_state_age_s, tcp_nodelay, rtde_process, start_emulator, emulator_args.  See configs/ur-eseries.toml.
 """
 
 from .driver import URArm

@@ -283,13 +283,13 @@ class URArm:
                 self._loss = self._quick_loss()  # at once, for the control thread; refined below
                 self._latch = "connection lost"
                 self.counters["disconnects"] += 1
-                self._loss = describe_loss(st.host, self._data_age_s(), 0.3)
+                self._loss = describe_loss(st.host, self._data_age_s(), 0.3, link.death())
                 self._latch = f"connection lost ({self._loss})"
                 self._event("disconnected", f"{self._loss}; " + (
                     "the controller's watchdog stops the arm" if moving else "the arm was at rest")
                     + "; reconnecting with backoff")
-                link.dispose()
-                self._lost = link  # reconnected below, not rebuilt
+                link.dispose()  # a child process (rtde_process.py) is killed at once
+                self._lost = link if link.reusable else None  # reconnected below, not rebuilt
                 backoff = st.backoff_min_s
             del link
             if self._retired and self._link is None:
@@ -413,8 +413,7 @@ class URArm:
     def _status(self, link: Link | None) -> tuple[str, tuple[str, ...]]:
         if link is None:
             return mode_from_status(False, 0, 0, 0, self._latch, self._loss)
-        r = link.receive
-        return mode_from_status(True, r.getRobotMode(), r.getSafetyMode(), r.getRuntimeState(), self._latch)
+        return mode_from_status(True, *link.status_codes(), self._latch)
 
     def read_state(self, timeout_s: float = 0.1) -> RobotState:
         """The newest state the RTDE stream delivered, without waiting while it is fresh.
@@ -434,10 +433,10 @@ class URArm:
         st_age = self.settings.max_state_age_s
         max_age_ns = int(st_age * 1e9)
         try:
-            r = link.receive
             deadline = None
             while True:
-                ts = r.getTimestamp()
+                snap = link.snapshot()  # one round trip to the ur-rtde process (rtde_process.py)
+                ts = snap[0]
                 now = self._clock_ns()
                 if ts != self._last_ts:
                     self._last_ts, self._last_ts_ns = ts, now
@@ -458,11 +457,11 @@ class URArm:
                         "(the controller's stream stalled; the link is up)"), new_reason_reports=False)
                     raise Timeout(f"ur: no RTDE data for over {st_age:g} s (stream stalled)")
                 time.sleep(0.0002)
-            pose = np.asarray(r.getActualTCPPose(), dtype=float)
-            speed = np.asarray(r.getActualTCPSpeed(), dtype=float)
-            q = np.asarray(r.getActualQ(), dtype=float)
-            dq = np.asarray(r.getActualQd(), dtype=float)
-            mode, faults = self._status(link)
+            pose = np.asarray(snap[1], dtype=float)
+            speed = np.asarray(snap[2], dtype=float)
+            q = np.asarray(snap[3], dtype=float)
+            dq = np.asarray(snap[4], dtype=float)
+            mode, faults = mode_from_status(True, snap[5], snap[6], snap[7], self._latch)
             if mode != self._reported_mode:
                 self._mode_changed(mode, faults)
             self._status_cache = (link, self._clock_ns(), self._latch, mode, faults)
@@ -681,8 +680,7 @@ class URArm:
             # The receive stream is a separate RTDE connection and may lag the control one by a
             # package: clear the latch only once the state the control loop reads says running,
             # or the daemon would see a stale "program stopped" right after this returns.
-            wait_until(lambda: mode_from_status(True, r.getRobotMode(), r.getSafetyMode(),
-                                                r.getRuntimeState(), None)[0] == "running",
+            wait_until(lambda: mode_from_status(True, *link.status_codes(), None)[0] == "running",
                        deadline, "the robot state to report running")
         except RuntimeError as exc:
             raise HardwareError(f"ur: reenable: {exc}") from None

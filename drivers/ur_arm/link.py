@@ -165,11 +165,30 @@ def disable_nagle(fds: set[int], port: int) -> int:
 
 
 class Link:
-    """One connected pair of ur-rtde interfaces."""
+    """One connected pair of ur-rtde interfaces, in this process (``rtde_process = false``; the
+    default puts them in a child process: rtde_process.RemoteLink, the same calls)."""
+
+    reusable = True  # a lost one is reconnected (reconnect_link), not rebuilt
 
     def __init__(self, control, receive):
         self.control = control
         self.receive = receive
+
+    def snapshot(self) -> tuple:
+        """(timestamp s, TCP pose [6], TCP speed [6], q [6], qd [6], robot mode, safety mode,
+        runtime state, None) from the receive interface (RemoteLink's last element says whether
+        both are connected; ``connected()`` asks here)."""
+        r = self.receive
+        return (r.getTimestamp(), r.getActualTCPPose(), r.getActualTCPSpeed(), r.getActualQ(),
+                r.getActualQd(), r.getRobotMode(), r.getSafetyMode(), r.getRuntimeState(), None)
+
+    def status_codes(self) -> tuple[int, int, int]:
+        """(robot mode, safety mode, runtime state)."""
+        r = self.receive
+        return r.getRobotMode(), r.getSafetyMode(), r.getRuntimeState()
+
+    def death(self) -> str | None:
+        return None  # in this process: a crash of ur-rtde is the daemon's
 
     def connected(self) -> bool:
         try:
@@ -197,11 +216,15 @@ class Link:
                     pass
 
 
-def describe_loss(host: str, last_data_age_s: float | None, probe_timeout_s: float) -> str:
-    """Why a link that was up is now down: the stream went silent (ur-rtde gives up after
-    2.5 s without data) or the connection closed, and whether the controller still answers
-    (a raw probe of its RTDE port, bounded by ``probe_timeout_s``)."""
-    if last_data_age_s is not None and last_data_age_s > 1.0:
+def describe_loss(host: str, last_data_age_s: float | None, probe_timeout_s: float,
+                  death: str | None = None) -> str:
+    """Why a link that was up is now down: ur-rtde's process died (``death``, from
+    RemoteLink.death), the stream went silent (ur-rtde gives up after 2.5 s without data) or
+    the connection closed, and whether the controller still answers (a raw probe of its RTDE
+    port, bounded by ``probe_timeout_s``)."""
+    if death is not None:
+        what = f"RTDE link lost: {death}"
+    elif last_data_age_s is not None and last_data_age_s > 1.0:
         what = f"RTDE stream lost: no data for {last_data_age_s:.1f} s"
     else:
         what = "RTDE stream lost: the controller closed the connection"
@@ -224,14 +247,16 @@ def rtde_flags(settings) -> int:
     return flags
 
 
-def construct_link(settings, rate_hz: float, retired: list) -> Link:
+def construct_link(settings, rate_hz: float, retired: list, probe: bool = True) -> Link:
     """Build one link.  Blocking, holds the GIL inside ur-rtde: helper threads only.  A half
-    built pair goes to ``retired`` (ur-rtde objects are destroyed only at close, see Link)."""
+    built pair goes to ``retired`` (ur-rtde objects are destroyed only at close, see Link).
+    ``probe``: probe the controller first (the ur-rtde process skips it: its parent probed)."""
     import rtde_control
     import rtde_receive
 
     st = settings
-    probe_rtde(st.host, min(0.8 * st.connect_timeout_s, 2.0))  # inside the connect deadline
+    if probe:
+        probe_rtde(st.host, min(0.8 * st.connect_timeout_s, 2.0))  # inside the connect deadline
     threads_before = thread_ids()
     fds_before = open_fds()
     try:
@@ -281,10 +306,24 @@ def reconnect_link(link: Link, settings, rate_hz: float) -> Link:
     return link
 
 
+def open_link(settings, rate_hz: float, retired: list):
+    """A new link: in a child process (rtde_process.RemoteLink) unless ``rtde_process = false``,
+    then ``construct_link`` here."""
+    if getattr(settings, "rtde_process", False):
+        from .rtde_process import RemoteLink
+
+        # the probe here, so a dead or silent controller is named before a process starts;
+        # the rest inside the worker's deadline (a late child is killed here, not by the worker)
+        t0 = time.monotonic()
+        probe_rtde(settings.host, min(0.8 * settings.connect_timeout_s, 2.0))
+        return RemoteLink.spawn(settings, rate_hz, 0.95 * settings.connect_timeout_s - (time.monotonic() - t0))
+    return construct_link(settings, rate_hz, retired)
+
+
 def construct_bounded(settings, rate_hz: float, retired: list, worker: "ConnectWorker | None" = None) -> Link:
-    """``construct_link`` on a helper thread within ``connect_timeout_s``; a late success is
+    """``open_link`` on a helper thread within ``connect_timeout_s``; a late success is
     disposed of."""
-    return (worker or ConnectWorker()).run(lambda: construct_link(settings, rate_hz, retired), settings, retired)
+    return (worker or ConnectWorker()).run(lambda: open_link(settings, rate_hz, retired), settings, retired)
 
 
 def reconnect_bounded(link: Link, settings, rate_hz: float, retired: list,

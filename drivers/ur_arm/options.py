@@ -46,6 +46,7 @@ class URSettings:
     supervisor_priority: int
     max_state_age_s: float
     tcp_nodelay: bool
+    rtde_process: bool
 
 
 def parse_settings(options: dict, section: str, max_acceleration: np.ndarray) -> URSettings:
@@ -87,6 +88,10 @@ def parse_settings(options: dict, section: str, max_acceleration: np.ndarray) ->
         supervisor_priority=s.int("supervisor_priority", -1, lo=-1, hi=98),
         max_state_age_s=s.float("max_state_age_s", 0.1, lo=0.001, hi=2.0),
         tcp_nodelay=s.bool("tcp_nodelay", True),
+        # ur-rtde in a child process (rtde_process.py: its own reconnect crashes it, measured
+        # 6 of 8 dropped connections that a controller accepted again at once); false: in the
+        # daemon's process, as before
+        rtde_process=s.bool("rtde_process", True),
     )
     s.finish()
     if settings.start_emulator:

@@ -233,6 +233,56 @@ def test_a_lost_link_starts_no_python_thread(arm, emulator, monkeypatch):
     assert started == []
 
 
+def script_uploads(emulator) -> int:
+    return sum("program 'rtde_control' received" in str(e) for e in emulator.status()["events"])
+
+
+def test_ur_rtde_reconnecting_by_itself_neither_crashes_the_daemon_nor_storms_the_controller(arm, emulator):
+    """Issue 10, the soak's SIGSEGV: when a controller accepts again at once after dropping the
+    stream, ur-rtde 1.6.5's control interface reconnects by itself on its receive thread, never
+    resets its "should reconnect" flag, re-uploads the control script again and again and then
+    crashes (measured with ur-rtde alone: 6 uploads in under a second, then SIGSEGV; through the
+    driver the test process died in 6 of 8 such drops).  ur-rtde now lives in a child process
+    (drivers/ur_arm/rtde_process.py) that the supervisor kills at the loss: the driver survives
+    every drop, the controller sees one upload per reconnect, and motion comes back after
+    reenable()."""
+    assert arm.settings.rtde_process
+    for _ in range(4):
+        n = arm.counters["reconnects"]
+        emulator.faults.call("drop_connections", refuse_s=0.0)
+        t_end = time.monotonic() + 10.0
+        while arm.counters["reconnects"] == n:
+            assert time.monotonic() < t_end, "no reconnect"
+            time.sleep(0.01)
+    before = script_uploads(emulator)
+    time.sleep(1.0)  # a storm would go on uploading after the reconnect
+    assert script_uploads(emulator) == before, emulator.status()["events"]
+    evs = events(arm)
+    assert names(evs).count("disconnected") == 4, evs
+    arm.reenable()
+    z0 = arm.read_state(0.1).b_T_e[2, 3]
+    run(arm, twist(0.0, 0.0, 0.02, 0.0, 0.0, 0.0), 0.3)
+    arm.halt()
+    assert arm.read_state(0.1).b_T_e[2, 3] > z0 + 0.002
+
+
+def test_a_crash_of_ur_rtde_is_a_lost_link_that_says_so(arm, emulator):
+    """The ur-rtde process dying (here SIGSEGV sent to it; ur-rtde's own crash above) is a lost
+    link named as a crash, never a dead daemon: refused motion, one event, a reconnect, motion
+    again after reenable()."""
+    run(arm, twist(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.05)
+    os.kill(arm._link.pid, signal.SIGSEGV)
+    s = wait_mode(arm, lambda m: m == "disconnected", 2.0, "disconnected")
+    with pytest.raises(HardwareError, match="RTDE"):
+        arm.write_command(twist(0.01, 0.0, 0.0, 0.0, 0.0, 0.0))
+    s = wait_mode(arm, lambda m: m != "disconnected", 8.0, "reconnected")
+    assert s.mode == "idle" and "ur-rtde crashed (SIGSEGV)" in s.faults[0], s.faults
+    lost = [e for e in events(arm) if e["event"] == "disconnected"]
+    assert len(lost) == 1 and "ur-rtde crashed (SIGSEGV)" in lost[0]["reason"], lost
+    arm.reenable()
+    assert arm.read_state(0.1).mode == "running"
+
+
 def test_a_killed_controller_says_so_and_a_restarted_one_is_reconnected():
     """Issue 10 item 11: the emulator SIGKILLed while the driver streams.  Every fault text says
     the RTDE stream was lost (never ur-rtde's own reconnect failing at the dashboard), the state
