@@ -80,7 +80,7 @@ def run_guard(safety: dict, v_goal: np.ndarray, p0=(0.5, 0.0, 0.5), seconds=3.0,
     T = hom(np.diag([1.0, -1.0, -1.0]), np.array(p0, float))
     ps, cmds = [], []
     for k in range(int(seconds / DT)):
-        state = SimpleNamespace(b_T_e=T, q=np.zeros(6))
+        state = SimpleNamespace(b_T_e=T, q=np.zeros(6), dq=np.zeros(6))
         target = guard.constrain(v_goal.tolist(), state, lim)
         out = guard.check_output(lim.update(target, k * DT), lim).copy()
         cmds.append(out)
@@ -118,7 +118,7 @@ def test_keepout_box_is_not_entered():
 
 def test_distance_from_start_is_bounded():
     ps, cmds, guard = run_guard({"envelope": {"max_distance_m": 0.2}}, np.array([0.2, 0.1, -0.1, 0, 0, 0]))
-    assert np.linalg.norm(ps[:, :3, 3] - [0.5, 0.0, 0.5], axis=1).max() <= 0.2
+    assert np.linalg.norm(ps[:, :3, 3] - [0.5, 0.0, 0.5], axis=1).max() <= 0.2 + 1e-6  # (the sphere curves away)
     assert accel_ok(cmds) and guard.overrides == 0
     assert guard.cycles_by_reason["distance"] > 0
 
@@ -127,7 +127,7 @@ def test_tilt_is_bounded():
     ps, cmds, guard = run_guard({"envelope": {"max_tilt_deg": 30.0}}, np.array([0, 0, 0, 0.8, 0.3, 0.0]))
     z = ps[:, :3, 2]
     tilt = np.degrees(np.arccos(np.clip(z @ [0, 0, -1.0], -1, 1)))
-    assert tilt.max() <= 30.0
+    assert tilt.max() <= 30.0 + 1e-6  # (rounding: it reaches the boundary itself)
     assert tilt[-1] > 25.0
     assert accel_ok(cmds) and guard.overrides == 0
     assert guard.cycles_by_reason["tilt"] > 0
@@ -148,3 +148,12 @@ def test_bad_safety_config_is_one_line_naming_the_key(safety, key):
         load_config("configs/ur-emulated.toml", {"safety": safety})
     assert str(e.value).startswith(key) or key in str(e.value)
     assert "\n" not in str(e.value)
+
+
+def test_soft_bounds_vectorised_equals_the_scalar_one():
+    rng = np.random.default_rng(1)
+    d = rng.uniform(-0.1, 0.5, 50)
+    m, vm = rng.uniform(0.01, 0.1, 50), rng.uniform(0.1, 1, 50)
+    a, j = rng.uniform(0.5, 3, 50), rng.uniform(5, 60, 50)
+    want = [env.soft_bound(*x, 0.004) for x in zip(d, m, vm, a, j)]
+    np.testing.assert_allclose(env.soft_bounds(d, m, vm, a, j, 0.004), want, rtol=1e-12, atol=1e-15)

@@ -32,36 +32,66 @@ REASONS = ("velocity", "workspace", "keepout", "tilt", "distance", "joint", "sin
 REASON_BITS = {name: 1 << i for i, name in enumerate(REASONS)}
 
 
+#: time constant (s) of the return from past a boundary (a negative bound: the command moves back)
+RESTORE_S = 0.1
+
+
 def reason_names(mask: int) -> list[str]:
     """The reason names set in bit mask ``mask`` (REASONS order)."""
     return [name for name, bit in REASON_BITS.items() if mask & bit]
 
 
 def stop_distance(v: float, a: float, j: float, latency_s: float) -> float:
-    """An upper bound (m or rad) on the distance ruckig needs to stop from speed ``v`` >= 0
-    toward a boundary with acceleration limit ``a`` and jerk limit ``j``, ``latency_s`` after
-    the decision: it may still be accelerating at ``a`` (its speed grows by up to a^2/j while the
-    acceleration swings from +a to -a in 2 a / j), then brakes at ``a``."""
-    w = v + a * a / j
-    return w * (2.0 * a / j + latency_s) + w * w / (2.0 * a)
+    """An upper bound (m or rad) on the distance a jerk-limited stop from speed ``v`` >= 0 at
+    zero acceleration takes with acceleration limit ``a`` and jerk limit ``j``, decided
+    ``latency_s`` before it starts: v (a/j + latency) + v^2 / (2a) (the exact distance is
+    v^2/(2a) + v a/(2j) once v >= a^2/j).  A stop that begins while still accelerating toward
+    the boundary needs more; the output check is the backstop for that (it counts when it acts)."""
+    return v * (a / j + latency_s) + v * v / (2.0 * a)
 
 
 def braking_speed(d: float, a: float, j: float, latency_s: float) -> float:
     """The largest speed v >= 0 with ``stop_distance(v, a, j, latency_s) <= d`` (0 if none)."""
     if not d > 0.0:
         return 0.0
-    T = 2.0 * a / j + latency_s
-    w = a * (math.sqrt(T * T + 2.0 * d / a) - T)
-    return max(0.0, w - a * a / j)
+    T = a / j + latency_s
+    return a * (math.sqrt(T * T + 2.0 * d / a) - T)
 
 
 def soft_bound(d: float, margin: float, v_max: float, a: float, j: float, latency_s: float) -> float:
     """The target's allowed speed toward a boundary at distance ``d``: the braking speed, and in
-    the soft margin (``d < margin``) at most ``v_max * d / margin``."""
+    the soft margin (``d < margin``) at most ``v_max * d / margin``; past it (d < 0) negative:
+    the command must move back out, at d / RESTORE_S."""
+    if d < 0.0:
+        return max(d / RESTORE_S, -v_max)  # past it: back out
     b = braking_speed(d, a, j, latency_s)
     if d < margin:
-        b = min(b, v_max * max(d, 0.0) / margin)
+        b = min(b, v_max * d / margin)
     return b
+
+
+def accelerating_extra(v: np.ndarray, a0: np.ndarray, a: np.ndarray, j: np.ndarray, latency_s: float) -> np.ndarray:
+    """The extra stopping distance (m,) when the command still accelerates toward the boundary
+    at ``a0`` > 0 (speed ``v`` >= 0 toward it): the acceleration ramps down in a0/j while the
+    speed grows by a0^2/(2j) (per row; zero where a0 <= 0).  Subtracted from the distance before
+    the braking speed is taken, so a stop that begins while accelerating still fits."""
+    a0 = np.maximum(a0, 0.0)
+    v = np.maximum(v, 0.0)
+    v_peak = v + a0 * a0 / (2.0 * j)
+    ramp = v_peak * a0 / j
+    T = a / j + latency_s
+    return ramp + (v_peak - v) * T + (v_peak * v_peak - v * v) / (2.0 * a)
+
+
+def soft_bounds(d: np.ndarray, margin: np.ndarray, v_max: np.ndarray, a: np.ndarray, j: np.ndarray,
+                latency_s: float) -> np.ndarray:
+    """:func:`soft_bound` for arrays (m,) of rows (the per-cycle path)."""
+    T = a / j + latency_s
+    dp = np.maximum(d, 0.0)
+    b = a * (np.sqrt(T * T + 2.0 * dp / a) - T)
+    b = np.where(dp < margin, np.minimum(b, v_max * dp / margin), b)
+    # past the boundary (a reading late or a model error let it creep over): move back out
+    return np.where(d < 0.0, np.maximum(d / RESTORE_S, -v_max), b)
 
 
 def box_face_rows(p_b: np.ndarray, lo_b: np.ndarray, hi_b: np.ndarray, n: int) -> list[tuple[np.ndarray, float]]:

@@ -33,6 +33,11 @@ SINGULARITY_PROBE_S = 0.02
 KINEMATICS_TOLERANCE_M = 0.005
 
 
+_WORKSPACE, _KEEPOUT, _TILT = env.REASON_BITS["workspace"], env.REASON_BITS["keepout"], env.REASON_BITS["tilt"]
+_DISTANCE, _JOINT = env.REASON_BITS["distance"], env.REASON_BITS["joint"]
+_ANGULAR = _TILT | _JOINT  # rows in rad: the angular soft margin
+
+
 def check_safety_against_robot(cfg, info) -> None:
     """What ``[safety]`` asks of the robot, against the driver's info (before open)."""
     s = cfg.safety
@@ -77,6 +82,7 @@ class SafetyGuard:
         self.n = cfg.robot.limits.velocity.size
         self.twist = info.command_space == "twist"
         self.latency_s = 2.0 * period_s  # decided now, applied at the next tick at the latest
+        self.lookahead_s = 3.0 * period_s  # joint rows: the reading's age plus that
         self.model = self.jac = None
         if self.s.joints.kinematics is not None and self.twist:
             self.model, self.jac = _kinematics(self.s.joints.kinematics)
@@ -87,50 +93,73 @@ class SafetyGuard:
         self.p0_b: np.ndarray | None = None  # the tool's position at the first cycle
         self.reasons = 0
         self.cycles_by_reason = dict.fromkeys(env.REASONS, 0)
-        self.overrides = 0  # cycles the output check had to clip (deceleration not guaranteed)
+        self.overrides = 0  # cycles the output check clipped by more than the acceleration limit allows
+        self.clips = 0  # cycles it clipped within that
         self.kinematics_problem: str | None = None
         self.cond = float("nan")  # the Jacobian's condition number at the last cycle
-        self._rows: tuple[np.ndarray, np.ndarray, list[int]] | None = None
+        self._rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._G_box = np.zeros((6, self.n))  # the workspace faces: +x +y +z, then -x -y -z
+        for i in range(min(3, self.n)):
+            self._G_box[i, i], self._G_box[3 + i, i] = 1.0, -1.0
+        self._eye = np.eye(self.n)
+        self._joint_d_now = math.inf
+        # per reason, the smallest distance (m or rad) to its boundary the measured state had
+        # (negative: past it); the proof, from the robot's own reports, that none was crossed
+        self.min_distance = {}
 
     # -- rows ---------------------------------------------------------------------------------------
-    def _rows_for(self, state, v_now: np.ndarray, lim) -> tuple[np.ndarray, np.ndarray, list[int], np.ndarray | None]:
-        """(G (m,n), D (m,), reason bits per row, J_inv or None) for the state now."""
-        n, e, s = self.n, self.s.envelope, self.s
-        rows: list[tuple[np.ndarray, float]] = []
+    def _rows_for(self, state, v_now: np.ndarray, lim) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(G (m,n), D (m,), reason bit per row (m,), J_inv or None) for the state now."""
+        n, e = self.n, self.s.envelope
+        Gs: list[np.ndarray] = []
+        Ds: list[np.ndarray] = []
         bits: list[int] = []
         J_inv = None
         if self.twist:
             p = state.b_T_e[:3, 3]
             if self.p0_b is None:
                 self.p0_b = p.copy()
-            a_lin = float(np.min(lim.max_acceleration[:3]))
-            j_lin = float(np.min(lim.max_jerk[:3]))
             if e.workspace_min_b is not None:
-                for r in env.box_face_rows(p, e.workspace_min_b, e.workspace_max_b, n):
-                    rows.append(r)
-                    bits.append(env.REASON_BITS["workspace"])
-            for lo, hi in e.keepout_b:
-                rows.append(env.keepout_row(p, lo, hi, v_now[:3], n, a_lin, j_lin, self.latency_s))
-                bits.append(env.REASON_BITS["keepout"])
+                Gs.append(self._G_box)
+                Ds.append(np.concatenate([e.workspace_max_b - p, p - e.workspace_min_b]))
+                bits += [_WORKSPACE] * 6
+            if e.keepout_b:
+                a_lin = float(np.min(lim.max_acceleration[:3]))
+                j_lin = float(np.min(lim.max_jerk[:3]))
+                for lo, hi in e.keepout_b:
+                    g, d = env.keepout_row(p, lo, hi, v_now[:3], n, a_lin, j_lin, self.latency_s)
+                    Gs.append(g[None])
+                    Ds.append(np.array([d]))
+                    bits.append(_KEEPOUT)
             if e.max_tilt_rad is not None:
                 r = env.tilt_row(state.b_T_e[:3, :3], e.tool_axis_e, e.tilt_reference_b, e.max_tilt_rad, n)
                 if r is not None:
-                    rows.append(r)
-                    bits.append(env.REASON_BITS["tilt"])
+                    Gs.append(r[0][None])
+                    Ds.append(np.array([r[1]]))
+                    bits.append(_TILT)
             if e.max_distance_m is not None:
                 r = env.distance_row(p, self.p0_b, e.max_distance_m, n)
                 if r is not None:
-                    rows.append(r)
-                    bits.append(env.REASON_BITS["distance"])
+                    Gs.append(r[0][None])
+                    Ds.append(np.array([r[1]]))
+                    bits.append(_DISTANCE)
             if self.model is not None:
                 J_inv = self._inverse_jacobian(state)
-        if self.joint_limits_rad is not None and (not self.twist or J_inv is not None):
-            for g, d, _k in env.joint_rows(np.asarray(state.q, float), self.joint_limits_rad, J_inv, n):
-                rows.append((g, d))
-                bits.append(env.REASON_BITS["joint"])
-        if not rows:
-            return np.zeros((0, n)), np.zeros(0), bits, J_inv
-        return np.array([r[0] for r in rows]), np.array([r[1] for r in rows]), bits, J_inv
+        lim_q = self.joint_limits_rad
+        if lim_q is not None and (not self.twist or J_inv is not None):
+            # the joints where they will be when this command acts (the reading's age and the
+            # command's own delay): the rows bend with q, a late reading lets a joint creep over
+            k = lim_q.shape[0]
+            q_now = np.asarray(state.q, float)[:k]
+            self._joint_d_now = float(min(np.min(lim_q[:, 1] - q_now), np.min(q_now - lim_q[:, 0])))
+            q = q_now + np.asarray(state.dq, float)[:k] * self.lookahead_s
+            g = self._eye[:k] if J_inv is None else J_inv[:k]
+            Gs += [g, -g]
+            Ds += [lim_q[:, 1] - q, q - lim_q[:, 0]]
+            bits += [_JOINT] * (2 * k)
+        if not Gs:
+            return np.zeros((0, n)), np.zeros(0), np.zeros(0, dtype=np.int64), J_inv
+        return np.concatenate(Gs), np.concatenate(Ds), np.array(bits, dtype=np.int64), J_inv
 
     def _inverse_jacobian(self, state) -> np.ndarray | None:
         J, T = self.jac(self.model, np.asarray(state.q, float))
@@ -154,6 +183,13 @@ class SafetyGuard:
         v_now = limiter.velocity
         G, D, bits, J_inv = self._rows_for(state, v_now, limiter)
         self._rows = (G, D, bits)
+        md = self.min_distance
+        if D.size:
+            for bit in set(bits.tolist()):
+                # joints: the measured position (the rows use the predicted one)
+                d = self._joint_d_now if bit == _JOINT else float(np.min(D[bits == bit]))
+                if d < md.get(bit, math.inf):
+                    md[bit] = d
         v = np.asarray(target, dtype=float)
         if self.kinematics_problem is not None or (self.model is not None and J_inv is None):
             # an untrusted model or an exact singularity: no motion (the output check brakes)
@@ -163,13 +199,12 @@ class SafetyGuard:
             a = _effective(G, limiter.max_acceleration)
             j = _effective(G, limiter.max_jerk)
             vmax = _effective(G, limiter.max_velocity)
-            margins = np.array([self.s.margin_rad if (b & (env.REASON_BITS["tilt"] | env.REASON_BITS["joint"]))
-                                else self.s.margin_m for b in bits])
-            B = np.array([env.soft_bound(float(D[i]), float(margins[i]), float(vmax[i]), float(a[i]),
-                                         float(j[i]), self.latency_s) for i in range(G.shape[0])])
-            v, acted = env.project_onto_rows(v, G, B)
-            for i in np.flatnonzero(acted):
-                reasons |= bits[i]
+            margins = np.where(bits & _ANGULAR, self.s.margin_rad, self.s.margin_m)
+            # a command still accelerating toward a boundary needs more room to stop
+            D_eff = D - env.accelerating_extra(G @ v_now, G @ limiter.acceleration, a, j, self.latency_s)
+            v, acted = env.project_onto_rows(v, G, env.soft_bounds(D_eff, margins, vmax, a, j, self.latency_s))
+            if acted.any():
+                reasons |= int(np.bitwise_or.reduce(bits[acted]))
         sg = self.s.singularity
         if sg.enabled and J_inv is not None and np.any(v):
             q_next = np.asarray(state.q, float) + SINGULARITY_PROBE_S * np.matmul(J_inv, v)
@@ -196,9 +231,14 @@ class SafetyGuard:
             hard = np.maximum(D, 0.0) / self.period_s
             clipped, over = env.scale_into_rows(np.asarray(out, float), G, hard)
             if np.any(over):
-                self.overrides += 1
-                for i in np.flatnonzero(over):
-                    self.reasons |= bits[i]
+                # a clip within one period's acceleration keeps the limits (the braking curve's
+                # last fraction of a mm, or a position reading one quantum past); a bigger one
+                # breaks them and is counted as an override
+                if np.any(np.abs(out - clipped) > limiter.max_acceleration * self.period_s):
+                    self.overrides += 1
+                else:
+                    self.clips += 1
+                self.reasons |= int(np.bitwise_or.reduce(bits[over]))
                 limiter.reset(clipped)
                 out = limiter.velocity
         self._count()
@@ -212,6 +252,8 @@ class SafetyGuard:
                     self.cycles_by_reason[name] += 1
 
     def summary(self) -> dict:
-        return {"cycles_by_reason": dict(self.cycles_by_reason), "overrides": self.overrides,
+        return {"cycles_by_reason": dict(self.cycles_by_reason), "overrides": self.overrides, "clips": self.clips,
+                "min_distance": {name: round(self.min_distance[bit], 6) for name, bit in env.REASON_BITS.items()
+                                 if bit in self.min_distance},
                 "condition_number": None if not math.isfinite(self.cond) else round(self.cond, 3),
                 "kinematics_problem": self.kinematics_problem}

@@ -164,6 +164,9 @@ class ServoController:
         self.converged_since_s: float | None = None
         self.first_converged_s: float | None = None
         self._servoing = False
+        # servoed since the start or the last enable: without a target, "target_lost" if so,
+        # else "armed" (enabled, waiting for the target: lagadic/visp#1109)
+        self._engaged = False
         self.blend = StartupBlend(cfg.control.startup_time_constant_s, n)
         # [safety]: envelope, joint margins, singularity guard around the limiter (issue 13)
         self.safety = SafetyGuard(cfg, info, 1.0 / cfg.robot.rate_hz) if cfg.safety.active else None
@@ -286,7 +289,7 @@ class ServoController:
     def _apply(self, name: str, args: tuple) -> None:
         if name == "enable":
             self.enabled, self.stopped = True, False
-            self._servoing = False
+            self._servoing = self._engaged = False
         elif name == "disable":
             self.enabled = False
         elif name == "stop":
@@ -362,7 +365,7 @@ class ServoController:
         elif not self.enabled:
             st.mode = "disabled"
         elif not fresh:
-            st.mode = "target_lost"
+            st.mode = "target_lost" if self._engaged else "armed"
         else:
             if not self._servoing:  # (re)start: join the law from the current command
                 self.blend.start(self.limiter.velocity)  # (armed again next cycle if no command)
@@ -370,9 +373,9 @@ class ServoController:
             self._blend_factor = self.blend.factor(now_s) if self._servo_kernel is not None else None
             v_cmd = self._servo_command(now_s, state, meas)
             if v_cmd is None:
-                st.mode = "target_lost"
+                st.mode = "target_lost" if self._engaged else "armed"
             else:
-                self._servoing = True
+                self._servoing = self._engaged = True
                 if self._blend_factor is not None:
                     target = v_cmd.tolist()
                 else:

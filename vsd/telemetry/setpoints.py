@@ -39,7 +39,7 @@ from vsd.modes import SERVO_MODES as MODES
 
 log = logging.getLogger("vsd.setpoints")
 
-ENGAGED_MODES = frozenset({"servoing", "target_lost", "converged"})  # the servo commands motion
+ENGAGED_MODES = frozenset({"servoing", "target_lost", "converged", "armed"})  # the servo commands motion
 
 MAX_PAYLOAD_BYTES = 8192  # a 100-point desired_features payload is about 2.5 kB
 MAX_BRACKETS = 512  # bounds JSON nesting (and parser recursion) before parsing
