@@ -20,6 +20,7 @@ import numpy as np
 from vsd.config_reader import Section
 from vsd.control.tracking_config import LQConfig, ObserverConfig, parse_lq, parse_observer
 from vsd.control.safety_config import SafetyConfig, parse_safety
+from vsd.ros2.config import Ros2Config, parse_ros2
 from vsd.errors import ConfigError
 from vsd.geometry.camera import intrinsics
 
@@ -202,6 +203,7 @@ class Config:
     record: RecordConfig = field(default_factory=RecordConfig)
     view: ViewConfig = field(default_factory=ViewConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)  # [safety] (vsd/control/safety_config.py)
+    ros2: Ros2Config = field(default_factory=Ros2Config)  # [ros2] (vsd/ros2/config.py)
 
 
 def _limits(s: Section, n: int) -> Limits:
@@ -375,6 +377,7 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
     rt.finish()
     record, view = _record_view(root)
     safety = parse_safety(root, n_axes)
+    ros2 = parse_ros2(root.sub("ros2"), name, telemetry.state_rate_hz)
     root.finish()
     if not telemetry.enabled and (record.enabled or view.enabled):
         key = "record.enabled" if record.enabled else "view.enabled"
@@ -383,7 +386,7 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
     return Config(name=name, robot=robot, camera=camera, target=target, goal=goal,
                   control=control, vision=vision, sim=sim, zenoh=zenoh, telemetry=telemetry,
                   runtime=runtime, source=source, raw=data, record=record, view=view,
-                  safety=safety)
+                  safety=safety, ros2=ros2)
 
 
 def _record_view(root: Section) -> tuple[RecordConfig, ViewConfig]:

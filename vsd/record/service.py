@@ -29,6 +29,7 @@ CLOSE_DRAIN_S = 1.5  # at close, record what is queued for at most this long (th
 CALIBRATION_PERIOD_S = 1.0
 MAX_CYCLES_PER_PASS = 256  # then frames get their turn
 IDLE_SLEEP_S = 0.005
+ROS2_NO_IMAGE_PERIOD_S = 1.0  # [ros2] without images still wants the cycle records: frames at most this often
 
 
 def dumps(obj) -> bytes:
@@ -79,6 +80,7 @@ class RecordService:
         self.wanted = ShmSwitch(name=ch.record_wanted)
         self.recorder = Recorder(cfg.record, metadata_records(cfg, ch, facts))
         self.view = None
+        self.ros2 = None  # vsd.ros2.attach.Ros2Attach, set by the bus process when [ros2] is on
         if cfg.view.enabled:
             from vsd.record.view import LiveView
 
@@ -230,8 +232,11 @@ class RecordService:
                 self._stop.wait(IDLE_SLEEP_S)
 
     def _housekeeping(self) -> None:
-        want = self.recorder.active or (self.view is not None and self.view.watched)
-        interval = 0.0 if self.recorder.active or not want else self.view.image_period_s
+        viewed = self.view is not None and self.view.watched
+        want = self.recorder.active or viewed or self.ros2 is not None
+        periods = ([self.view.image_period_s] if viewed else []) + \
+            ([(self.ros2.image_period_s or ROS2_NO_IMAGE_PERIOD_S)] if self.ros2 is not None else [])
+        interval = 0.0 if self.recorder.active or not want else min(periods)
         if want != self.wanted.is_set() or interval != self._frame_interval_s:
             self.wanted.set(want, interval)
             self._frame_interval_s = interval
@@ -309,6 +314,8 @@ class RecordService:
         m = d["measurement"]
         if m is not None and d["new_measurement"]:
             self.c_T_o = None if m["c_T_o"] is None or not m["valid"] else np.asarray(m["c_T_o"])
+        if self.ros2 is not None and m is not None and d["new_measurement"]:
+            self.ros2.on_measurement(m)
         rec_on, view = self.recorder.active, self.view
         view_due = view is not None and view.watched and view.cycle_due(d["now_s"])
         if not rec_on and not view_due and not (view is not None and m is not None and d["new_measurement"]):
@@ -354,6 +361,8 @@ class RecordService:
 
         f = decode_frame(data)
         self.n_frames += 1
+        if self.ros2 is not None and self.ros2.image_due():
+            self.ros2.on_frame(f.image, f.capture_s, self.cfg.record.jpeg_quality)
         rec_on, view = self.recorder.active, self.view
         view_on = (view is not None and (view.wants(sc.TOPIC_IMAGE) or view.wants(sc.TOPIC_ANNOTATIONS))
                    and view.image_due(f.capture_s))

@@ -253,7 +253,7 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
 
     level = os.environ.get("VSD_LOG_LEVEL", "info")  # vsd --log-level (vsd/cli/main.py)
     logs = setup_logging(level if level in LEVELS else "info")
-    side = bus = record = None
+    side = bus = record = ros2 = None
     term = {}
 
     def on_term(signum, frame):  # close the recording cleanly: the publish loop decides when
@@ -284,10 +284,16 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
             handler = RecordingSetpoints(handler, record)
         bus = TelemetryBus(cfg.zenoh, cfg.name, status_fn, handler)
         bus.open()
+        if cfg.ros2.enabled:  # vsd as a ROS 2 node (rmw_zenoh format) on the same session
+            from vsd.ros2.attach import Ros2Attach
+
+            ros2 = Ros2Attach(cfg, facts, bus, channels.epoch_t0_ns)
+            if record is not None:
+                record.ros2 = ros2
         if record is not None:
             record.start()  # the [record] file opens here: a bad path fails the start
         ready_event.set()
-        _publish_loop(bus, side, facts, cfg.telemetry.state_rate_hz, record, term)
+        _publish_loop(bus, side, facts, cfg.telemetry.state_rate_hz, record, term, ros2)
     except BaseException as exc:  # report to the parent, which decides
         from vsd.errors import ConfigError, VsdError
 
@@ -306,6 +312,8 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
                 record.close()  # the last cycles and frames, then the file's summary and footer
             except Exception:
                 log.exception("closing the recorder failed")
+        if ros2 is not None:
+            ros2.close()
         if bus is not None:
             bus.close()
         if side is not None:
@@ -316,7 +324,8 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
 TERM_GRACE_S = 10.0  # after a SIGTERM, how long the daemon has to stop this process itself
 
 
-def _publish_loop(bus, side: BusSide, facts: DaemonFacts, rate_hz: float, record=None, term=None) -> None:
+def _publish_loop(bus, side: BusSide, facts: DaemonFacts, rate_hz: float, record=None, term=None,
+                  ros2=None) -> None:
     """State at ``rate_hz`` when the control thread wrote a new record; every event record;
     until the stop counter moves (then one last pass: events queued before the stop are
     published), the parent died, or TERM_GRACE_S after a SIGTERM (a SIGTERM to the whole
@@ -341,6 +350,8 @@ def _publish_loop(bus, side: BusSide, facts: DaemonFacts, rate_hz: float, record
                 bus.publish_state(msg)
                 if record is not None:
                     record.on_state(msg)
+                if ros2 is not None:  # vsd.ros2.attach.Ros2Attach (throttles itself)
+                    ros2.on_state(msg)
             except Exception:
                 log.exception("state publish failed")
         if stopping or os.getppid() != parent:

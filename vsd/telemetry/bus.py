@@ -193,6 +193,11 @@ class TelemetryBus:
             self.publish_event(ev)
         return reply
 
+    def handle_setpoint(self, field: str, payload: bytes, via: str) -> dict:
+        """A setpoint from another front end (the ROS 2 node): validated, counted and, when
+        rejected, published as an event exactly as a zenoh setpoint is."""
+        return self._handle(field, payload, via)
+
     def _on_setpoint_query(self, query) -> None:
         try:
             key = str(query.key_expr)
