@@ -4,6 +4,7 @@
             [--max-iterations N] [--json FILE] [--plot FILE] [--render [--tracker NAME]]
             [--record FILE.mcap [--record-images jpeg|raw|none]]
     vsd sim --compare (--case CASE | --case-file FILE) --plot FILE [--json FILE]
+    vsd sim --target-motion MOTION [options]   (a moving target: vsd/cli/sim_tracking.py)
 
 Exit codes: 0 the simulation ran (whether the law converged is in the output), 2 usage or
 case-file error (one line naming the key).
@@ -30,7 +31,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="run every camera law on the case, side by side (needs --plot or --json)")
     p.add_argument("--laws", default=None,
                    help="with --compare: comma-separated subset of laws (default: all camera laws)")
-    src = p.add_mutually_exclusive_group(required=True)
+    src = p.add_mutually_exclusive_group()  # one of them, or --target-motion (checked in run)
     src.add_argument("--case", choices=("general", "symmetric"), help="a built-in course case")
     src.add_argument("--case-file", metavar="FILE", help="a case file (TOML; format in the README)")
     p.add_argument("--gain", type=float, default=None, help="lambda [1/s] (default: the case's)")
@@ -62,6 +63,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="FILE",
                    help="write the plot (PNG/SVG/PDF): 3-D path, image trajectories, error and camera "
                         "velocity versus time; with --render also rendered frames with the features")
+    from vsd.cli import sim_tracking
+
+    sim_tracking.add_arguments(p)
     p.set_defaults(func=run)
     return p
 
@@ -87,6 +91,12 @@ def run(args: argparse.Namespace) -> int:
     from vsd.sim.cases import builtin_case, load_case_file
     from vsd.sim.closed_loop import GainSchedule, simulate
 
+    if getattr(args, "target_motion", None):
+        from vsd.cli import sim_tracking
+
+        return sim_tracking.run(args)
+    if not (args.case or args.case_file):
+        return _usage("give one of --case CASE or --case-file FILE (or --target-motion)")
     if args.compare == bool(args.law):
         return _usage("give exactly one of --law LAW or --compare")
     if args.compare and not (args.plot or args.json):

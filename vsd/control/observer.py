@@ -122,8 +122,8 @@ class ObserverParams:
     (m/s^2 and rad/s^2): the prior of the derivatives at a (re)start."""
 
     model: str = "constant_velocity"
-    q_translation: float = 0.01
-    q_rotation: float = 1e-3
+    q_translation: float = 1e-3
+    q_rotation: float = 1e-4
     gate_chi2: float = GATE_CHI2_3DOF_999
     max_consecutive_rejects: int = 3
     initial_velocity_sigma: float = 0.5

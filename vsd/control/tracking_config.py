@@ -8,18 +8,20 @@ the observer and the LQ servo sits next to their code.
     model = "constant_velocity"      # or "constant_acceleration"
     pixel_noise_px = 0.5             # 1-sigma image noise of a tracked point: the pose noise
                                      # comes from it (vsd.control.observer.pose_noise_from_pixels)
-    q_translation = 0.01             # process noise, m^2/s^3 (CV) or m^2/s^5 (CA)
-    q_rotation = 0.001               # rad^2/s^3 (CV) or rad^2/s^5 (CA): small, a 4-point target's
-                                     # tilt is noisy and the law amplifies it (README, tracking)
+    q_translation = 0.001            # process noise, m^2/s^3 (CV) or m^2/s^5 (CA): a velocity
+                                     # random walk of ~3 cm/s per sqrt(s); larger follows turns
+                                     # sooner but passes more pixel noise to the law
+    q_rotation = 0.0001              # rad^2/s^3 (CV) or rad^2/s^5 (CA)
     gate_chi2 = 16.266               # position innovation gate (chi-square, 3 dof, P = 0.999); 0: off
     max_consecutive_rejects = 3      # then the target really moved: restart at the measurement
 
 ``[control.lq]`` (the LQ servo, vsd/control/lq.py)::
 
     enabled = false
-    q_error = 400.0                  # weight on the squared feature error
+    q_error = 16.0                   # weight on the squared feature error
     r_command = 1.0                  # weight on the squared feature-velocity command
-                                     # (small errors: lambda ~ sqrt(q / r) = 20 1/s)
+                                     # (lambda ~ sqrt(q / r) = 4 1/s; at 20 1/s the 0.5 px noise,
+                                     # amplified by a 4-point interaction matrix, gave 28 px RMS)
 """
 
 from __future__ import annotations
@@ -33,8 +35,8 @@ from vsd.control.observer import GATE_CHI2_3DOF_999, MODELS, ObserverParams
 class ObserverConfig:
     model: str = "constant_velocity"
     pixel_noise_px: float = 0.5
-    q_translation: float = 0.01
-    q_rotation: float = 1e-3
+    q_translation: float = 1e-3
+    q_rotation: float = 1e-4
     gate_chi2: float = GATE_CHI2_3DOF_999
     max_consecutive_rejects: int = 3
 
@@ -47,7 +49,7 @@ class ObserverConfig:
 @dataclass(frozen=True)
 class LQConfig:
     enabled: bool = False
-    q_error: float = 400.0
+    q_error: float = 16.0
     r_command: float = 1.0
 
 

@@ -17,7 +17,9 @@ velocity estimate + feed-forward, ``control.target_motion = "estimate"``) and ``
 (vsd/control/observer.py); ``lq`` turns on the LQ servo (vsd/control/lq.py).
 
 The error is the true one: the target's points projected from the true camera pose at each
-control tick against the goal's, max over points (px), as the daemon's ``feature_error_px``.
+control tick against the goal's, max over points (px), as the daemon's ``feature_error_px``;
+for the pan-tilt unit, which can only centre the target (its scale and perspective change as it
+moves and no pan or tilt undoes that), the distance of the points' centroid from the goal's.
 """
 
 from __future__ import annotations
@@ -124,6 +126,7 @@ class TrackingResult:
     lost_cycles: int = 0  # control cycles in target_lost after the first measurement
     rejected: int = 0  # measurements the observer's gate rejected
     restarts: int = 0
+    outlier_s: list = field(default_factory=list)  # capture times of the outlier frames
 
     def summary(self, steady_from_s: float, lock_px: float) -> dict:
         """Steady-state RMS and max error (t >= ``steady_from_s``), time to lock (first time
@@ -146,6 +149,22 @@ class TrackingResult:
                 "rejected": self.rejected, "restarts": self.restarts}
 
 
+def outlier_response_mm(clean: TrackingResult, bad: TrackingResult, window_s: float = 0.5) -> float:
+    """How far each outlier frame moves the tool: the same run with (``bad``) and without
+    (``clean``) outliers, same noise; for each outlier the largest change of their tool-position
+    difference within ``window_s`` after its capture (mm), the largest over the outliers.  Per
+    window, not the whole difference: the 4-point IBVS loop has a weakly restored orbit about the
+    target, so two runs that differ by any frame drift apart slowly whatever that frame was."""
+    t = np.asarray(bad.t_s)
+    d = np.subtract(bad.tool_m, clean.tool_m)
+    worst = 0.0
+    for t_o in bad.outlier_s:
+        i0 = int(np.searchsorted(t, t_o))
+        i1 = int(np.searchsorted(t, t_o + window_s, side="right"))
+        worst = max(worst, float(np.max(np.linalg.norm(d[i0:i1] - d[i0], axis=1))))
+    return 1000.0 * worst
+
+
 def config_for(robot: str, observer: str, lq: bool, overrides: dict | None = None):
     """The validated Config of a tracking run: the embedded default (sim-arm, 500 Hz) or, for
     ``ptu``, configs/ptu-emulated.toml with its driver replaced by ``sim-ptu`` (same geometry);
@@ -165,7 +184,6 @@ def config_for(robot: str, observer: str, lq: bool, overrides: dict | None = Non
         data["robot"]["driver"] = "sim-ptu"
         data["robot"]["options"] = {"tilt_offset_m": opts["tilt_offset_m"],
                                     "position_limits_deg": opts["position_limits_deg"]}
-        data["robot"].pop("axes", None)
         data["sim"]["target_motion"] = "none"
     data = merge(data, {"control": {"target_motion": TARGET_MOTION_KEY[observer], "lq": {"enabled": lq}},
                         "vision": {"process": False}})
@@ -220,6 +238,7 @@ def _loop(cfg, drv, ctrl, clock, robot, motion, observer, lq, camera, duration_s
     b_R_o = b_T_o0[:3, :3]
     period = 1.0 / cfg.robot.rate_hz
     kind = drv.info.command_space
+    centring = drv.info.kind == "ptu"  # 2 joints can only centre the target: the centroid's error
     res = TrackingResult(robot=robot, motion=motion.kind, observer=observer, lq=lq)
     pending: list[Measurement] = []  # captured, not yet delivered (latency)
     latest: Measurement | None = None
@@ -237,8 +256,12 @@ def _loop(cfg, drv, ctrl, clock, robot, motion, observer, lq, camera, duration_s
         uv_true = project(K, p_c) if np.all(p_c[:, 2] > 1e-6) else None
         res.t_s.append(t)
         res.tool_m.append(state.b_T_e[:3, 3].tolist())
-        res.error_px.append(float(np.sqrt(np.max(np.sum((uv_true - ctrl.goal_px) ** 2, axis=1))))
-                            if uv_true is not None else math.inf)
+        if uv_true is None:
+            res.error_px.append(math.inf)
+        elif centring:
+            res.error_px.append(float(np.linalg.norm(uv_true.mean(axis=0) - ctrl.goal_px.mean(axis=0))))
+        else:
+            res.error_px.append(float(np.sqrt(np.max(np.sum((uv_true - ctrl.goal_px) ** 2, axis=1)))))
         if t + 1e-12 >= next_frame_s:  # a frame exposed at this tick
             next_frame_s += 1.0 / camera.fps
             res.frames += 1
@@ -249,6 +272,7 @@ def _loop(cfg, drv, ctrl, clock, robot, motion, observer, lq, camera, duration_s
                 uv = uv_true + rng.normal(0.0, camera.pixel_noise_px, uv_true.shape)
                 if camera.outlier_every and seq % camera.outlier_every == 0:
                     uv[:, 0] += camera.outlier_px
+                    res.outlier_s.append(t)
                 T = _pnp(points_o, uv, K)
                 if T is not None:
                     Z = transform_points(T, points_o)[:, 2]
