@@ -17,6 +17,8 @@ from vsd.sim_drivers import render
 from vsd.sim_drivers.textures import checkerboard
 from vsd.vision import calibrate as cal
 
+from .vision import boards
+
 W, H = 640, 480
 K_TRUE = intrinsics(610.0, 605.0, 322.0, 236.5)
 DIST_TRUE = np.array([-0.12, 0.05, 0.0, 0.0, 0.0])
@@ -24,14 +26,6 @@ PATTERN = (9, 6)
 SQUARE = 0.025
 E_T_C = hom(rpy_to_rot(np.radians([3.0, -2.0, 91.0])), [0.032, -0.018, 0.061])  # camera on the flange
 B_T_O = hom(rpy_to_rot(np.radians([180.0, 0.0, 10.0])), [0.55, 0.05, 0.0])     # board on the table
-
-
-def _distortion_maps(K, dist):
-    """For every pixel of the distorted image, where to sample the ideal (pinhole) render."""
-    u, v = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
-    pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
-    ideal = cv2.undistortPoints(pts, K, dist, P=K).reshape(H, W, 2)
-    return ideal[..., 0].astype(np.float32), ideal[..., 1].astype(np.float32)
 
 
 def _views(n, seed):
@@ -50,15 +44,13 @@ def board():
 
 
 def _render_set(folder, board, views, dist=DIST_TRUE, seed=0):
+    """The views as PNG files, rendered supersampled and area-averaged (tests/vision/boards.py): a
+    plain bilinear render aliases the edges, which cornerSubPix (rightly) does not expect."""
     folder.mkdir()
-    mx, my = _distortion_maps(K_TRUE, dist)
+    maps = boards.distortion_maps(K_TRUE, dist)
     rng = np.random.default_rng(seed)
-    opts = render.RenderOptions(background=60, noise_sigma=1.5, blur_sigma_px=0.6)
     for i, c_T_o in enumerate(views):
-        ideal = render.render_planar(board, K_TRUE, c_T_o, W, H, render.RenderOptions(background=60))
-        img = cv2.remap(ideal, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        img = cv2.GaussianBlur(img, (0, 0), opts.blur_sigma_px)
-        img = np.clip(img + rng.normal(0, opts.noise_sigma, img.shape), 0, 255).astype(np.uint8)
+        img = boards.render_board(board, c_T_o, rng, K=K_TRUE, dist=dist, noise_sigma=1.5, blur_sigma_px=0.6, maps=maps)
         cv2.imwrite(str(folder / f"view_{i:02d}.png"), img)
     return folder
 

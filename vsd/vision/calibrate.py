@@ -1,7 +1,7 @@
 """Camera calibration from checkerboard images and hand-eye calibration (AX = XB), via OpenCV.
 
-* :func:`calibrate_camera`: ``cv2.findChessboardCornersSB`` (sub-pixel, robust) on every image,
-  then ``cv2.calibrateCamera`` -> K (3,3), distortion (5,) and the RMS reprojection error.
+* :func:`calibrate_camera`: ``cv2.findChessboardCornersSB`` (robust) on every image, refined by
+  ``cv2.cornerSubPix`` (SB's corners alone bias the focal length by about +0.1 %), then ``cv2.calibrateCamera`` -> K (3,3), distortion (5,) and the RMS reprojection error.
 * :func:`calibrate_hand_eye`: the checkerboard pose ``c_T_o`` in every image (``cv2.solvePnP``)
   paired with the recorded robot pose ``b_T_e`` -> ``cv2.calibrateHandEye`` gives ``e_T_c``, the
   camera in the end-effector frame (eye-in-hand; AX = XB with A = e1_T_e2 from the robot and
@@ -57,16 +57,30 @@ def board_points(pattern: tuple[int, int], square_m: float) -> np.ndarray:
 def find_checkerboard(image: np.ndarray, pattern: tuple[int, int]) -> np.ndarray | None:
     """(cols*rows, 2) sub-pixel inner corners, or None when the board is not (fully) visible."""
     grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    ok = False
     if hasattr(cv2, "findChessboardCornersSB"):
         ok, corners = cv2.findChessboardCornersSB(grey, pattern, flags=cv2.CALIB_CB_ACCURACY)
-        if ok:
-            return corners.reshape(-1, 2).astype(np.float64)
-    ok, corners = cv2.findChessboardCorners(grey, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if not ok:
+        ok, corners = cv2.findChessboardCorners(grey, pattern,
+                                                flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
     if not ok:
         return None
-    corners = cv2.cornerSubPix(grey, corners, (5, 5), (-1, -1),
-                               (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-3))
-    return corners.reshape(-1, 2).astype(np.float64)
+    return refine_corners(grey, corners.reshape(-1, 2), pattern)
+
+
+def refine_corners(grey: np.ndarray, corners_px: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:
+    """(N,2) corners refined by ``cv2.cornerSubPix``.  findChessboardCornersSB's corners are pulled
+    towards the board centre (about -110 ppm of scale on rendered boards, +0.1 % focal length);
+    the gradient-orthogonality refinement removes that bias.  The half window is 5 px, less on
+    boards whose squares are small in the image (it must not reach the neighbouring corners)."""
+    c = np.asarray(corners_px, np.float32).reshape(-1, 2)
+    grid = c.reshape(pattern[1], pattern[0], 2)
+    spacing = min(np.linalg.norm(np.diff(grid, axis=1), axis=2).min(initial=np.inf),
+                  np.linalg.norm(np.diff(grid, axis=0), axis=2).min(initial=np.inf))
+    half = int(np.clip(np.floor(0.4 * spacing), 2, 5))
+    c = cv2.cornerSubPix(grey, c.reshape(-1, 1, 2), (half, half), (-1, -1),
+                         (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-4))
+    return c.reshape(-1, 2).astype(np.float64)
 
 
 def _canonical_order(corners: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:
