@@ -90,6 +90,8 @@ def main() -> int:
     p.add_argument("--emulator-rt", type=int, default=70, help="emulator --rt-priority (0: normal)")
     p.add_argument("--fifo", type=int, default=80, help="control thread SCHED_FIFO priority (0: normal)")
     p.add_argument("--rtde-thread-priority", type=int, default=0)
+    p.add_argument("--rtde-process", type=int, default=1, help="ur-rtde in its child process (1) or here (0)")
+    p.add_argument("--rtde-nice", type=int, default=-10, help="nice of ur-rtde's SCHED_OTHER threads")
     p.add_argument("--supervisor-priority", type=int, default=0,
                    help="the driver's supervisor thread SCHED_FIFO priority (0: normal)")
     args = p.parse_args()
@@ -102,7 +104,8 @@ def main() -> int:
     out: dict = {}
     try:
         arm = make_arm(emu.address, rtde_thread_priority=args.rtde_thread_priority,
-                       supervisor_priority=args.supervisor_priority)
+                       supervisor_priority=args.supervisor_priority, rtde_process=bool(args.rtde_process),
+                       rtde_thread_nice=args.rtde_nice)
         arm.open()
         try:
             # self-bounded, and killed by PID below

@@ -47,6 +47,7 @@ class URSettings:
     max_state_age_s: float
     tcp_nodelay: bool
     rtde_process: bool
+    rtde_thread_nice: int
 
 
 def parse_settings(options: dict, section: str, max_acceleration: np.ndarray) -> URSettings:
@@ -92,6 +93,10 @@ def parse_settings(options: dict, section: str, max_acceleration: np.ndarray) ->
         # 6 of 8 dropped connections that a controller accepted again at once); false: in the
         # daemon's process, as before
         rtde_process=s.bool("rtde_process", True),
+        # the nice value of ur-rtde's SCHED_OTHER threads in that process (every speedL and
+        # blocking command waits for the script status they deliver, so under load they must
+        # get the CPU soon after waking, without the FIFO that starved vision); 0: unchanged
+        rtde_thread_nice=s.int("rtde_thread_nice", -10, lo=-20, hi=19),
     )
     s.finish()
     if settings.start_emulator:

@@ -51,7 +51,7 @@ MAX_MESSAGE = 1 << 16
 RPC_TIMEOUT_S = 10.0
 CONNECTED_FRESH_NS = 1_000_000  # a snapshot's "connected" stands for 1 ms (half a UR e-Series cycle)
 SETTINGS_FIELDS = ("host", "upper_range_registers", "remote_control_check", "rtde_thread_priority",
-                   "supervisor_priority", "tcp_nodelay", "connect_timeout_s")
+                   "supervisor_priority", "tcp_nodelay", "connect_timeout_s", "rtde_thread_nice")
 
 
 def signal_name(returncode: int | None) -> str:
@@ -324,6 +324,12 @@ def main(argv: list[str]) -> int:
     opts = json.loads(argv[0])
     socks = [socket.socket(fileno=int(fd)) for fd in argv[1].split(",")]
     settings = types.SimpleNamespace(**{k: opts[k] for k in SETTINGS_FIELDS})
+    if settings.rtde_thread_nice:
+        # inherited by the threads ur-rtde starts below (Linux: nice is per thread)
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, int(settings.rtde_thread_nice))
+        except OSError:
+            log.info("ur: cannot set ur-rtde's threads to nice %d", settings.rtde_thread_nice)
     try:
         link = construct_link(settings, opts["rate_hz"], [], probe=False)  # the parent probed
     except Exception as exc:  # HardwareError with its reason, or ur-rtde's own
