@@ -70,6 +70,7 @@ def test_unit_asks_for_what_the_daemon_relies_on():
     assert s["ExecStart"] == [f"{INSTALLED_EXEC} run --config /etc/vsd/vsd.toml"]
     assert s["User"] == ["vsd"] and "dialout" in s["SupplementaryGroups"][0].split()
     assert s["LimitRTPRIO"] and s["LimitMEMLOCK"] == ["infinity"]
+    assert s["LimitNICE"] == ["-10"]  # the UR driver's rtde_thread_nice default
     assert "2" in s["RestartPreventExitStatus"][0].split()  # config errors are not retried
     # realtime is per thread: never a process-wide policy from systemd
     assert not {"CPUSchedulingPolicy", "CPUSchedulingPriority"} & set(s)
