@@ -115,8 +115,9 @@ def _values(n: int) -> np.ndarray:
     return 1e-4 + np.arange(n) * 1e-9
 
 
-def _driver_pass(fc, address: str, samples: int, options: dict, offset: float) -> tuple[list, list, list]:
-    """URArm.write_command at 500 Hz with distinct targets: (arrival, apply, call duration) ns."""
+def _driver_pass(fc, address: str, samples: int, options: dict, offset: float) -> tuple[list, list, list, list]:
+    """URArm.write_command at 500 Hz with distinct targets: (arrival, apply, write_command
+    duration, read_state duration) ns."""
     from vsd.config import load_config
     from vsd.interfaces import RobotCommand
     from vsd.registry import DriverContext, robot_driver_class
@@ -130,21 +131,23 @@ def _driver_pass(fc, address: str, samples: int, options: dict, offset: float) -
         arm.write_command(RobotCommand("twist", np.zeros(6)))  # arms the watchdog
         time.sleep(0.05)
         fc.call("apply_log", clear=True)
-        sent, call_ns = {}, []
+        sent, call_ns, read_ns = {}, [], []
         t0 = time.monotonic()
         for k, vx in enumerate(_values(samples) + offset):
             t = time.monotonic_ns()
             sent[round(float(vx), 12)] = t
             arm.write_command(RobotCommand("twist", np.array([vx, 0, 0, 0, 0, 0])))
-            call_ns.append(time.monotonic_ns() - t)
+            t1 = time.monotonic_ns()
+            call_ns.append(t1 - t)
             arm.read_state(0.1)
+            read_ns.append(time.monotonic_ns() - t1)
             time.sleep(max(0.0, t0 + (k + 1) * period + _phase(k) - time.monotonic()))
         time.sleep(0.05)
         arrive, apply = _match(fc.call("apply_log", clear=True)["log"], sent)
         arm.halt()
     finally:
         arm.close()
-    return arrive, apply, call_ns
+    return arrive, apply, call_ns, read_ns
 
 
 def bench_round_trip(samples: int, rt_priority: int) -> dict:
@@ -177,6 +180,10 @@ def bench_round_trip(samples: int, rt_priority: int) -> dict:
 
         # ur-rtde's own sockets as it leaves them (Nagle on): arrival only
         nagle_arrive, nagle_apply = _driver_pass(fc, address, samples // 2, {"tcp_nodelay": False}, 2e-3)[:2]
+        # ur-rtde in the daemon's own process (rtde_process = false, the crash-prone way, see
+        # drivers/ur_arm/rtde_process.py): what the child process costs, side by side
+        inproc_arrive, inproc_apply, inproc_call, inproc_read = _driver_pass(
+            fc, address, samples, {"rtde_process": False}, 4e-3)
         # the driver as configured: URArm.write_command through ur-rtde
         cfg = load_config(None)
         ctx = DriverContext(section="robot.options", clock_ns=time.monotonic_ns, config=cfg)
@@ -186,15 +193,17 @@ def bench_round_trip(samples: int, rt_priority: int) -> dict:
             arm.write_command(RobotCommand("twist", np.zeros(6)))  # arms the watchdog
             time.sleep(0.05)
             fc.call("apply_log", clear=True)
-            sent, call_ns = {}, []
+            sent, call_ns, read_ns = {}, [], []
             t0 = time.monotonic()
             for k, vx in enumerate(_values(samples) + 1e-3):
                 v = np.array([vx, 0, 0, 0, 0, 0])
                 t = time.monotonic_ns()
                 sent[round(float(vx), 12)] = t
                 arm.write_command(RobotCommand("twist", v))
-                call_ns.append(time.monotonic_ns() - t)
+                t1 = time.monotonic_ns()
+                call_ns.append(t1 - t)
                 arm.read_state(0.1)
+                read_ns.append(time.monotonic_ns() - t1)
                 time.sleep(max(0.0, t0 + (k + 1) * period + _phase(k) - time.monotonic()))
             time.sleep(0.05)
             drv_arrive, drv_apply = _match(fc.call("apply_log", clear=True)["log"], sent)
@@ -222,12 +231,23 @@ def bench_round_trip(samples: int, rt_priority: int) -> dict:
         "driver_call_to_apply": _pct(drv_apply),
         "driver_call_to_arrival": _pct(drv_arrive),
         "driver_write_command_duration": _pct(call_ns),
+        "driver_read_state_duration": _pct(read_ns),
+        "in_process_call_to_apply": _pct(inproc_apply),
+        "in_process_write_command_duration": _pct(inproc_call),
+        "in_process_read_state_duration": _pct(inproc_read),
         "driver_call_to_echo_seen": _pct(echo_ns),
         "driver_nagle_on_call_to_arrival": _pct(nagle_arrive),
         "driver_nagle_on_call_to_apply": _pct(nagle_apply),
         "baseline_raw_socket_call_to_apply": _pct(raw_apply),
         "baseline_raw_socket_call_to_arrival": _pct(raw_arrive),
     }
+    for key, a, b in (("ratio_process_vs_in_process_write_p50", "driver_write_command_duration",
+                       "in_process_write_command_duration"),
+                      ("ratio_process_vs_in_process_read_p50", "driver_read_state_duration",
+                       "in_process_read_state_duration"),
+                      ("ratio_process_vs_in_process_apply_p50", "driver_call_to_apply", "in_process_call_to_apply")):
+        if out[a].get("n") and out[b].get("n"):
+            out[key] = round(out[a]["median_us"] / out[b]["median_us"], 2)
     b, d = out["baseline_raw_socket_call_to_apply"], out["driver_call_to_apply"]
     if b.get("n") and d.get("n"):
         out["ratio_driver_vs_raw_median"] = round(d["median_us"] / b["median_us"], 2)
@@ -287,7 +307,8 @@ def format_round_trip(r: dict) -> str:
             else:
                 lines.append(f"  {key.replace('_', ' '):40s} {v['n']:6d} {v['median_us']:8.1f} {v['p99_us']:8.1f} "
                              f"{v['max_us']:8.1f}")
-    for key in ("ratio_driver_vs_raw_median", "ratio_driver_vs_raw_p99"):
+    for key in ("ratio_driver_vs_raw_median", "ratio_driver_vs_raw_p99", "ratio_process_vs_in_process_write_p50",
+                "ratio_process_vs_in_process_read_p50", "ratio_process_vs_in_process_apply_p50"):
         if key in r:
             lines.append(f"  {key.replace('_', ' ')}: {r[key]:.2f}")
     return "\n".join(lines)
