@@ -34,12 +34,20 @@ def plant(tmp_path_factory):
         time.sleep(2.0)
         assert a.alive(), a.stderr()[-2000:]
         router.start()
-        daemons.append(plant_daemon(root, NAMES[1], ep, cfg / "cell-b.json5").start())
+        # cell B's daemon is a peer with a loopback listener of its own: reachable on the robot PC
+        # while the router is away (its status says so).  User/password auth is all or nothing on
+        # a link, so its listener checks the same users (this link has no ACL: loopback only)
+        local = f"tcp/127.0.0.1:{free_port()}"
+        (cfg / "cell-b-local.json5").write_text(json.dumps({"transport": {"auth": {"usrpwd": {
+            "user": "cell-b", "password": "change-me-cell-b", "dictionary_file": str(cfg.parent / "plant-users.txt")}}}}))
+        daemons.append(plant_daemon(root, NAMES[1], ep, cfg / "cell-b-local.json5",
+                                    ["zenoh.mode='peer'", f"zenoh.listen=['{local}']"]).start())
         op = session(ep, cfg / "operator-a.json5")
         wait_for(lambda: all(d.alive() for d in daemons) and
                  all(s.get("timing", {}).get("cycles", 0) > 0 for s in statuses(op).values())
                  and set(statuses(op)) == set(NAMES), 90, "both daemons cycling behind the router", 0.5)
-        yield {"ep": ep, "cfg": cfg, "router": router, "daemons": dict(zip(NAMES, daemons)), "op": op}
+        yield {"ep": ep, "cfg": cfg, "router": router, "daemons": dict(zip(NAMES, daemons)), "op": op,
+               "local_b": local}
     finally:
         if op is not None:
             op.close()
@@ -60,7 +68,8 @@ def test_list_status_and_watch_every_daemon(plant, capsys):
     assert [r["name"] for r in rows] == list(NAMES)
     for r in rows:
         assert r["alive"] and r["mode"] in SERVO_MODES
-        assert r["law"] and isinstance(r["feature_error_px"], float) and r["host"]
+        assert r["law"] and r["host"]
+        assert r["feature_error_px"] is None or isinstance(r["feature_error_px"], float)  # None: target not seen
         assert r["router_connected"] is True
     assert cli("list", *conn) == 0
     text = capsys.readouterr().out
@@ -129,7 +138,20 @@ def test_router_restart_keeps_the_loops_and_reconnects(plant):
     before = statuses(op)
     router.stop()
     t_lost = time.monotonic()
-    time.sleep(3.0)
+    local = session(plant["local_b"], plant["cfg"] / "operator-b.json5")  # on cell B's PC, straight to it
+    try:
+        def lost():
+            st = statuses(local, "cell-b-r1").get("cell-b-r1", {})
+            return st if st.get("zenoh", {}).get("router_connected") is False else None
+
+        first = wait_for(lost, 20, "cell B's status reporting the router lost")
+        second = wait_for(lambda: (lambda st: st if st and st["zenoh"]["router_lost_for_s"] >
+                                   first["zenoh"]["router_lost_for_s"] + 0.5 else None)(lost()),
+                          20, "a later status of cell B, the router still lost")
+    finally:
+        local.close()
+    assert second["timing"]["cycles"] > first["timing"]["cycles"]  # its loop goes on meanwhile
+    time.sleep(max(0.0, 3.0 - (time.monotonic() - t_lost)))
     assert all(d.alive() for d in daemons.values())
     router.start()
     back = wait_for(lambda: (lambda s: set(s) == set(NAMES) and all(
