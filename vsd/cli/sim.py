@@ -2,7 +2,7 @@
 
     vsd sim --law LAW (--case CASE | --case-file FILE) [--gain G] [--dt S]
             [--max-iterations N] [--json FILE] [--plot FILE] [--render [--tracker NAME]]
-            [--record FILE.mcap [--record-images jpeg|raw|none]]
+            [--record FILE.mcap [--record-images jpeg|raw|none]] [--limits [CONFIG]]
     vsd sim --compare (--case CASE | --case-file FILE) --plot FILE [--json FILE]
     vsd sim --target-motion MOTION [options]   (a moving target: vsd/cli/sim_tracking.py)
 
@@ -66,6 +66,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from vsd.cli import sim_tracking
 
     sim_tracking.add_arguments(p)
+    from vsd.cli import sim_limits
+
+    sim_limits.add_arguments(p)
     p.set_defaults(func=run)
     return p
 
@@ -165,9 +168,16 @@ def run(args: argparse.Namespace) -> int:
             from vsd.sim.record import RecordingMeasurer
 
             measurer = RecordingMeasurer(measurer or IdealCamera(case), args.record_images)
+        from vsd.cli.sim_limits import daemon_limits
+
+        limits, problem = daemon_limits(args)  # one per law: its own limiter state
+        if problem:
+            return _usage(problem)
         r = simulate(case, law, gain=schedule, dt=args.dt, max_iterations=args.max_iterations,
                      delay_iterations=args.delay, rcond=args.rcond or RCOND,
-                     tolerance_px=args.tolerance_px, measurer=measurer)
+                     tolerance_px=args.tolerance_px, measurer=measurer, limits=limits)
+        if limits is not None:
+            limits.release()
         results.append(r)
         measurers.append(measurer)
         print(f"{r.law:12s} {r.case}: {r.stop_reason:21s} iterations {r.iterations:5d}  "

@@ -118,6 +118,7 @@ class SimResult:
     height: int = 0
     points_w: list = field(default_factory=list)
     w_T_cd: list = field(default_factory=list)
+    limits: dict | None = None  # vsd sim --limits: what the daemon's limiter and envelope did
 
     @property
     def iterations(self) -> int:
@@ -150,6 +151,8 @@ class SimResult:
         }
         if self.qdot:
             out["qdot"] = self.qdot
+        if self.limits is not None:
+            out["limits"] = self.limits
         return _finite(out)
 
 
@@ -183,8 +186,10 @@ def _ptu_jacobian(w_T_c: np.ndarray, pan_axis_w: np.ndarray) -> np.ndarray:
 def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None,
              dt: float | None = None, max_iterations: int | None = None,
              delay_iterations: int = 0, rcond: float = RCOND, tolerance_px: float = 1.0,
-             measurer: Measurer | None = None) -> SimResult:
-    """Run ``law_name`` on ``case``; gain/dt/max_iterations default to the case's."""
+             measurer: Measurer | None = None, limits=None) -> SimResult:
+    """Run ``law_name`` on ``case``; gain/dt/max_iterations default to the case's.  ``limits``:
+    a :class:`vsd.sim.limits.DaemonLimits`, moving the camera as the daemon's limiter and
+    envelope would (None: the law's command is held exactly)."""
     law = get_law(law_name)
     schedule = gain if isinstance(gain, GainSchedule) else GainSchedule(
         gain=case.gain if gain is None else float(gain))
@@ -282,8 +287,13 @@ def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None
             res.message = f"zero command away from the goal (rank {out.rank})"
             break
         # --- move: speedL-style hold of the twist for dt
-        R = w_T_c[:3, :3]
-        w_T_c[:3, 3] += (R @ v[:3]) * dt
-        w_T_c[:3, :3] = R @ rot_from_thetau(v[3:] * dt)
+        if limits is not None:
+            w_T_c = limits.move(w_T_c, v, dt)
+        else:
+            R = w_T_c[:3, :3]
+            w_T_c[:3, 3] += (R @ v[:3]) * dt
+            w_T_c[:3, :3] = R @ rot_from_thetau(v[3:] * dt)
         k += 1
+    if limits is not None:
+        res.limits = limits.summary()
     return res
