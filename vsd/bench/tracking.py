@@ -15,7 +15,12 @@ target loss (a frame with a point out of view, or control cycles in target_lost)
 rejects.  Outliers: a static target, every 30th frame shifted by 10 px, against the same run
 without outliers (same noise): the largest change of the tool-position difference between the
 two within 0.5 s after an outlier (mm; vsd.sim.tracking.outlier_response_mm), and the whole
-run's largest difference beside it.  The arm's velocity limit is raised to 0.5 m/s (ARM_LIMITS).
+run's largest difference beside it; once with the 0.5 px noise and once with a noise-free camera.
+The target is judged on the noise-free pair, where the outliers are the only difference: with the
+noise, the two runs drift apart by millimetres whatever the variant (even ``none``), because the
+4-point IBVS loop restores its orbit about the target only weakly (measured: the tool wanders
+10-30 mm peak to peak over a static target at 0.5 px), so that pair measures the loop, not the
+outlier.  The arm's velocity limit is raised to 0.5 m/s (ARM_LIMITS).
 
 Targets: kalman <= 0.5 x lowpass RMS in every scenario; kalman <= 1 px RMS on the arm's conveyor
 at 0.1 m/s; no target loss at 0.3 m/s (kalman); the outliers move the tool <= 0.2 mm (kalman).
@@ -76,17 +81,24 @@ def measure(variants: list[str], duration_s: float, steady_from_s: float, lock_p
     if not only or "outlier" in only:
         for v in variants:
             observer, lq = VARIANTS[v]
-            clean = run_tracking("arm", TargetMotion("none"), observer, lq, cam, duration_s, ARM_LIMITS)
-            bad = run_tracking("arm", TargetMotion("none"), observer, lq,
-                               CameraModel(fps=30.0, latency_s=0.05, pixel_noise_px=0.5, outlier_every=30,
-                                           outlier_px=10.0), duration_s, ARM_LIMITS)
-            d_mm = outlier_response_mm(clean, bad)
-            whole_mm = 1000.0 * float(np.max(np.linalg.norm(np.subtract(bad.tool_m, clean.tool_m), axis=1)))
-            outliers.append({"variant": v, "tool_deviation_mm": d_mm, "whole_run_deviation_mm": whole_mm,
-                             "outliers": len(bad.outlier_s), "rejected": bad.rejected})
+            row = {"variant": v}
+            for key, noise in (("", 0.5), ("noise_free_", 0.0)):
+                clean = run_tracking("arm", TargetMotion("none"), observer, lq,
+                                     CameraModel(fps=30.0, latency_s=0.05, pixel_noise_px=noise), duration_s,
+                                     ARM_LIMITS)
+                bad = run_tracking("arm", TargetMotion("none"), observer, lq,
+                                   CameraModel(fps=30.0, latency_s=0.05, pixel_noise_px=noise, outlier_every=30,
+                                               outlier_px=10.0), duration_s, ARM_LIMITS)
+                row[key + "tool_deviation_mm"] = outlier_response_mm(clean, bad)
+                row[key + "whole_run_deviation_mm"] = 1000.0 * float(
+                    np.max(np.linalg.norm(np.subtract(bad.tool_m, clean.tool_m), axis=1)))
+                row[key + "rejected"] = bad.rejected
+                if noise > 0:  # how far the tool wanders over the static target without outliers
+                    row["static_tool_wander_mm"] = 1000.0 * float(np.linalg.norm(np.ptp(np.asarray(clean.tool_m), axis=0)))
+            row["outliers"] = len(bad.outlier_s)
+            outliers.append(row)
             if progress:
-                progress({"scenario": "outlier 10 px, 1 in 30", "variant": v, "tool_deviation_mm": d_mm,
-                          "whole_run_deviation_mm": whole_mm})
+                progress({"scenario": "outlier 10 px, 1 in 30", **row})
     return {"benchmark": "tracking", "duration_s": duration_s, "steady_from_s": steady_from_s,
             "lock_px": lock_px, "camera": {"fps": cam.fps, "latency_s": cam.latency_s,
                                            "pixel_noise_px": cam.pixel_noise_px},
@@ -115,8 +127,10 @@ def _targets(rows: list[dict], outliers: list[dict]) -> list[dict]:
                         "met": not k["target_lost"]})
     for o in outliers:
         if o["variant"] == "kalman":
-            out.append({"target": f"10 px outlier in 1 frame of 30 moves the tool <= {TARGET_OUTLIER_MM:g} mm (kalman)",
-                        "value": o["tool_deviation_mm"], "met": o["tool_deviation_mm"] <= TARGET_OUTLIER_MM})
+            out.append({"target": f"10 px outlier in 1 frame of 30 moves the tool <= {TARGET_OUTLIER_MM:g} mm "
+                                  "(kalman; noise-free camera, the outlier alone)",
+                        "value": o["noise_free_tool_deviation_mm"],
+                        "met": o["noise_free_tool_deviation_mm"] <= TARGET_OUTLIER_MM})
     return out
 
 
@@ -151,8 +165,10 @@ def main(argv: list[str]) -> int:
 
     def progress(row):
         if "tool_deviation_mm" in row:
-            print(f"{row['scenario']:24s} {row['variant']:10s} tool moved {row['tool_deviation_mm']:.3f} mm "
-                  f"within 0.5 s of an outlier ({row['whole_run_deviation_mm']:.2f} mm over the run)", flush=True)
+            print(f"{row['scenario']:24s} {row['variant']:10s} tool moved {row['noise_free_tool_deviation_mm']:.3f} mm "
+                  f"(noise-free camera); with 0.5 px noise {row['tool_deviation_mm']:.3f} mm within 0.5 s of an "
+                  f"outlier, {row['whole_run_deviation_mm']:.2f} mm over the run; static tool wander "
+                  f"{row['static_tool_wander_mm']:.1f} mm p-p", flush=True)
             return
         print(f"{row['scenario']:24s} {row['variant']:10s} {_fmt(row['rms_px']):>8s} {_fmt(row['max_px']):>8s} "
               f"{_fmt(row['time_to_lock_s']):>7s} {row['frames_lost'] + row['lost_cycles']:5d} "

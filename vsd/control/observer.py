@@ -252,6 +252,21 @@ class TargetObserver:
         a = x[12:15].copy() if self.order == 3 else np.zeros(3)
         return TargetEstimate(t_s=t_s, b_T_o=T, v=x[6:9].copy(), w=x[9:12].copy(), a=a, P=P)
 
+    def export_into(self, out: np.ndarray) -> None:
+        """The posterior into ``out`` (25,): its time (s), b_p_o (3, m), b_thetau_o (3, rad), v (3),
+        w (3), and the 1-sigma of those 12 states (NaN before the first measurement).  Written only
+        when the posterior changed (the control thread calls it every cycle)."""
+        if self.t_s is None:
+            out[:] = np.nan
+            return
+        if out[0] == self.t_s:
+            return
+        out[0] = self.t_s
+        out[1:4] = self.x[:3]
+        out[4:7] = thetau_from_rot(rot_from_thetau(self.x[3:6]) @ self.R_ref)
+        out[7:13] = self.x[6:12]
+        out[13:25] = np.sqrt(np.maximum(np.diag(self.P)[:12], 0.0))
+
     def counters(self) -> dict:
         """Plain values for telemetry: measurements accepted, rejected by the gate, restarts,
         and the last normalized innovation squared."""

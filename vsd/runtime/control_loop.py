@@ -86,6 +86,11 @@ class StateWriter:
         if s is not None:
             r[S["has_pose"]] = 1.0
             r[lay.pose:lay.size] = s.b_T_e.reshape(-1)
+        obs = getattr(ctl, "observer", None)
+        if obs is not None:  # the target observer's posterior and counters (copied when it changes)
+            r[S["has_observer"]] = 1.0
+            r[S["obs_accepted"]], r[S["obs_rejected"]], r[S["obs_restarts"]] = obs.accepted, obs.rejected, obs.restarts
+            obs.export_into(r[lay.observer:lay.cmd])
         self.slot.write(r)
 
 

@@ -22,11 +22,16 @@ from vsd.modes import SERVO_MODES
 
 LAW_NAMES = tuple(sorted(LAWS))
 
-# Scalar slots of the state record, in order; then command (n), then b_T_e (16).
+# Scalar slots of the state record, in order; then the observer block, command (n), b_T_e (16).
 _SCALARS = ("t_s", "cycle", "mode", "law", "feature_error_px", "measurement_age_s", "limits_hit",
             "gain", "gain_bound", "gain_clamped", "rank", "lateness_us", "compute_us", "missed",
-            "frames", "frames_dropped", "meas_valid", "fault", "has_pose", "limits_reason")
+            "frames", "frames_dropped", "meas_valid", "fault", "has_pose", "limits_reason",
+            "has_observer", "obs_accepted", "obs_rejected", "obs_restarts")
 S = {name: i for i, name in enumerate(_SCALARS)}
+#: the observer block after the scalars (control.target_motion = "kalman"): its posterior's time (s),
+#: b_p_o (m), b_thetau_o (rad), v (m/s), w (rad/s), and the 1-sigma of those 12 states
+#: (vsd.control.observer.TargetObserver.export_into)
+OBSERVER_VALUES = 25
 
 
 class StateLayout:
@@ -34,28 +39,36 @@ class StateLayout:
 
     def __init__(self, n_axes: int):
         self.n_axes = n_axes
-        self.cmd = len(_SCALARS)
+        self.observer = len(_SCALARS)
+        self.cmd = self.observer + OBSERVER_VALUES
         self.pose = self.cmd + n_axes
         self.size = self.pose + 16
 
     def decode(self, rec: np.ndarray) -> dict:
         """The record as plain values (mode/law names, NaN kept as float nan)."""
         out = {name: float(rec[i]) for name, i in S.items()}
-        for k in ("cycle", "rank", "missed", "frames", "frames_dropped", "limits_reason"):
+        for k in ("cycle", "rank", "missed", "frames", "frames_dropped", "limits_reason",
+                  "obs_accepted", "obs_rejected", "obs_restarts"):
             out[k] = int(out[k])
-        for k in ("limits_hit", "gain_clamped", "meas_valid", "fault", "has_pose"):
+        for k in ("limits_hit", "gain_clamped", "meas_valid", "fault", "has_pose", "has_observer"):
             out[k] = bool(out[k])
         out["mode"] = SERVO_MODES[int(rec[S["mode"]])]
         li = int(rec[S["law"]])
         out["law"] = LAW_NAMES[li] if 0 <= li < len(LAW_NAMES) else "?"
         out["command"] = rec[self.cmd:self.pose].tolist()
         out["b_T_e"] = rec[self.pose:self.size].tolist() if out["has_pose"] else []
+        if out["has_observer"]:
+            o = rec[self.observer:self.cmd].tolist()
+            out["observer"] = {"t_s": o[0], "b_p_o": o[1:4], "b_thetau_o": o[4:7], "v": o[7:10], "w": o[10:13],
+                               "sigma": o[13:25], "accepted": out["obs_accepted"],
+                               "rejected": out["obs_rejected"], "restarts": out["obs_restarts"]}
         return out
 
 
 def state_message(s: dict, command_space: str) -> dict:
-    """The JSON state message (``vsd/<name>/state``) from a decoded state record."""
-    return {
+    """The JSON state message (``vsd/<name>/state``) from a decoded state record (with the
+    target observer: its state, 1-sigma and counters under ``observer``)."""
+    msg = {
         "t_s": s["t_s"], "cycle": s["cycle"], "mode": s["mode"], "law": s["law"],
         "feature_error_px": s["feature_error_px"], "measurement_age_s": s["measurement_age_s"],
         "command": s["command"], "command_space": command_space,
@@ -65,6 +78,9 @@ def state_message(s: dict, command_space: str) -> dict:
         "timing": {"lateness_us": s["lateness_us"], "compute_us": s["compute_us"], "missed": s["missed"]},
         "b_T_e": s["b_T_e"], "frames": s["frames"], "frames_dropped": s["frames_dropped"],
     }
+    if "observer" in s:
+        msg["observer"] = s["observer"]
+    return msg
 
 
 # -- commands -----------------------------------------------------------------------------------
