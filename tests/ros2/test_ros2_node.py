@@ -86,6 +86,8 @@ def test_ros2_side_discovers_and_decodes_every_topic(ros2_plant):
     diag = got["/diagnostics"][-1].status[0]
     assert diag.name == f"vsd/{NAME}" and diag.message in ("servoing", "converged", "target_lost", "disabled")
     assert {kv.key for kv in diag.values} >= {"mode", "law", "gain"}
+    st = statuses(ros2_plant["zs"], NAME)[NAME]["ros2"]  # the daemon's status counts what it sent
+    assert st["namespace"] == NS and st["node"] == "vsd" and st["published"] > 0
 
 
 @pytest.mark.timeout(180)
@@ -118,6 +120,7 @@ def test_ros2_setpoints_take_the_same_validation(ros2_plant):
         assert rejected[0]["field"] == "gain"
         assert gain_is(0.6)  # NaN never applied
         send_until(text, lambda: gain_is(0.9), "gain 0.9 through setpoint/json", data="gain 0.9")
+        assert statuses(zs, NAME)[NAME]["ros2"]["setpoints"] >= 3
     finally:
         for p in pubs:
             p.close()

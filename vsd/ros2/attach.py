@@ -31,7 +31,9 @@ class Ros2Attach:
                 try:
                     n_axes = len(self.facts.hard_limits[0])
                     self.node = Ros2Node(self.bus.session, self.cfg.ros2, self.cfg.name, self.facts.command_space,
-                                         n_axes, self.cfg.robot.e_T_c, self.cfg.camera.K, self.bus.handle_setpoint)
+                                         n_axes, self.cfg.robot.e_T_c, self.cfg.camera.K, self.bus.handle_setpoint,
+                                         joint_names=tuple(getattr(self.facts, "joint_names", ())))
+                    self.bus.status_extras["ros2"] = self.node.status
                     log.info("ROS 2 node %s/%s on domain %d (rmw_zenoh format)", self.cfg.ros2.namespace,
                              self.cfg.ros2.node_name, self.cfg.ros2.domain_id)
                 except Exception:

@@ -81,6 +81,7 @@ class DaemonFacts:
     limits: tuple  # the operating limits in force when this bus process was spawned (same shape)
     n_points: int
     image_size: tuple
+    joint_names: tuple = ()  # the robot's (ROS 2 JointState names for a PTU's command)
 
 
 class BusSide:

@@ -292,7 +292,8 @@ class Daemon:
             command_space=self.robot.info.command_space,
             hard_limits=tuple(h.tolist() for h in ctl.hard_limits),
             limits=(lim.max_velocity.tolist(), lim.max_acceleration.tolist(), lim.max_jerk.tolist()),
-            n_points=int(cfg.target.points.shape[0]), image_size=(cfg.camera.width, cfg.camera.height))
+            n_points=int(cfg.target.points.shape[0]), image_size=(cfg.camera.width, cfg.camera.height),
+            joint_names=tuple(self.robot.info.joint_names))
 
     def _spawn_bus(self) -> None:
         """Start the bus process and wait until its zenoh session is open (raises

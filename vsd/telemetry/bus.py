@@ -79,6 +79,7 @@ class TelemetryBus:
         self._closing = False
         self._state_pub = self._events_pub = self._token = None
         self.link: RouterLink | None = None
+        self.status_extras: dict[str, Callable[[], dict]] = {}  # e.g. "ros2": the ROS 2 node's counters
         self._lock = threading.Lock()
         self._stop_retry = threading.Event()
         self._retry: threading.Thread | None = None
@@ -163,6 +164,8 @@ class TelemetryBus:
             status = self.status_fn()
             if self.link is not None:
                 status["zenoh"] = self.link.status()
+            for key, fn in list(self.status_extras.items()):
+                status[key] = fn()
             payload = dumps(status)
             query.reply(keys.status(self.name), payload, encoding=zenoh.Encoding.APPLICATION_JSON)
         except Exception as exc:
