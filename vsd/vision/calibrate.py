@@ -83,9 +83,30 @@ def refine_corners(grey: np.ndarray, corners_px: np.ndarray, pattern: tuple[int,
     return c.reshape(-1, 2).astype(np.float64)
 
 
-def _canonical_order(corners: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:
-    """A checkerboard with an even/odd pattern can be detected starting from either end; keep
-    the order whose first corner is nearer the image's top-left, so all views agree."""
+def _canonical_order(grey: np.ndarray, corners: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:
+    """The detection order with a fixed board frame in every view.  A detector may start from
+    either end of the board (the same corners, reversed: a 180 deg turn of the board frame).  When
+    one of COLS, ROWS is even and the other odd (e.g. 9x6), the two outer corner squares differ in
+    colour: keep the order whose first corner's outer square is the light one (OpenCV's
+    findChessboardCornersSB's own choice).  A board with both even or both odd looks the same
+    turned by 180 deg; then the order whose first corner is nearer the image's top-left is kept,
+    which is consistent only while the camera roll stays within about +-90 deg (hand-eye
+    calibration checks the views' consistency and says so)."""
+    cols, rows = pattern
+    if (cols + rows) % 2 == 1:
+        grid = np.array([[i, j] for j in range(rows) for i in range(cols)], np.float64)
+        H, _ = cv2.findHomography(grid, corners.astype(np.float64))
+        if H is not None:
+            # the middle of the outer squares beyond the first and the last corner
+            d = np.linspace(-0.2, 0.2, 5)
+            first = np.array([[-0.5 + x, -0.5 + y] for x in d for y in d])
+            last = first + [cols, rows]
+            pts = cv2.perspectiveTransform(np.concatenate([first, last])[None], H)[0]
+            h, w = grey.shape[:2]
+            ix = np.clip(np.round(pts[:, 0]).astype(int), 0, w - 1)
+            iy = np.clip(np.round(pts[:, 1]).astype(int), 0, h - 1)
+            v = grey[iy, ix].astype(np.float64)
+            return corners[::-1].copy() if v[:len(first)].mean() < v[len(first):].mean() else corners
     if np.hypot(*corners[0]) > np.hypot(*corners[-1]):
         return corners[::-1].copy()
     return corners
@@ -145,7 +166,7 @@ def calibrate_camera(images: list[np.ndarray], pattern: tuple[int, int], square_
             rejected.append(name)
             continue
         objs.append(obj)
-        imgs.append(_canonical_order(c, pattern).astype(np.float32).reshape(-1, 1, 2))
+        imgs.append(_canonical_order(img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), c, pattern).astype(np.float32).reshape(-1, 1, 2))
         used.append(name)
     if len(used) < min_views:
         raise CalibrationError(f"the board ({pattern[0]}x{pattern[1]} inner corners) was found in {len(used)} "
@@ -164,7 +185,7 @@ def board_pose(image: np.ndarray, pattern: tuple[int, int], square_m: float, K: 
     c = find_checkerboard(image, pattern)
     if c is None:
         return None
-    c = _canonical_order(c, pattern)
+    c = _canonical_order(image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), c, pattern)
     obj = board_points(pattern, square_m)
     ok, rvec, tvec = cv2.solvePnP(obj, c, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
@@ -191,8 +212,14 @@ class HandEyeCalibration:
 
 def calibrate_hand_eye(b_T_e: list[np.ndarray], c_T_o: list[np.ndarray], method: str = "tsai",
                        setup: str = "eye-in-hand", names: list[str] | None = None,
-                       rejected: list[str] | None = None) -> HandEyeCalibration:
-    """Solve AX = XB with ``cv2.calibrateHandEye`` from paired robot and target poses."""
+                       rejected: list[str] | None = None, max_mismatch_deg: float = 2.0,
+                       max_spread_m: float = 0.01, max_spread_deg: float = 1.0) -> HandEyeCalibration:
+    """Solve AX = XB with ``cv2.calibrateHandEye`` from paired robot and target poses.
+
+    Refused (CalibrationError) rather than returned: views whose rotation between views disagrees
+    with the robot's by more than ``max_mismatch_deg``, a non-rigid solver result, and a result
+    under which the target's fixed pose spreads by more than ``max_spread_m`` / ``max_spread_deg``
+    RMS over the views."""
     if method not in HAND_EYE_METHODS:
         raise CalibrationError(f"unknown hand-eye method {method!r} (known: {', '.join(HAND_EYE_METHODS)})")
     if setup not in ("eye-in-hand", "eye-to-hand"):
@@ -206,7 +233,18 @@ def calibrate_hand_eye(b_T_e: list[np.ndarray], c_T_o: list[np.ndarray], method:
     t_g = [T[:3, 3].reshape(3, 1) for T in gripper]
     R_t = [T[:3, :3] for T in c_T_o]
     t_t = [T[:3, 3].reshape(3, 1) for T in c_T_o]
+    names = list(names or [f"view{i}" for i in range(len(b_T_e))])
+    bad = _inconsistent_views(gripper, c_T_o, max_mismatch_deg)
+    if bad:
+        raise CalibrationError(
+            f"{len(bad)} of {len(names)} views disagree with the others: the camera's rotation between views does "
+            f"not match the robot's by more than {max_mismatch_deg:g} deg ({', '.join(names[i] for i in bad)}): "
+            "poses out of order, a board detected turned by 180 deg (use a board with one even and one odd "
+            "count of inner corners), or a target that moved")
     R, t = cv2.calibrateHandEye(R_g, t_g, R_t, t_t, method=HAND_EYE_METHODS[method])
+    if not (np.all(np.isfinite(R)) and np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0):
+        raise CalibrationError(f"the {method} solver returned a non-rigid rotation (|R^T R - I| = "
+                               f"{np.abs(R.T @ R - np.eye(3)).max():.2g}): the views are inconsistent")
     X = hom(R, t.reshape(3))
     # residual: the target's pose in the fixed frame must be the same in every view
     fixed = [g @ X @ c for g, c in zip(gripper, c_T_o)]
@@ -215,8 +253,26 @@ def calibrate_hand_eye(b_T_e: list[np.ndarray], c_T_o: list[np.ndarray], method:
     R_mean = _mean_rotation([T[:3, :3] for T in fixed])
     angles = [np.linalg.norm(thetau_from_rot(R_mean.T @ T[:3, :3])) for T in fixed]
     r_rms = float(np.degrees(np.sqrt(np.mean(np.square(angles)))))
+    if not (t_rms <= max_spread_m and r_rms <= max_spread_deg):
+        raise CalibrationError(f"the target's pose in the fixed frame spreads by {t_rms * 1000:.1f} mm / {r_rms:.2f} deg "
+                               f"RMS over the views (limits {max_spread_m * 1000:g} mm / {max_spread_deg:g} deg): "
+                               "the result would not be a calibration")
     return HandEyeCalibration(X=X, setup=setup, method=method, translation_rms_m=t_rms, rotation_rms_deg=r_rms,
-                              used=list(names or []), rejected=list(rejected or []))
+                              used=names, rejected=list(rejected or []))
+
+
+def _inconsistent_views(gripper: list[np.ndarray], c_T_o: list[np.ndarray], tol_deg: float) -> list[int]:
+    """Indices of views whose relative rotation to most other views differs in angle between the
+    robot (A = g_j^-1 g_i) and the camera (B = c_j c_i^-1): AX = XB makes the two angles equal
+    whatever X is, so this catches bad views before the solver averages them in."""
+    n = len(gripper)
+    mismatch = np.zeros((n, n), bool)
+    for i in range(n):
+        for j in range(i + 1, n):
+            a = np.linalg.norm(thetau_from_rot((inv(gripper[j]) @ gripper[i])[:3, :3]))
+            b = np.linalg.norm(thetau_from_rot((c_T_o[j] @ inv(c_T_o[i]))[:3, :3]))
+            mismatch[i, j] = mismatch[j, i] = abs(np.degrees(a - b)) > tol_deg
+    return [i for i in range(n) if mismatch[i].sum() * 2 > n - 1]
 
 
 def _mean_rotation(Rs: list[np.ndarray]) -> np.ndarray:
