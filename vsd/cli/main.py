@@ -17,6 +17,7 @@ LOG_LEVELS = ("debug", "info", "warning", "error")
 # (module, function) pairs; each function registers its subcommand(s) on the subparsers.
 COMMAND_MODULES = [
     ("vsd.cli.run", "add_parser"),
+    ("vsd.cli.check_config", "add_parser"),
     ("vsd.cli.sim", "add_parser"),
     ("vsd.cli.replay", "add_parser"),
     ("vsd.cli.bench", "add_parser"),

@@ -24,6 +24,8 @@ def add_parser(sub) -> None:
     p.add_argument("--view", nargs="?", const="", default=None, metavar="HOST:PORT",
                    help="serve a Foxglove live view (WebSocket; default 127.0.0.1:8765, "
                         "another address only when given here or in [view])")
+    p.add_argument("--dry-run", action="store_true",
+                   help="validate the config and read the hardware without moving it, as vsd check-config")
     p.set_defaults(func=run)
 
 
@@ -140,6 +142,10 @@ def status_text(d) -> str:
 
 
 def run(args) -> int:
+    if getattr(args, "dry_run", False):  # vsd check-config: no daemon, no motion
+        from vsd.cli.check_config import check
+
+        return check(args.config, args.set)
     from vsd.config import load_config
     from vsd.ops.journal import setup_logging
     from vsd.ops.notify import SystemdNotifier
