@@ -65,7 +65,7 @@ def test_camera_calibration_round_trip(tmp_path, board, capsys):
     folder = _render_set(tmp_path / "cam", board, _views(14, 1))
     out = tmp_path / "camera.toml"
     rc = cli.run(Args(what="camera", images=str(folder), pattern="9x6", square_m=SQUARE, output=str(out),
-                      rational_k3=False))
+                      k3=False, rational=False))
     assert rc == 0, capsys.readouterr().err
     cam = tomllib.loads(out.read_text())["camera"]
     assert (cam["width"], cam["height"]) == (W, H)
@@ -126,17 +126,17 @@ def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()
     rc = cli.run(Args(what="camera", images=str(empty), pattern="9x6", square_m=SQUARE, output=None,
-                      rational_k3=False))
+                      k3=False, rational=False))
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.startswith("vsd calibrate:") and "\n" not in err
     rc = cli.run(Args(what="camera", images=str(empty), pattern="nine", square_m=SQUARE, output=None,
-                      rational_k3=False))
+                      k3=False, rational=False))
     assert rc == 2 and "--pattern" in capsys.readouterr().err
 
 
 def test_an_unwritable_output_is_refused_before_the_images_are_read(tmp_path, capsys):
     rc = cli.run(Args(what="camera", images=str(tmp_path / "none"), pattern="9x6", square_m=SQUARE,
-                      output="/nonexistent/dir/camera.toml", rational_k3=False))
+                      output="/nonexistent/dir/camera.toml", k3=False, rational=False))
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "\n" not in err and "--output" in err and "/nonexistent/dir" in err
 
@@ -173,3 +173,29 @@ def test_hand_eye_solver_on_noisy_synthetic_poses(setup):
     assert he.translation_rms_m < 3e-3
     with pytest.raises(cal.CalibrationError, match="at least 3"):
         cal.calibrate_hand_eye(b_T_e[:2], c_T_o[:2])
+
+
+@pytest.mark.timeout(120)
+def test_k3_and_the_rational_model_free_the_coefficients_they_name(tmp_path, board, capsys):
+    """--k3 frees k3 (5 coefficients); --rational is OpenCV's rational model (k4-k6 free, 8
+    coefficients) and its fragment loads into a config.  Before, "--rational-k3" freed only k3."""
+    from vsd.config import load_config
+
+    folder = _render_set(tmp_path / "cam", board, _views(10, 4))
+    dists = {}
+    for k3, rational in ((False, False), (True, False), (False, True)):
+        out = tmp_path / f"camera-{k3}-{rational}.toml"
+        rc = cli.run(Args(what="camera", images=str(folder), pattern="9x6", square_m=SQUARE, output=str(out),
+                          k3=k3, rational=rational))
+        assert rc == 0, capsys.readouterr().err
+        dists[k3, rational] = tomllib.loads(out.read_text())["camera"]["dist"]
+        assert load_config(None, overrides=tomllib.loads(out.read_text())).camera.dist.shape == (len(dists[k3, rational]),)
+    assert len(dists[False, False]) == 5 and dists[False, False][4] == 0.0
+    assert len(dists[True, False]) == 5 and dists[True, False][4] != 0.0
+    assert len(dists[False, True]) == 8 and all(v != 0.0 for v in dists[False, True][5:])
+    import argparse
+
+    p = argparse.ArgumentParser()
+    cli.add_parser(p.add_subparsers(dest="command"))
+    args = p.parse_args(["calibrate", "camera", "--images", "d", "--square-m", "0.02", "--rational"])
+    assert args.rational and not args.k3

@@ -258,7 +258,8 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
         width=width, height=height,
         fps=c.float("fps", 30.0, lo=0.1, hi=1000.0),
         K=intrinsics(fx, fy, cx, cy),
-        dist=c.vec("dist", 5, [0.0] * 5),
+        # 5 numbers (k1 k2 p1 p2 k3) or 8 (OpenCV's rational model: ... k4 k5 k6)
+        dist=c.vec("dist", 8 if isinstance(c.table.get("dist"), list) and len(c.table["dist"]) == 8 else 5, [0.0] * 5),
         options=_options(c, "options"),
     )
     c.finish()

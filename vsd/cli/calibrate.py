@@ -47,7 +47,9 @@ def add_parser(sub) -> None:
             q.add_argument("--method", default="tsai", choices=sorted(cal.HAND_EYE_METHODS))
             q.add_argument("--setup", default="eye-in-hand", choices=("eye-in-hand", "eye-to-hand"))
         else:
-            q.add_argument("--rational-k3", action="store_true", help="also estimate k3 (default: fixed at 0)")
+            q.add_argument("--k3", action="store_true", help="also estimate k3 (default: fixed at 0; 5 coefficients)")
+            q.add_argument("--rational", action="store_true",
+                           help="OpenCV's rational model: k1-k6, p1, p2 free (8 coefficients; wide-angle lenses)")
         q.set_defaults(func=run)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -83,7 +85,8 @@ def run(args) -> int:
         images = [cal.read_grey(f) for f in files]
         names = [f.name for f in files]
         if args.what == "camera":
-            c = cal.calibrate_camera(images, pattern, args.square_m, names, fix_k3=not args.rational_k3)
+            c = cal.calibrate_camera(images, pattern, args.square_m, names, fix_k3=not args.k3,
+                                     rational=args.rational)
             text = cal.camera_toml(c, str(args.images))
             _check_fragment(text)
             _emit(text, args.output)

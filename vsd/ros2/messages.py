@@ -98,14 +98,15 @@ def compressed_image(stamp_ns: int, frame_id: str, jpeg: bytes) -> object:
 
 
 def camera_info(stamp_ns: int, frame_id: str, K, width: int, height: int, distortion=()) -> object:
-    """Pinhole ``K`` (3x3, px); plumb_bob distortion ``distortion`` (k1 k2 p1 p2 k3; none: zeros)."""
+    """Pinhole ``K`` (3x3, px); plumb_bob distortion ``distortion`` (k1 k2 p1 p2 k3; none: zeros),
+    or rational_polynomial for 8 coefficients (k1 k2 p1 p2 k3 k4 k5 k6)."""
     K = np.asarray(K, float).reshape(3, 3)
     P = np.zeros((3, 4))
     P[:, :3] = K
     d = np.zeros(5) if len(distortion) == 0 else np.asarray(distortion, float)
     roi = _t("sensor_msgs/msg/RegionOfInterest")(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
     return _t(CAMERA_INFO)(header=header(stamp_ns, frame_id), height=int(height), width=int(width),
-                           distortion_model="plumb_bob", d=np.asarray(d, np.float64),
+                           distortion_model="rational_polynomial" if len(d) == 8 else "plumb_bob", d=np.asarray(d, np.float64),
                            k=K.reshape(-1).astype(np.float64), r=np.eye(3).reshape(-1), p=P.reshape(-1),
                            binning_x=0, binning_y=0, roi=roi)
 

@@ -132,7 +132,7 @@ def read_grey(path: Path) -> np.ndarray:
 
 @dataclass
 class CameraCalibration:
-    """``K`` (3,3), ``dist`` (5,) [k1 k2 p1 p2 k3], ``rms_px`` overall reprojection RMS,
+    """``K`` (3,3), ``dist`` (5,) [k1 k2 p1 p2 k3] or (8,) [... k4 k5 k6] (rational model), ``rms_px`` overall reprojection RMS,
     ``per_view_rms_px``, ``image_size`` (w, h), ``used``/``rejected`` image names,
     ``c_T_o`` board pose per used view."""
 
@@ -148,9 +148,12 @@ class CameraCalibration:
 
 def calibrate_camera(images: list[np.ndarray], pattern: tuple[int, int], square_m: float,
                      names: list[str] | None = None, fix_k3: bool = True,
-                     zero_tangential: bool = False, min_views: int = 5) -> CameraCalibration:
+                     zero_tangential: bool = False, min_views: int = 5,
+                     rational: bool = False) -> CameraCalibration:
     """Intrinsics and distortion from views of a checkerboard (``pattern`` = inner corners
-    (cols, rows), ``square_m`` side)."""
+    (cols, rows), ``square_m`` side).  ``dist`` is (5,) [k1 k2 p1 p2 k3] (k3 fixed at 0 while
+    ``fix_k3``), or with ``rational`` OpenCV's rational model (8,) [k1 k2 p1 p2 k3 k4 k5 k6], all
+    free (cv2.CALIB_RATIONAL_MODEL frees the denominator's k4-k6; k3 is freed with them)."""
     names = names or [f"image{i}" for i in range(len(images))]
     obj = board_points(pattern, square_m).astype(np.float32)
     objs, imgs, used, rejected = [], [], [], []
@@ -171,10 +174,14 @@ def calibrate_camera(images: list[np.ndarray], pattern: tuple[int, int], square_
     if len(used) < min_views:
         raise CalibrationError(f"the board ({pattern[0]}x{pattern[1]} inner corners) was found in {len(used)} "
                                f"image(s), need at least {min_views}")
-    flags = (cv2.CALIB_FIX_K3 if fix_k3 else 0) | (cv2.CALIB_ZERO_TANGENT_DIST if zero_tangential else 0)
+    flags = cv2.CALIB_ZERO_TANGENT_DIST if zero_tangential else 0
+    if rational:
+        flags |= cv2.CALIB_RATIONAL_MODEL
+    elif fix_k3:
+        flags |= cv2.CALIB_FIX_K3
     rms, K, dist, rvecs, tvecs, _, _, per_view = cv2.calibrateCameraExtended(objs, imgs, size, None, None, flags=flags)
     poses = [hom(cv2.Rodrigues(r)[0], t.reshape(3)) for r, t in zip(rvecs, tvecs)]
-    return CameraCalibration(K=K, dist=dist.reshape(-1)[:5], rms_px=float(rms),
+    return CameraCalibration(K=K, dist=dist.reshape(-1)[:8 if rational else 5], rms_px=float(rms),
                              per_view_rms_px=[float(v) for v in per_view.ravel()], image_size=size,
                              used=used, rejected=rejected, c_T_o=poses)
 
@@ -359,7 +366,8 @@ def camera_toml(cal: CameraCalibration, source: str = "") -> str:
              f"fy = {_num(K[1, 1])}",
              f"cx = {_num(K[0, 2])}",
              f"cy = {_num(K[1, 2])}",
-             "dist = [" + ", ".join(_num(v) for v in d) + "]   # k1, k2, p1, p2, k3"]
+             "dist = [" + ", ".join(_num(v) for v in d) + "]   # k1, k2, p1, p2, k3"
+             + (", k4, k5, k6 (rational model)" if len(d) == 8 else "")]
     return "\n".join(lines) + "\n"
 
 
