@@ -7,9 +7,10 @@ session on the router subscribes to ``vsd/*/state`` and, from each message's att
 (vsd/plant/stamp.py: sequence number, publication time), measures for ``--duration`` seconds:
 the publication-to-subscriber latency p50/p99/max and the messages lost (gaps in the sequence).
 Then it stops the router for ``--outage`` seconds, starts it again on the same port, and reports
-the time from the new router's start to the first state of every daemon (recovery), with the
-messages lost across the outage.  The daemons' own missed control deadlines come from their
-status.  Targets: no message lost while the router runs, every daemon back within 10 s.
+the time from the new router's port accepting connections to the first state of every daemon
+(recovery), the messages lost across the outage and the control cycles the daemons ran meanwhile.
+The daemons' cycles and missed deadlines come from their own state messages.  Targets: no message
+lost while the router runs, every daemon back within 10 s.
 """
 
 from __future__ import annotations
@@ -100,6 +101,20 @@ def _free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+def _wait_port_open(endpoint: str, out: list, deadline: float) -> None:
+    """Append the monotonic time at which ``tcp/host:port`` first accepts a connection."""
+    import socket
+
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.05):
+                out.append(time.monotonic())
+                return
+        except OSError:
+            time.sleep(0.002)
+
+
 def _status_all(session, timeout_s: float = 3.0) -> dict:
     """Status of every plant-N daemon (start-up only: a status reply can be a stale record)."""
     from vsd.plant.listing import statuses
@@ -167,8 +182,12 @@ def measure(n_daemons: int, rate_hz: float, duration_s: float, outage_s: float, 
         time.sleep(outage_s)
         counter.reset()
         t_start = time.monotonic()
+        opened: list[float] = []
+        watcher = threading.Thread(target=_wait_port_open, args=(ep, opened, t_start + 60.0), daemon=True)
+        watcher.start()  # the router's port accepting TCP: when it can serve again
         router.start()
-        t_listening = time.monotonic()
+        watcher.join()
+        t_listening = opened[0] if opened else time.monotonic()
         deadline = t_listening + 60.0
         while len(counter.first_rx) < n_daemons and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -224,7 +243,8 @@ def format_result(r: dict) -> str:
     fmt = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
     lines.append(f"latency publication -> subscriber (through the router): p50 {fmt(lat['p50'])} us  "
                  f"p99 {fmt(lat['p99'])} us  max {fmt(lat['max'])} us")
-    lines.append(f"router restart: listening {r['router_start_s']:.3f} s after its start; every daemon back "
+    lines.append(f"router restart: its port open {r['router_start_s']:.3f} s after the process started (Python "
+                 f"start-up); every daemon's state back "
                  f"{'-' if r['recovery_max_s'] is None else format(r['recovery_max_s'], '.3f')} s after that")
     lines.append("load average during the run: " + " ".join(f"{x:.2f}" for x in r["load_avg"]))
     return "\n".join(lines)
