@@ -38,8 +38,13 @@ import numpy as np
 
 from vsd.cli.helptext import doc_summary
 
-VARIANTS = {"none": ("none", False), "lowpass": ("lowpass", False), "kalman": ("kalman", False),
-            "kalman+lq": ("kalman", True)}
+# name -> (observer, LQ servo, config overrides); "kalman" is the default observer (constant
+# velocity); "kalman-ca" (on request) the constant-acceleration model with q = 0.1 m^2/s^5
+VARIANTS = {"none": ("none", False, None), "lowpass": ("lowpass", False, None), "kalman": ("kalman", False, None),
+            "kalman+lq": ("kalman", True, None),
+            "kalman-ca": ("kalman", False, {"control": {"observer": {"model": "constant_acceleration",
+                                                                      "q_translation": 0.1}}})}
+DEFAULT_VARIANTS = ("none", "lowpass", "kalman", "kalman+lq")
 TARGET_RATIO = 0.5
 TARGET_CONVEYOR_PX = 1.0
 TARGET_OUTLIER_MM = 0.2
@@ -68,10 +73,10 @@ def measure(variants: list[str], duration_s: float, steady_from_s: float, lock_p
         if only and only not in name:
             continue
         for v in variants:
-            observer, lq = VARIANTS[v]
+            observer, lq, over = VARIANTS[v]
             t0 = time.monotonic()
             r = run_tracking(robot, TargetMotion(**motion), observer, lq, cam, duration_s,
-                             ARM_LIMITS if robot == "arm" else None)
+                             _overrides(robot, over))
             row = {"scenario": name, "variant": v, **r.summary(steady_from_s, lock_px),
                    "run_s": time.monotonic() - t0}
             rows.append(row)
@@ -80,15 +85,16 @@ def measure(variants: list[str], duration_s: float, steady_from_s: float, lock_p
     outliers = []
     if not only or "outlier" in only:
         for v in variants:
-            observer, lq = VARIANTS[v]
+            observer, lq, over = VARIANTS[v]
+            over = _overrides("arm", over)
             row = {"variant": v}
             for key, noise in (("", 0.5), ("noise_free_", 0.0)):
                 clean = run_tracking("arm", TargetMotion("none"), observer, lq,
                                      CameraModel(fps=30.0, latency_s=0.05, pixel_noise_px=noise), duration_s,
-                                     ARM_LIMITS)
+                                     over)
                 bad = run_tracking("arm", TargetMotion("none"), observer, lq,
                                    CameraModel(fps=30.0, latency_s=0.05, pixel_noise_px=noise, outlier_every=30,
-                                               outlier_px=10.0), duration_s, ARM_LIMITS)
+                                               outlier_px=10.0), duration_s, over)
                 row[key + "tool_deviation_mm"] = outlier_response_mm(clean, bad)
                 row[key + "whole_run_deviation_mm"] = 1000.0 * float(
                     np.max(np.linalg.norm(np.subtract(bad.tool_m, clean.tool_m), axis=1)))
@@ -104,6 +110,13 @@ def measure(variants: list[str], duration_s: float, steady_from_s: float, lock_p
                                            "pixel_noise_px": cam.pixel_noise_px},
             "runs": rows, "outliers": outliers, "targets": _targets(rows, outliers),
             "python": platform.python_version(), "machine": platform.machine()}
+
+
+def _overrides(robot: str, over: dict | None) -> dict | None:
+    from vsd.config import merge
+
+    base = ARM_LIMITS if robot == "arm" else {}
+    return merge(base, over or {}) or None
 
 
 def _targets(rows: list[dict], outliers: list[dict]) -> list[dict]:
@@ -142,8 +155,8 @@ def main(argv: list[str]) -> int:
     from vsd.bench import parse_variants
 
     p = argparse.ArgumentParser(prog="vsd bench tracking", description=doc_summary(__doc__))
-    p.add_argument("--variants", default=",".join(VARIANTS),
-                   help=f"comma-separated subset of {', '.join(VARIANTS)} (default: all)")
+    p.add_argument("--variants", default=",".join(DEFAULT_VARIANTS),
+                   help=f"comma-separated subset of {', '.join(VARIANTS)} (default: {','.join(DEFAULT_VARIANTS)})")
     p.add_argument("--duration", type=float, default=8.0, help="simulated seconds per run (default 8)")
     p.add_argument("--steady-from", type=float, default=4.0,
                    help="steady state from this time on, s (default 4)")
