@@ -48,6 +48,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="start-up continuity time constant [s] (0: off, the course's setting)")
     p.add_argument("--rcond", type=float, default=None,
                    help="pseudo-inverse threshold (relative singular value; default 1e-6)")
+    p.add_argument("--depth", choices=("true", "estimate", "constant"), default="true",
+                   help="the point depths the law gets: the measurement's (true), estimated from the "
+                        "camera's own motion (estimate, as MVTB's depthest), or the goal's Z* (constant)")
+    p.add_argument("--depth-smoothing", type=float, default=0.0, metavar="S",
+                   help="with --depth estimate: first-order filter weight of the previous estimate [0, 1)")
     p.add_argument("--tolerance-px", type=float, default=1.0,
                    help="convergence: every point within this many pixels of its goal")
     p.add_argument("--render", action="store_true",
@@ -122,6 +127,10 @@ def run(args: argparse.Namespace) -> int:
         l0, linf, slope = args.adaptive_gain
         if not (l0 >= linf > 0 and slope >= 0):
             return _usage("--adaptive-gain needs L0 >= LINF > 0 and SLOPE0 >= 0")
+    if not 0.0 <= args.depth_smoothing < 1.0:
+        return _usage(f"--depth-smoothing must be in [0, 1), got {args.depth_smoothing:g}")
+    if args.depth_smoothing and args.depth != "estimate":
+        return _usage("--depth-smoothing applies to --depth estimate only")
     if args.tracker is not None and not args.render:
         return _usage(f"--tracker {args.tracker} needs --render (the ideal camera has no tracker)")
     problem = _output_problem(args)
@@ -175,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
             return _usage(problem)
         r = simulate(case, law, gain=schedule, dt=args.dt, max_iterations=args.max_iterations,
                      delay_iterations=args.delay, rcond=args.rcond or RCOND,
-                     tolerance_px=args.tolerance_px, measurer=measurer, limits=limits)
+                     tolerance_px=args.tolerance_px, measurer=measurer, limits=limits,
+                     depth=args.depth, depth_smoothing=args.depth_smoothing)
         if limits is not None:
             limits.release()
         results.append(r)

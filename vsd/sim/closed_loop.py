@@ -30,11 +30,12 @@ from typing import Protocol
 
 import numpy as np
 
+from vsd.control.depth import DepthEstimator
 from vsd.control.gains import StartupBlend, adaptive_gain, clamp_gain, error_measure
 from vsd.control.laws import Features, Goal, LawInputError, get_law
 from vsd.control.pinv import RCOND
 from vsd.geometry.camera import in_image, pixels_to_normalized, project, transform_points
-from vsd.geometry.se3 import inv, rot_from_thetau
+from vsd.geometry.se3 import inv, rot_from_thetau, thetau_from_rot
 from vsd.sim.cases import Case
 
 DIVERGENCE_FACTOR = 50.0
@@ -106,6 +107,8 @@ class SimResult:
     command: list = field(default_factory=list)            # k x [vx, vy, vz, wx, wy, wz]
     qdot: list = field(default_factory=list)               # k x n (joint-space laws)
     task_error_norm: list = field(default_factory=list)    # k x ||e||_2
+    depth: str = "true"                                    # the depths the law got (simulate)
+    depth_estimates: list = field(default_factory=list)    # k x N [m] (depth = "estimate")
     rank: list = field(default_factory=list)               # k
     gain_used: list = field(default_factory=list)          # k [1/s]
     gain_clamped: bool = False
@@ -151,6 +154,10 @@ class SimResult:
         }
         if self.qdot:
             out["qdot"] = self.qdot
+        if self.depth != "true":
+            out["depth"] = self.depth
+            if self.depth_estimates:
+                out["depth_estimates"] = self.depth_estimates
         if self.limits is not None:
             out["limits"] = self.limits
         return _finite(out)
@@ -164,6 +171,15 @@ def _finite(x):
     if isinstance(x, (list, tuple)):
         return [_finite(v) for v in x]
     return x
+
+
+def _executed_twist(w_T_a: np.ndarray, w_T_b: np.ndarray, dt: float) -> np.ndarray:
+    """(6,) the camera twist that moved the camera from pose a to pose b in ``dt`` as the sim
+    holds one: linear velocity of the centre in frame a, rotation vector / dt in frame a."""
+    R = w_T_a[:3, :3]
+    v = R.T @ (w_T_b[:3, 3] - w_T_a[:3, 3]) / dt
+    w = thetau_from_rot(R.T @ w_T_b[:3, :3]) / dt
+    return np.concatenate([v, w])
 
 
 def goal_for(case: Case) -> Goal:
@@ -186,10 +202,16 @@ def _ptu_jacobian(w_T_c: np.ndarray, pan_axis_w: np.ndarray) -> np.ndarray:
 def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None,
              dt: float | None = None, max_iterations: int | None = None,
              delay_iterations: int = 0, rcond: float = RCOND, tolerance_px: float = 1.0,
-             measurer: Measurer | None = None, limits=None) -> SimResult:
+             measurer: Measurer | None = None, limits=None, depth: str = "true",
+             depth_smoothing: float = 0.0) -> SimResult:
     """Run ``law_name`` on ``case``; gain/dt/max_iterations default to the case's.  ``limits``:
     a :class:`vsd.sim.limits.DaemonLimits`, moving the camera as the daemon's limiter and
-    envelope would (None: the law's command is held exactly)."""
+    envelope would (None: the law's command is held exactly).  ``depth``: the point depths the
+    law gets: "true" (the measurement's), "estimate" (from the camera's own motion,
+    vsd.control.depth.DepthEstimator, starting at the goal's Z*; ``depth_smoothing`` its
+    filter) or "constant" (Z = Z*)."""
+    if depth not in ("true", "estimate", "constant"):
+        raise ValueError(f"depth must be true, estimate or constant, got {depth!r}")
     law = get_law(law_name)
     schedule = gain if isinstance(gain, GainSchedule) else GainSchedule(
         gain=case.gain if gain is None else float(gain))
@@ -204,11 +226,13 @@ def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None
     blend = StartupBlend(schedule.startup_time_constant_s)
     blend.start(None)
     history: deque[Measurement] = deque(maxlen=delay_iterations + 1)
+    estimator = DepthEstimator(goal.Z, smoothing=depth_smoothing) if depth == "estimate" else None
+    executed: deque = deque(maxlen=delay_iterations + 1)  # twists held, aligned with history
     res = SimResult(law=law_name, case=case.name, dt=dt, gain=schedule.gain,
                     delay_iterations=delay_iterations, max_iterations=max_iterations,
                     desired_uv=case.desired_uv.tolist(),
                     width=case.width, height=case.height, points_w=case.points_w.tolist(),
-                    w_T_cd=case.w_T_cd.tolist())
+                    w_T_cd=case.w_T_cd.tolist(), depth=depth)
     if schedule.delay_aware:
         decision = clamp_gain(schedule.gain, dt, delay_iterations * dt)
         res.gain_bound = decision.bound
@@ -255,7 +279,14 @@ def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None
         history.append(m)
         m = history[0]
         c_J_q = _ptu_jacobian(w_T_c, pan_axis_w) if law_name == "ptu" else None
-        features = Features(xy=m.xy, Z=m.Z, c_T_o=m.c_T_o, c_J_q=c_J_q)
+        Z = m.Z
+        if estimator is not None:
+            # the twist held between the previous (delayed) measurement and this one
+            Z = estimator.update(m.xy, executed[0] if len(executed) == executed.maxlen else None, dt)
+            res.depth_estimates.append(Z.tolist())
+        elif depth == "constant":
+            Z = goal.Z
+        features = Features(xy=m.xy, Z=Z, c_T_o=m.c_T_o, c_J_q=c_J_q)
         # --- gain schedule
         g = schedule.gain
         try:
@@ -287,12 +318,17 @@ def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None
             res.message = f"zero command away from the goal (rank {out.rank})"
             break
         # --- move: speedL-style hold of the twist for dt
+        w_T_c_before = w_T_c.copy()
         if limits is not None:
             w_T_c = limits.move(w_T_c, v, dt)
         else:
             R = w_T_c[:3, :3]
             w_T_c[:3, 3] += (R @ v[:3]) * dt
             w_T_c[:3, :3] = R @ rot_from_thetau(v[3:] * dt)
+        if estimator is not None:
+            # what the robot executed, in the camera frame at the start of the step (the
+            # commanded twist unless a limiter changed it; a robot reports it from its encoders)
+            executed.append(_executed_twist(w_T_c_before, w_T_c, dt))
         k += 1
     if limits is not None:
         res.limits = limits.summary()
