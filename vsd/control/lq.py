@@ -31,7 +31,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from vsd.control.gains import oscillation_free_gain_bound
 
@@ -68,6 +67,10 @@ def lq_gain(period_s: float, delay_periods: int, q_error: float, r_command: floa
     # (detectability of every state); it changes K by far less than rounding in practice
     Q[1:, 1:] = np.eye(n - 1) * q_error * 1e-12
     R = np.array([[r_command]])
+    # imported here: only a run with the LQ servo loads scipy (and its BLAS threads) in the
+    # control process
+    import scipy.linalg  # noqa: PLC0415
+
     P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     return K.reshape(-1)
