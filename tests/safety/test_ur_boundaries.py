@@ -145,10 +145,12 @@ def test_joint_limit_is_not_passed():
     s = r["safety"]
     assert s["kinematics_problem"] is None
     assert s["cycles_by_reason"]["joint"] > 0, s
-    # Known shortfall: the elbow creeps past the limit by up to ~0.4 deg (0.007 rad, seen in 2 of 3
-    # runs under a load of 8-10) while the other joints keep moving along the limit and the
-    # guard's own commanded elbow rate is <= 0: the joint rows come from the Jacobian at a reading
-    # a few ms old (the cause is not pinned down).  The bound here is that, not zero.
+    # Known shortfall: the elbow crept past the limit by up to ~0.4 deg (0.007 rad, 2 of 3 runs
+    # under a load of 8-10) while the other joints kept moving along the limit and the guard's
+    # commanded elbow rate was <= 0.  Offline on the same arm model with readings up to 5 periods
+    # late it stays inside (test_joint_guard.py), so the suspect is the loaded emulator: its ticks
+    # ran up to 147 ms late, and a Cartesian twist held over a catch-up moves the joints along a
+    # curve.  Not proven.  The bound here is that, not zero.
     tol_rad = math.radians(0.6)
     assert s["min_distance"]["joint"] >= -tol_rad, s
     assert np.radians(80.0) - r["poses"][:, 3 + 2].max() >= -tol_rad
