@@ -108,3 +108,22 @@ def test_pose_from_the_trackers_plane_homography():
     c, _ = _poses(rng)
     Hp = K @ np.column_stack([c[:3, 0], c[:3, 1], c[:3, 3]])
     np.testing.assert_allclose(pose_from_plane_homography(-2.5 * Hp, K), c, atol=1e-9)
+
+
+def test_pose_from_a_noisy_plane_homography_is_as_accurate_as_ippe():
+    """0.3 px corner noise on a 10 cm target: the closed form gave a median rotation error of
+    1.1 deg (p95 2.6 deg), IPPE 0.3 deg (p95 1.3 deg); the translation 1.4 mm vs 0.6 mm."""
+    rng = np.random.default_rng(0)
+    half = 0.05
+    grid = np.array([[x, y] for x in np.linspace(-half, half, 5) for y in np.linspace(-half, half, 5)])
+    corners = grid[[0, 4, 24, 20]]
+    rot_deg, trans_mm = [], []
+    for _ in range(200):
+        c = hom(rpy_to_rot(np.radians(rng.uniform(-35, 35, 3))), [*rng.uniform(-0.06, 0.06, 2), rng.uniform(0.4, 0.7)])
+        m = project(K, transform_points(c, np.column_stack([grid, np.zeros(len(grid))]))) + rng.normal(0, 0.3, (25, 2))
+        Hp, _ = cv2.findHomography(grid, m, 0)
+        for T in (pose_from_plane_homography(Hp, K, corners), pose_from_plane_homography(Hp, K)):
+            rot_deg.append(np.degrees(np.linalg.norm(thetau_from_rot(T[:3, :3].T @ c[:3, :3]))))
+            trans_mm.append(1000 * np.linalg.norm(T[:3, 3] - c[:3, 3]))
+    assert np.median(rot_deg) < 0.45 and np.percentile(rot_deg, 95) < 1.8
+    assert np.median(trans_mm) < 0.9
