@@ -37,3 +37,22 @@ def test_armed_in_the_state_message_and_the_setpoint_rules():
     rec = np.zeros(lay.size)
     rec[S["mode"]] = SERVO_MODES.index("armed")
     assert state_message(lay.decode(rec), "twist")["mode"] == "armed"
+
+
+def test_vsd_watch_line_names_the_limits_reason():
+    from vsd.cli.client import format_state
+
+    line = format_state({"mode": "armed", "limits_hit": True, "limits_reason": ["workspace", "velocity"]})
+    assert "[armed]" in line and "limits hit (workspace, velocity)" in line
+    assert "limits hit True" in format_state({"mode": "servoing", "limits_hit": True, "limits_reason": 5})
+
+
+def test_limits_reason_in_the_state_message():
+    from vsd.control.envelope import REASON_BITS
+
+    lay = StateLayout(6)
+    rec = np.zeros(lay.size)
+    rec[S["limits_hit"]] = 1.0
+    rec[S["limits_reason"]] = REASON_BITS["keepout"] | REASON_BITS["velocity"]
+    msg = state_message(lay.decode(rec), "twist")
+    assert msg["limits_hit"] is True and msg["limits_reason"] == ["velocity", "keepout"]

@@ -465,7 +465,9 @@ def format_state(s: dict) -> str:
     if isinstance(cmd, list) and cmd and all(isinstance(x, (int, float)) for x in cmd):
         parts.append("cmd [" + " ".join(f"{x:+.3f}" for x in cmd) + "]")
     if s.get("limits_hit"):
-        parts.append(f"limits hit {s['limits_hit']}")
+        why = s.get("limits_reason")
+        ok = isinstance(why, list) and why and all(isinstance(x, str) for x in why)
+        parts.append(f"limits hit ({', '.join(why)})" if ok else f"limits hit {s['limits_hit']}")
     timing = s.get("timing")
     if isinstance(timing, dict):
         late = timing.get("lateness_us")
