@@ -50,8 +50,9 @@ class InverseCompositionalLK(ESM):
             mean, std = cv2.meanStdDev(P, mask=mask)
             k = 1.0 / max(float(std[0, 0]), 1e-6)
             off = float(mean[0, 0]) * k
-            if mask is not None:
-                mean_t, _ = cv2.meanStdDev(L.T, mask=mask)
+            if mask is not None:  # the template normalised over the same visible pixels (mean and std)
+                mean_t, std_t = cv2.meanStdDev(L.T, mask=mask)
+                kT = 1.0 / max(float(std_t[0, 0]), 1e-6)
                 offT = float(mean_t[0, 0]) * kT
         else:
             k, off = 1.0, 0.0
@@ -60,7 +61,7 @@ class InverseCompositionalLK(ESM):
         if mask is not None:
             mi = cv2.erode(mask, np.ones((3, 3), np.uint8))[1:-1, 1:-1].astype(np.float32)
             e *= mi
-            gm = g * mi
+            gm = g * (mi * np.float32(kT / L.kT))  # lk_g holds the whole template's scale
             Wh = np.stack([gm[0] * gm[0], gm[0] * gm[1], gm[1] * gm[1]])
             mh = L.moments.moments(Wh)
             H8 = L.moments.hessian(mh)
