@@ -140,28 +140,29 @@ def tilt_row(b_R_e: np.ndarray, tool_axis_e: np.ndarray, ref_axis_b: np.ndarray,
     reference axis ``ref_axis_b`` (3,) unit, base frame) to ``max_tilt_rad``.  With ``z`` the tool
     axis in b, d(theta)/dt = w . u, u = (r x z) / |r x z|: ``g`` = [0, u].  None when the axes
     are parallel (theta = 0: far from any max_tilt the config allows)."""
-    z = b_R_e @ tool_axis_e
-    c = float(np.clip(z @ ref_axis_b, -1.0, 1.0))
+    z = (b_R_e @ tool_axis_e).tolist()  # (floats: np.cross and norm cost ~20 us each per cycle)
+    r = ref_axis_b.tolist()
+    c = min(1.0, max(-1.0, z[0] * r[0] + z[1] * r[1] + z[2] * r[2]))
     theta = math.acos(c)
-    u = np.cross(ref_axis_b, z)
-    s = float(np.linalg.norm(u))
+    u = (r[1] * z[2] - r[2] * z[1], r[2] * z[0] - r[0] * z[2], r[0] * z[1] - r[1] * z[0])  # r x z
+    s = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
     if s < 1e-9:
         if theta < 0.5 * math.pi:
             return None
-        u, s = np.array([1.0, 0.0, 0.0]), 1.0  # anti-parallel: past any tilt limit; any axis
+        u, s = (1.0, 0.0, 0.0), 1.0  # anti-parallel: past any tilt limit; any axis
     g = np.zeros(n)
-    g[3:6] = u / s
+    g[3], g[4], g[5] = u[0] / s, u[1] / s, u[2] / s
     return g, max_tilt_rad - theta
 
 
 def distance_row(p_b: np.ndarray, p0_b: np.ndarray, max_distance_m: float, n: int) -> tuple[np.ndarray, float] | None:
     """The row keeping ``|p_b - p0_b| <= max_distance_m`` (m): ``g`` = [unit radial, 0]."""
-    r = p_b - p0_b
-    dist = float(np.linalg.norm(r))
+    r = (p_b - p0_b).tolist()
+    dist = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
     if dist < 1e-9:
         return None
     g = np.zeros(n)
-    g[:3] = r / dist
+    g[0], g[1], g[2] = r[0] / dist, r[1] / dist, r[2] / dist
     return g, max_distance_m - dist
 
 

@@ -68,10 +68,11 @@ def _kinematics(name: str):
 
 def _effective(G: np.ndarray, per_axis: np.ndarray) -> np.ndarray:
     """Per row g: the rate at which g . v can change when every axis i changes at most
-    ``per_axis[i]`` (the limiter moves a projected target along g: axis i by g_i per unit).
-    |g|^2 / max_i(|g_i| / per_axis_i); equals per_axis[i] for a row along axis i."""
+    ``per_axis[k, i]`` (the limiter moves a projected target along g: axis i by g_i per unit),
+    for each of the k limits (k, n) at once: |g|^2 / max_i(|g_i| / per_axis_ki), shape (k, m);
+    equals per_axis[k, i] for a row along axis i."""
     absG = np.abs(G)
-    return np.einsum("ij,ij->i", G, G) / np.max(absG / per_axis, axis=1)
+    return np.einsum("ij,ij->i", G, G) / np.max(absG[None, :, :] / per_axis[:, None, :], axis=2)
 
 
 class SafetyGuard:
@@ -196,9 +197,7 @@ class SafetyGuard:
             self.reasons = env.REASON_BITS["joint" if self.kinematics_problem else "singularity"]
             return [0.0] * self.n
         if G.shape[0]:
-            a = _effective(G, limiter.max_acceleration)
-            j = _effective(G, limiter.max_jerk)
-            vmax = _effective(G, limiter.max_velocity)
+            a, j, vmax = _effective(G, np.stack([limiter.max_acceleration, limiter.max_jerk, limiter.max_velocity]))
             margins = np.where(bits & _ANGULAR, self.s.margin_rad, self.s.margin_m)
             # a command still accelerating toward a boundary needs more room to stop
             D_eff = D - env.accelerating_extra(G @ v_now, G @ limiter.acceleration, a, j, self.latency_s)
