@@ -58,7 +58,8 @@ def test_ros2_side_discovers_and_decodes_every_topic(ros2_plant):
     expected = {f"{NS}/command": m.TWIST, "/tf": m.TF, f"{NS}/features": m.FEATURES,
                 f"{NS}/camera/image/compressed": m.IMAGE, f"{NS}/camera/camera_info": m.CAMERA_INFO,
                 "/diagnostics": m.DIAGNOSTICS, f"{NS}/setpoint/gain": m.FLOAT64, f"{NS}/setpoint/law": m.STRING,
-                f"{NS}/setpoint/json": m.STRING, f"{NS}/stop": m.EMPTY, f"{NS}/enable": m.EMPTY}
+                f"{NS}/setpoint/json": m.STRING, f"{NS}/stop": m.EMPTY, f"{NS}/enable": m.EMPTY,
+                f"{NS}/setpoint/result": m.STRING}
     topics = wait_for(lambda: (lambda t: t if all(k in t for k in expected) else None)(
         dict(get_topic_names_and_types(domain_id=0, router_ip="127.0.0.1", router_port=port, timeout=1.0))),
         30, "vsd's topics in the ROS 2 graph")
@@ -92,16 +93,17 @@ def test_ros2_side_discovers_and_decodes_every_topic(ros2_plant):
 
 @pytest.mark.timeout(180)
 def test_ros2_setpoints_take_the_same_validation(ros2_plant):
-    from zenoh_ros2_sdk import ROS2Publisher
+    from zenoh_ros2_sdk import ROS2Publisher, ROS2Subscriber
 
     zs, port = ros2_plant["zs"], ros2_plant["port"]
-    events = []
+    events, results = [], []
     sub = zs.declare_subscriber(f"vsd/{NAME}/events", lambda s: events.append(json.loads(s.payload.to_bytes())))
-    pubs = []
+    ends = [ROS2Subscriber(f"{NS}/setpoint/result", m.STRING, lambda msg: results.append(json.loads(msg.data)),
+                           router_ip="127.0.0.1", router_port=port, domain_id=0)]
     try:
         gain = ROS2Publisher(f"{NS}/setpoint/gain", m.FLOAT64, router_ip="127.0.0.1", router_port=port, domain_id=0)
         text = ROS2Publisher(f"{NS}/setpoint/json", m.STRING, router_ip="127.0.0.1", router_port=port, domain_id=0)
-        pubs += [gain, text]
+        ends += [gain, text]
 
         def gain_is(x):
             return statuses(zs, NAME).get(NAME, {}).get("gain") == pytest.approx(x)
@@ -121,7 +123,10 @@ def test_ros2_setpoints_take_the_same_validation(ros2_plant):
         assert gain_is(0.6)  # NaN never applied
         send_until(text, lambda: gain_is(0.9), "gain 0.9 through setpoint/json", data="gain 0.9")
         assert statuses(zs, NAME)[NAME]["ros2"]["setpoints"] >= 3
+        # each setpoint's reply reaches the ROS 2 side too
+        wait_for(lambda: any(r["field"] == "gain" and r["applied"] is False for r in results)
+                 and any(r.get("applied") for r in results), 20, "setpoint results on ROS 2")
     finally:
-        for p in pubs:
+        for p in ends:
             p.close()
         sub.undeclare()

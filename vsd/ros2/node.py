@@ -16,7 +16,9 @@ Runs in the bus process, fed by the publish loop (state messages) and the record
 Setpoints (subscriptions; validated exactly as the zenoh setpoints, by the same handler):
 ``setpoint/gain``, ``setpoint/target_lost_timeout_s`` (std_msgs/msg/Float64), ``setpoint/law``
 (std_msgs/msg/String), ``setpoint/json`` (std_msgs/msg/String "FIELD VALUE", any field, the value
-as ``vsd set`` takes it), ``enable``, ``disable``, ``stop``, ``teach`` (std_msgs/msg/Empty).
+as ``vsd set`` takes it), ``enable``, ``disable``, ``stop``, ``teach`` (std_msgs/msg/Empty); each
+one's reply (the JSON a zenoh query gets: applied, reason, field) on ``setpoint/result``
+(std_msgs/msg/String).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import numpy as np
 
 from vsd.ros2 import graph
 from vsd.ros2 import messages as m
+from vsd.telemetry.codec import dumps
 
 log = logging.getLogger("vsd.ros2")
 
@@ -86,7 +89,8 @@ class Ros2Node:
             graph.node_token(rcfg.domain_id, self._zid, 0, ns, node)))
         cmd_type = m.TWIST if command_space == "twist" else m.JOINTS
         for key, topic, typ in (("command", "command", cmd_type), ("tf", "/tf", m.TF),
-                                ("features", "features", m.FEATURES), ("diagnostics", "/diagnostics", m.DIAGNOSTICS)):
+                                ("features", "features", m.FEATURES), ("diagnostics", "/diagnostics", m.DIAGNOSTICS),
+                                ("setpoint_result", "setpoint/result", m.STRING)):
             self._publisher(key, topic, typ)
         if rcfg.image_rate_hz > 0:
             self._publisher("image", "camera/image/compressed", m.IMAGE)
@@ -133,7 +137,11 @@ class Ros2Node:
                 log.warning("ROS 2 setpoint on %s: not a %s message (%s)", topic, ros_type, type(exc).__name__)
                 return
             self.setpoints += 1
-            self.handle_setpoint(field, str(value).encode(), "ros2")
+            reply = self.handle_setpoint(field, str(value).encode(), "ros2")
+            try:  # the same reply a zenoh query gets, for the ROS 2 side (topics carry no answer)
+                self._put("setpoint_result", m.string(dumps(reply)), time.time_ns())
+            except Exception:
+                log.exception("ROS 2 setpoint result publication failed")
 
         sub = self._session.declare_subscriber(graph.topic_key(self.cfg.domain_id, topic, ros_type, h), on_sample)
         self._decl += [sub, self._token(graph.SUBSCRIPTION, topic, ros_type, h)]
