@@ -315,7 +315,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--levels", nargs="+", help="only these level names (e.g. 20px/20deg/10pct sigma8px+photo)")
     ap.add_argument("--no-multiscale", action="store_true", help="skip cv2.findTransformECCMultiScale")
     ap.add_argument("--no-lk", action="store_true", help="skip the inverse-compositional LK baseline")
+    ap.add_argument("--images", metavar="DIR|builtin",
+                    help="real photographs instead: a folder of images, or 'builtin' (scikit-image's samples, "
+                         "pip install \"vsd[bench]\"); projective perturbations, noise, gain/bias, false accepts, "
+                         "ECC at its best settings (see vsd/bench/tracker_images.py)")
     args = ap.parse_args(argv)
+    if args.images:
+        return _main_images(args)
     levels = default_levels()
     if args.levels:
         known = {lv.name: lv for lv in levels}
@@ -329,6 +335,24 @@ def main(argv: list[str] | None = None) -> int:
                  with_lk=not args.no_lk,
                  progress=lambda e: print(f"  {e['level']}@{e['template_px']} done", file=sys.stderr, flush=True))
     print(format_table(result))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(result, fh, indent=2)
+    return 0 if all(v["pass"] for v in result["targets"].values()) else 1
+
+
+def _main_images(args) -> int:
+    from vsd.bench import tracker_images as ti
+
+    trials = args.trials if args.trials != 50 else 20  # the default of this mode: 20 per cell
+    try:
+        images = ti.load_images(args.images)
+    except ti.ImageSourceError as exc:
+        print(f"vsd bench tracker: {exc}", file=sys.stderr)
+        return 2
+    result = ti.run(args.images, trials=trials, seed=args.seed, repeat=max(1, args.repeat), images=images,
+                    progress=lambda r: print(f"  {r['image']} {r['level']} done", file=sys.stderr, flush=True))
+    print(ti.format_table(result))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(result, fh, indent=2)
