@@ -23,6 +23,7 @@ from vsd.runtime.daemon import Daemon  # noqa: E402
 from vsd.sim_drivers.ur_emulator.kinematics import MODELS, forward, jacobian  # noqa: E402
 
 from tests.net import free_tcp_port  # noqa: E402
+from tests.safety.limits_check import assert_decelerates_within_limits  # noqa: E402
 from tests.ur.conftest import EmulatedUR  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[2] / "configs" / "ur-emulated.toml")
@@ -93,17 +94,6 @@ def run_once(emu_args: list[str], overrides: dict, seconds: float, subscribe: bo
     n = min(d.commands_logged, d.command_log.shape[0])
     return {"summary": summary, "safety": summary["safety"], "log": d.command_log[:n].copy(),
             "poses": np.array(poses), "states": states, "cfg": cfg, "faults": faults}
-
-
-def assert_decelerates_within_limits(r: dict) -> None:
-    """Over windows of 25 cycles (50 ms) the command changes by at most a * (window + 4 ms of
-    timing jitter): the limiter's acceleration limit, from the logged commands."""
-    log, a = r["log"], r["cfg"].robot.limits.acceleration
-    w = 25
-    dv = np.abs(log[w:, 1:] - log[:-w, 1:])
-    dt = (log[w:, 0] - log[:-w, 0])[:, None]
-    assert np.all(dv <= a * (dt + 0.004) + 1e-9), float(np.max(dv / (dt + 0.004) / a))
-    assert r["safety"]["overrides"] == 0  # every command was ruckig's own output
 
 
 @pytest.mark.timeout(120)
