@@ -203,13 +203,14 @@ def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None
              dt: float | None = None, max_iterations: int | None = None,
              delay_iterations: int = 0, rcond: float = RCOND, tolerance_px: float = 1.0,
              measurer: Measurer | None = None, limits=None, depth: str = "true",
-             depth_smoothing: float = 0.0) -> SimResult:
+             depth_smoothing: float = 0.0, goal: Goal | None = None) -> SimResult:
     """Run ``law_name`` on ``case``; gain/dt/max_iterations default to the case's.  ``limits``:
     a :class:`vsd.sim.limits.DaemonLimits`, moving the camera as the daemon's limiter and
     envelope would (None: the law's command is held exactly).  ``depth``: the point depths the
     law gets: "true" (the measurement's), "estimate" (from the camera's own motion,
     vsd.control.depth.DepthEstimator, starting at the goal's Z*; ``depth_smoothing`` its
-    filter) or "constant" (Z = Z*)."""
+    filter) or "constant" (Z = Z*).  ``goal``: the law's goal (default: from the case's desired
+    pose, :func:`goal_for`; teach by showing gives one from the reference image alone)."""
     if depth not in ("true", "estimate", "constant"):
         raise ValueError(f"depth must be true, estimate or constant, got {depth!r}")
     law = get_law(law_name)
@@ -218,7 +219,7 @@ def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None
     dt = case.dt if dt is None else float(dt)
     max_iterations = case.max_iterations if max_iterations is None else int(max_iterations)
     measurer = measurer or IdealCamera(case)
-    goal = goal_for(case)
+    goal = goal_for(case) if goal is None else goal
     centroid = case.points_w.mean(axis=0)
     w_T_c = case.w_T_c0.copy()
     pan_axis_w = -case.w_T_c0[:3, 1]  # the camera's "up" at the start

@@ -105,7 +105,9 @@ def decompose(G: np.ndarray, K: np.ndarray) -> list[HomographyMotion]:
             if np.allclose(R + np.outer(sgn * t, nn), H, atol=1e-6 * max(1.0, np.abs(H).max())):
                 t = sgn * t
                 break
-        out.append(HomographyMotion(np.asarray(R, float), t, nn / np.linalg.norm(nn)))
+        norm = float(np.linalg.norm(nn))
+        # a pure rotation (t = 0) leaves the normal undetermined: OpenCV may return a zero one
+        out.append(HomographyMotion(np.asarray(R, float), t, nn / norm if norm > 0 else np.full(3, np.nan)))
     return out
 
 

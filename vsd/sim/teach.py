@@ -1,0 +1,167 @@
+"""Teach by showing on an unknown planar scene (issue 14): the goal is a reference image, not a
+model.  Offline closed loop on the ideal camera.
+
+Each iteration the image homography ``G`` from the reference view to the current view is
+estimated from matched points of the plane (cv2.findHomography; on the ideal camera the matches
+are exact projections), decomposed (vsd.vision.homography.decompose) and disambiguated: the
+course's visibility rule first, then temporal consistency (the normal n* closest to the one
+chosen at the previous iteration; the first time, the face-on guess (0, 0, 1)).  From it, with a
+rough guess ``d_star_guess_m`` of the plane's distance at the goal (the only metric input; a
+wrong one scales the translational gain), the law gets:
+
+- the object frame o := the desired camera frame c*, so ``cd_T_o = I`` and
+  ``c_T_o = c_T_c* = (R, t/d* d*_guess)``;
+- depths ``Z_i = rho_Z,i d*_guess`` with ``rho_Z,i = (H m*_i)_3``, the goal's Z* being d*_guess for
+  every point, so the law's Z/Z* is the homography's rho_Z exactly (no normal involved: near the
+  goal the normal is undetermined and, with noise, unstable).
+
+That is exactly what the 2 1/2 D law (x, y, log rho_Z, theta u: no depth needed) and the
+Deguchi and PBVS laws consume, so they run unchanged, model-free.  The stop rule still scores the
+true projections against the reference image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vsd.control.laws import Goal
+from vsd.geometry.camera import pixels_to_normalized, project, transform_points
+from vsd.geometry.se3 import hom, inv, rot_from_thetau
+from vsd.sim.cases import Case
+from vsd.sim.closed_loop import Measurement, simulate
+from vsd.vision.homography import HomographyMotion, decompose, euclidean_homography, normalized, rho_z
+
+MODEL_FREE_LAWS = ("2.5d", "deguchi", "pbvs")
+
+
+def reference_goal(case: Case, d_star_guess_m: float) -> Goal:
+    """The goal from the reference image alone: desired points, a face-on plane at the guessed
+    distance for their Z*, and o := c* (``cd_T_o = I``)."""
+    xy = pixels_to_normalized(case.K, case.desired_uv)
+    return Goal(xy=xy, Z=np.full(len(xy), float(d_star_guess_m)), cd_T_o=np.eye(4))
+
+
+class HomographyCamera:
+    """A Measurer for :func:`vsd.sim.closed_loop.simulate`: the ideal camera's projections of
+    the plane's points, turned into model-free inputs through the reference-to-current
+    homography (module docstring).  ``chosen_normals`` records the disambiguation."""
+
+    def __init__(self, case: Case, d_star_guess_m: float, texture_points: int = 0, noise_px: float = 0.0,
+                 seed: int = 0):
+        self.case = case
+        self.d_star_guess_m = float(d_star_guess_m)
+        self.noise_px = float(noise_px)
+        self._rng = np.random.default_rng(seed)
+        self._n_prev = np.array([0.0, 0.0, 1.0])
+        self.chosen_normals: list[np.ndarray] = []
+        # matched texture points on the plane (bilinear in its four corners), beside the corners
+        P = case.points_w
+        if texture_points and len(P) == 4:
+            a, b = self._rng.uniform(0.0, 1.0, (2, texture_points))
+            extra = ((1 - a) * (1 - b))[:, None] * P[0] + (a * (1 - b))[:, None] * P[1] \
+                + (a * b)[:, None] * P[2] + ((1 - a) * b)[:, None] * P[3]
+            self._plane_w = np.vstack([P, extra])
+        else:
+            self._plane_w = P
+        self._plane_star_uv = project(case.K, transform_points(inv(case.w_T_cd), self._plane_w))
+
+    def measure(self, w_T_c: np.ndarray, iteration: int) -> Measurement | None:
+        K = self.case.K
+        uv_plane = project(K, transform_points(inv(w_T_c), self._plane_w))
+        if self.noise_px > 0:
+            uv_plane = uv_plane + self._rng.normal(0.0, self.noise_px, uv_plane.shape)
+        n_feat = len(self.case.points_w)
+        uv = uv_plane[:n_feat]  # the servoed points: the first ones (the case's)
+        uv_star = self.case.desired_uv
+        method = cv2.RANSAC if len(uv_plane) > 4 else 0
+        G, _ = cv2.findHomography(self._plane_star_uv.astype(np.float64), uv_plane.astype(np.float64), method, 3.0)
+        if G is None:
+            return None
+        ms = normalized(K, uv_star)
+        mc = normalized(K, uv)
+        solutions = decompose(G, K)
+        if not solutions:
+            return None
+        if all(np.linalg.norm(s.t_over_d) < 1e-9 or not np.all(np.isfinite(s.n_star)) for s in solutions):
+            # a pure rotation (at the goal, H ~ I): t = 0 and the normal is undetermined: keep it
+            motion = HomographyMotion(solutions[0].R, np.zeros(3), self._n_prev.copy())
+        else:
+            valid = [s for s in solutions if np.all(np.isfinite(s.n_star))]
+            cands = [s for s in valid
+                     if np.all(ms @ s.n_star > 0) and np.all(mc @ (s.R @ s.n_star) > 0)] or valid
+            motion = max(cands, key=lambda s: float(s.n_star @ self._n_prev))
+        self._n_prev = motion.n_star
+        self.chosen_normals.append(motion.n_star.copy())
+        H = euclidean_homography(G, K, uv_star)
+        rho = rho_z(H, ms[:n_feat])
+        # Z = rho_Z Z* with the goal's own Z* (reference_goal: d*_guess), so the law's Z/Z* is the
+        # homography's rho_Z exactly, whatever the (noisy, near the goal undetermined) normal
+        c_T_cd = hom(motion.R, motion.t_over_d * self.d_star_guess_m)
+        return Measurement(xy=mc[:n_feat, :2] / mc[:n_feat, 2:], Z=rho * self.d_star_guess_m, c_T_o=c_T_cd, uv=uv)
+
+
+@dataclass(frozen=True)
+class StartStudy:
+    """Convergence of one law over random starts: rate, steps and final errors, and each
+    failure's stop reason."""
+
+    law: str
+    runs: int
+    converged: int
+    steps_median: float | None
+    steps_max: int | None
+    final_error_px_max: float | None
+    failures: list
+
+
+def random_start(case: Case, rng: np.random.Generator, max_angle_deg: float = 30.0,
+                 max_offset_m: float = 0.2) -> Case:
+    """The case with its start moved to a random pose within ``max_angle_deg`` (rotation about a
+    random axis) and ``max_offset_m`` of the goal pose, keeping every point in front of the camera
+    and inside the image."""
+    for _ in range(1000):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = np.radians(rng.uniform(0.0, max_angle_deg))
+        offset = rng.normal(size=3)
+        offset *= rng.uniform(0.0, max_offset_m) / np.linalg.norm(offset)
+        w_T_c0 = case.w_T_cd.copy()
+        w_T_c0[:3, :3] = case.w_T_cd[:3, :3] @ rot_from_thetau(axis * angle)
+        w_T_c0[:3, 3] = case.w_T_cd[:3, 3] + offset
+        p_c = transform_points(inv(w_T_c0), case.points_w)
+        if np.all(p_c[:, 2] > 0.05):
+            uv = project(case.K, p_c)
+            if np.all((uv[:, 0] >= 0) & (uv[:, 0] < case.width) & (uv[:, 1] >= 0) & (uv[:, 1] < case.height)):
+                return Case(**{**case.__dict__, "name": f"{case.name}-random", "w_T_c0": w_T_c0})
+    raise RuntimeError("no random start keeps the target in view")
+
+
+def study(case: Case, law: str, starts: int = 20, seed: int = 0, d_star_guess_m: float | None = None,
+          max_angle_deg: float = 30.0, max_offset_m: float = 0.2, max_iterations: int = 600,
+          texture_points: int = 0, noise_px: float = 0.0, tolerance_px: float = 1.0) -> StartStudy:
+    """``law`` teach-by-showing from ``starts`` random starts (``d_star_guess_m`` default: 1.5x the
+    true distance, a deliberately wrong guess; ``texture_points`` matched points on the plane,
+    ``noise_px`` Gaussian noise on every match)."""
+    rng = np.random.default_rng(seed)
+    d_true = float(np.median(transform_points(inv(case.w_T_cd), case.points_w)[:, 2]))
+    guess = d_star_guess_m if d_star_guess_m is not None else 1.5 * d_true
+    steps, finals, failures = [], [], []
+    for k in range(starts):
+        start = random_start(case, rng, max_angle_deg, max_offset_m)
+        camera = HomographyCamera(start, guess, texture_points, noise_px, seed=seed * 1000 + k)
+        r = simulate(start, law, measurer=camera, goal=reference_goal(start, guess),
+                     max_iterations=max_iterations, tolerance_px=tolerance_px)
+        finals.append(r.final_feature_error_px)
+        if r.converged:
+            steps.append(r.iterations)
+        else:
+            failures.append({"start": k, "stop": r.stop_reason, "message": r.message,
+                             "final_error_px": r.final_feature_error_px})
+    finite = [f for f in finals if np.isfinite(f)]
+    return StartStudy(law=law, runs=starts, converged=len(steps),
+                      steps_median=float(np.median(steps)) if steps else None,
+                      steps_max=int(max(steps)) if steps else None,
+                      final_error_px_max=float(max(finite)) if finite else None, failures=failures)
