@@ -25,7 +25,12 @@ order (-x,-y), (+x,-y), (+x,+y), (-x,+y) of o: required for "first-frame"; with 
 replaces the first acquisition, e.g. when the start pose is known), ``template_px`` (template
 width, 128), ``max_iterations`` (50), ``min_zncc`` (0.75), ``min_visible`` (0.5),
 ``max_area_change`` (1.6), ``photometric`` (true), ``predict`` ("none" | "velocity"),
-``redetect_every`` (frames, 1), ``detect_features`` (ORB features for acquisition, 1500).
+``redetect_every`` (frames, 1), ``detect_features`` (ORB features for acquisition, 1500),
+``lock_check`` ("full": also converged, a noise-aware ZNCC and a forward-backward restart,
+vsd/vision/lock.py; "zncc": the ZNCC gate only).  A template that cannot be tracked (too little
+texture, the aperture problem: :func:`vsd.vision.lock.template_problem`) is refused with the
+reason: a config error for a texture, a lost frame ``untrackable-template`` for a first-frame
+ROI (the next frame is tried).
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ import cv2
 from vsd.config_reader import Section, check_array
 from vsd.errors import ConfigError
 from vsd.interfaces import CameraInfo, Frame
+from vsd.vision import lock
 from vsd.vision.esm import ESM
 from vsd.vision.features import PlanarDetector, grey
 from vsd.vision.lk import InverseCompositionalLK
@@ -101,6 +107,7 @@ class PlanarTracker:
         self.predict = s.str("predict", "none", choices=("none", "velocity"))
         self.redetect_every = s.int("redetect_every", 1, lo=1, hi=10000)
         n_features = s.int("detect_features", 1500, lo=100, hi=20000)
+        self.lock_check = s.str("lock_check", "full", choices=("full", "zncc"))
         s.finish()
         self.camera_info = camera_info
         self.undistort = Undistorter(camera_info)
@@ -136,12 +143,17 @@ class PlanarTracker:
             self.template_w = template_px
             self.template_h = max(16, int(round(template_px * th / tw)))
             self.template = cv2.resize(tex, (self.template_w, self.template_h), interpolation=cv2.INTER_AREA)
+            problem = lock.template_problem(self.template)
+            if problem:  # refused when taught, not tracked badly
+                raise ConfigError("vision.options.texture_file" if texture_file is not None else "target.kind",
+                                  f"the template cannot be tracked: {problem}")
             # template px -> texel: centres of the resampled pixels
             fx, fy = tw / self.template_w, th / self.template_h
             texel_from_template = np.array([[fx, 0, 0.5 * fx - 0.5], [0, fy, 0.5 * fy - 0.5], [0, 0, 1]])
             self.plane_from_template = plane_from_texel @ texel_from_template
             self.aligner = self.aligner_class(self.template, max_iterations=max_it, photometric=photometric)
             self.detector = self._make_detector(tex, texel_from_template, n_features)
+        self.template_refused = ""  # why the last first-frame template was refused
         self.G = None          # template px -> image px, current
         self.G_prev = None
         self.frames_since_loss = 0
@@ -160,15 +172,28 @@ class PlanarTracker:
         self._template_from_small = np.linalg.inv(texel_from_template) @ texel_from_small
         return PlanarDetector(small, n_features=n_features)
 
-    def _first_frame_template(self, img: np.ndarray) -> None:
+    def _first_frame_template(self, img: np.ndarray) -> str:
+        """Take the template from ``roi_px`` of this frame; '' or why it cannot be tracked (then
+        nothing is taken and the next frame is tried)."""
         G = homography_from_corners(template_corners(self.template_w, self.template_h), self.roi)
-        self.template = cv2.warpPerspective(img, G, (self.template_w, self.template_h),
-                                            flags=cv2.INTER_AREA | cv2.WARP_INVERSE_MAP)
+        template = cv2.warpPerspective(img, G, (self.template_w, self.template_h),
+                                       flags=cv2.INTER_AREA | cv2.WARP_INVERSE_MAP)
+        problem = lock.template_problem(template)
+        if problem:
+            if problem != self.template_refused:
+                self.template_refused = problem
+                import sys
+
+                print(f"vsd: the first-frame template (vision.options.roi_px) cannot be tracked: {problem}",
+                      file=sys.stderr, flush=True)
+            return problem
+        self.template = template
         self.aligner = self.aligner_class(self.template, **self._aligner_kwargs)
         self.detector = PlanarDetector(self.template, n_features=self._n_features)
         self._template_from_small = np.eye(3)
         self.G = G
         self.roi_pending = False
+        return ""
 
     def _detect(self, img: np.ndarray) -> np.ndarray | None:
         H = self.detector.detect(img)
@@ -176,7 +201,7 @@ class PlanarTracker:
             return None
         return H @ np.linalg.inv(self._template_from_small)
 
-    def _validate(self, r, G_from: np.ndarray | None) -> str:
+    def _validate(self, r, G_from: np.ndarray | None, img: np.ndarray) -> str:
         if r.iterations == 0 or not np.all(np.isfinite(r.G)):
             return "diverged"
         if not r.plausible:
@@ -185,6 +210,10 @@ class PlanarTracker:
             return "left-image"
         if r.zncc < self.min_zncc:
             return "low-zncc"
+        if self.lock_check == "full":  # converged, noise-aware ZNCC, forward-backward (vsd/vision/lock.py)
+            reason = lock.check(self.aligner, img, r, self.min_zncc, self.min_visible)
+            if reason:
+                return reason
         if G_from is not None:
             a0 = _quad_area(apply_homography(G_from, self.aligner.corners_template))
             a1 = _quad_area(r.corners_px)
@@ -197,7 +226,9 @@ class PlanarTracker:
         img = self.undistort.image(grey(frame.image))
         recovered = False
         if self.aligner is None:  # first-frame template
-            self._first_frame_template(img)
+            problem = self._first_frame_template(img)
+            if problem:
+                return lost("untrackable-template")
             recovered = True
         G_from = None
         if self.G is None and self.roi_pending:
@@ -226,11 +257,11 @@ class PlanarTracker:
         tracking = G_from is not None
         r = self.aligner.align(img, G0, restarts=not tracking)
         iterations = r.iterations
-        reason = self._validate(r, G_from)
+        reason = self._validate(r, G_from, img)
         if reason and tracking:
             r2 = self.aligner.align(img, self.G, restarts=True)
             iterations += r2.iterations
-            reason2 = self._validate(r2, G_from)
+            reason2 = self._validate(r2, G_from, img)
             if not reason2 or r2.zncc > r.zncc:
                 r, reason = r2, reason2
         if reason and tracking and self.detector is not None:
@@ -238,7 +269,7 @@ class PlanarTracker:
             if G_det is not None:
                 r2 = self.aligner.align(img, G_det, restarts=True)
                 iterations += r2.iterations
-                reason2 = self._validate(r2, None)
+                reason2 = self._validate(r2, None, img)
                 if not reason2:
                     r, reason, recovered = r2, "", True
         if not reason:
