@@ -207,7 +207,12 @@ def project_onto_rows(v: np.ndarray, G: np.ndarray, b: np.ndarray, rounds: int =
     rates = G @ v
     over = rates > b
     if np.any(over):
-        s = float(np.min(np.where(over, b / np.where(over, rates, 1.0), 1.0)))
+        # scaling toward 0 meets a row with b >= 0 at b / rate; one with b < 0 (past a boundary,
+        # where the rows ask to move back) it cannot meet: then no motion at all
+        if np.any(b[over] < 0.0):
+            s = 0.0
+        else:
+            s = float(np.min(b[over] / rates[over]))
         v *= max(0.0, min(1.0, s))
         acted |= over
     return v, acted
