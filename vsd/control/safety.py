@@ -28,6 +28,8 @@ from vsd.errors import ConfigError
 #: the probe step (s) along the target's joint velocity that tells the singularity guard
 #: whether the command moves toward the singularity
 SINGULARITY_PROBE_S = 0.02
+#: how far ahead (s) the joint rows predict the joints from their measured velocity
+JOINT_LOOKAHEAD_S = 0.02
 #: the largest TCP position mismatch (m) between the model's forward kinematics and the robot's
 #: reported pose before the joint guards refuse to trust the model
 KINEMATICS_TOLERANCE_M = 0.005
@@ -83,7 +85,9 @@ class SafetyGuard:
         self.n = cfg.robot.limits.velocity.size
         self.twist = info.command_space == "twist"
         self.latency_s = 2.0 * period_s  # decided now, applied at the next tick at the latest
-        self.lookahead_s = 3.0 * period_s  # joint rows: the reading's age plus that
+        # joint rows: the joints predicted this far ahead (the reading's age and the command's
+        # delay; offline, 20 ms of reading age needed 20 ms here: tests/safety/test_joint_guard.py)
+        self.lookahead_s = JOINT_LOOKAHEAD_S
         self.model = self.jac = None
         if self.s.joints.kinematics is not None and self.twist:
             self.model, self.jac = _kinematics(self.s.joints.kinematics)
@@ -103,7 +107,8 @@ class SafetyGuard:
         for i in range(min(3, self.n)):
             self._G_box[i, i], self._G_box[3 + i, i] = 1.0, -1.0
         self._eye = np.eye(self.n)
-        self._joint_d_now = math.inf
+        self._D_ahead = np.zeros(0)  # the rows' distances with the joints predicted ahead
+        self._last_out = np.zeros(self.n)  # the last command out of check_output
         # per reason, the smallest distance (m or rad) to its boundary the measured state had
         # (negative: past it); the proof, from the robot's own reports, that none was crossed
         self.min_distance = {}
@@ -150,17 +155,22 @@ class SafetyGuard:
         if lim_q is not None and (not self.twist or J_inv is not None):
             # the joints where they will be when this command acts (the reading's age and the
             # command's own delay): the rows bend with q, a late reading lets a joint creep over
+            # (the target's bounds only: the output check and min_distance use the reading itself)
             k = lim_q.shape[0]
-            q_now = np.asarray(state.q, float)[:k]
-            self._joint_d_now = float(min(np.min(lim_q[:, 1] - q_now), np.min(q_now - lim_q[:, 0])))
-            q = q_now + np.asarray(state.dq, float)[:k] * self.lookahead_s
+            q = np.asarray(state.q, float)[:k]
+            ahead = np.asarray(state.dq, float)[:k] * self.lookahead_s
             g = self._eye[:k] if J_inv is None else J_inv[:k]
             Gs += [g, -g]
             Ds += [lim_q[:, 1] - q, q - lim_q[:, 0]]
+            shift = np.concatenate([ahead, -ahead])
             bits += [_JOINT] * (2 * k)
+        else:
+            shift = None
         if not Gs:
             return np.zeros((0, n)), np.zeros(0), np.zeros(0, dtype=np.int64), J_inv
-        return np.concatenate(Gs), np.concatenate(Ds), np.array(bits, dtype=np.int64), J_inv
+        D = np.concatenate(Ds)
+        self._D_ahead = D if shift is None else D - np.concatenate([np.zeros(D.size - shift.size), shift])
+        return np.concatenate(Gs), D, np.array(bits, dtype=np.int64), J_inv
 
     def _inverse_jacobian(self, state) -> np.ndarray | None:
         J, T = self.jac(self.model, np.asarray(state.q, float))
@@ -187,8 +197,7 @@ class SafetyGuard:
         md = self.min_distance
         if D.size:
             for bit in set(bits.tolist()):
-                # joints: the measured position (the rows use the predicted one)
-                d = self._joint_d_now if bit == _JOINT else float(np.min(D[bits == bit]))
+                d = float(np.min(D[bits == bit]))
                 if d < md.get(bit, math.inf):
                     md[bit] = d
         v = np.asarray(target, dtype=float)
@@ -200,7 +209,7 @@ class SafetyGuard:
             a, j, vmax = _effective(G, np.stack([limiter.max_acceleration, limiter.max_jerk, limiter.max_velocity]))
             margins = np.where(bits & _ANGULAR, self.s.margin_rad, self.s.margin_m)
             # a command still accelerating toward a boundary needs more room to stop
-            D_eff = D - env.accelerating_extra(G @ v_now, G @ limiter.acceleration, a, j, self.latency_s)
+            D_eff = self._D_ahead - env.accelerating_extra(G @ v_now, G @ limiter.acceleration, a, j, self.latency_s)
             v, acted = env.project_onto_rows(v, G, env.soft_bounds(D_eff, margins, vmax, a, j, self.latency_s))
             if acted.any():
                 reasons |= int(np.bitwise_or.reduce(bits[acted]))
@@ -233,7 +242,8 @@ class SafetyGuard:
                 # a clip within one period's acceleration keeps the limits (the braking curve's
                 # last fraction of a mm, or a position reading one quantum past); a bigger one
                 # breaks them and is counted as an override
-                if np.any(np.abs(out - clipped) > limiter.max_acceleration * self.period_s):
+                # (against the command before: what the robot had)
+                if np.any(np.abs(clipped - self._last_out) > limiter.max_acceleration * self.period_s * (1 + 1e-9)):
                     self.overrides += 1
                 else:
                     self.clips += 1
@@ -241,6 +251,7 @@ class SafetyGuard:
                 limiter.reset(clipped)
                 out = limiter.velocity
         self._count()
+        self._last_out = np.array(out, dtype=float)
         return out
 
     def _count(self) -> None:
