@@ -135,11 +135,11 @@ def test_joint_limit_is_not_passed():
     s = r["safety"]
     assert s["kinematics_problem"] is None
     assert s["cycles_by_reason"]["joint"] > 0, s
-    # Known shortfall: the elbow crept past the limit by 0.4-0.7 deg (0.007-0.012 rad; 3 of 4 runs
-    # under a load of 6-16) while the other joints kept moving along the limit.  Offline on the
-    # same arm model (test_joint_guard.py) it stays inside with joint readings up to 10 ms late and
-    # passes by 0.3 deg at 20 ms, 1.3 deg at 40 ms: the overshoot grows with the age of the joint
-    # reading, which the guard predicts over 6 ms only.  Not fixed; the bound here is that, not 0.
+    # Known shortfall: the elbow passes the limit by 0.07-0.38 deg (2 runs, load 5-7; 0.4-0.7 deg
+    # with the earlier 6 ms prediction) while the other joints keep moving along the limit.
+    # Offline on the same arm model (test_joint_guard.py) it stays inside with joint readings up
+    # to 20 ms late and passes by 0.8 deg at 40 ms: the overshoot follows the age of the joint
+    # reading.  Not fixed; the bound here is that, not 0.
     tol_rad = math.radians(1.0)
     assert s["min_distance"]["joint"] >= -tol_rad, s
     assert np.radians(80.0) - r["poses"][:, 3 + 2].max() >= -tol_rad
