@@ -201,14 +201,33 @@ class PlanarDetector:
     def usable(self) -> bool:
         return self.des_t is not None and len(self.pts_t) >= self.min_inliers
 
-    def detect(self, img: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray | None:
+    def detect(self, img: np.ndarray, mask: np.ndarray | None = None, G_prior: np.ndarray | None = None,
+               radius_px: float | None = None) -> np.ndarray | None:
+        """Template px -> image px homography, or None.
+
+        With a motion prior ``G_prior`` (3,3, e.g. the last good pose) and ``radius_px``, a
+        template keypoint may only match frame keypoints within ``radius_px`` of where the prior
+        puts it, and the ratio test compares the best two candidates inside that window; on a
+        repetitive texture (bricks) the neighbouring repeats then neither kill the ratio test nor
+        win it.  The result must also map the template centre within ``radius_px`` of the prior's."""
         if not self.usable:
             return None
         kp, des = self.orb.detectAndCompute(grey(img), mask)
         if des is None or len(kp) < self.min_inliers:
             return None
-        pairs = self.matcher.knnMatch(self.des_t, des, k=2)
-        good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
+        if G_prior is None or radius_px is None:
+            pairs = self.matcher.knnMatch(self.des_t, des, k=2)
+            good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
+        else:
+            frame_pts = np.array([k.pt for k in kp], np.float64)
+            pred = apply_homography(np.asarray(G_prior, float), self.pts_t)
+            pairs = self.matcher.knnMatch(self.des_t, des, k=min(12, len(kp)))
+            good = []
+            r2 = float(radius_px) ** 2
+            for cand in pairs:
+                inside = [m for m in cand if np.sum((frame_pts[m.trainIdx] - pred[m.queryIdx]) ** 2) <= r2]
+                if len(inside) == 1 or (len(inside) >= 2 and inside[0].distance < self.ratio * inside[1].distance):
+                    good.append(inside[0])
         if len(good) < self.min_inliers:
             return None
         src = self.pts_t[[m.queryIdx for m in good]]
@@ -221,6 +240,10 @@ class PlanarDetector:
         H = fit.H if H is None else H / H[2, 2]
         if not is_plausible_quad(apply_homography(H, self.corners), min_area_px2=100.0):
             return None
+        if G_prior is not None and radius_px is not None:
+            c = self.corners.mean(axis=0, keepdims=True)
+            if np.linalg.norm(apply_homography(H, c) - apply_homography(np.asarray(G_prior, float), c)) > radius_px:
+                return None
         return H
 
 

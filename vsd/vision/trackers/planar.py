@@ -26,7 +26,9 @@ replaces the first acquisition, e.g. when the start pose is known), ``template_p
 width, 128), ``max_iterations`` (50), ``min_zncc`` (0.75), ``min_visible`` (0.5),
 ``max_area_change`` (1.6), ``photometric`` (true), ``predict`` ("none" | "velocity"),
 ``redetect_every`` (frames, 1), ``detect_features`` (ORB features for acquisition, 1500),
-``lock_check`` ("full": also converged, a noise-aware ZNCC and a forward-backward restart,
+``search_px`` (48: after a loss, features are matched within this radius of the last good
+pose, growing by a quarter per lost frame, so a repetitive texture is not re-acquired one
+repeat away), ``lock_check`` ("full": also converged, a noise-aware ZNCC and a forward-backward restart,
 vsd/vision/lock.py; "zncc": the ZNCC gate only).  A template that cannot be tracked (too little
 texture, the aperture problem: :func:`vsd.vision.lock.template_problem`) is refused with the
 reason: a config error for a texture, a lost frame ``untrackable-template`` for a first-frame
@@ -108,6 +110,7 @@ class PlanarTracker:
         self.redetect_every = s.int("redetect_every", 1, lo=1, hi=10000)
         n_features = s.int("detect_features", 1500, lo=100, hi=20000)
         self.lock_check = s.str("lock_check", "full", choices=("full", "zncc"))
+        self.search_px = s.float("search_px", 48.0, lo=4.0, hi=10000.0)
         s.finish()
         self.camera_info = camera_info
         self.undistort = Undistorter(camera_info)
@@ -154,6 +157,7 @@ class PlanarTracker:
             self.aligner = self.aligner_class(self.template, max_iterations=max_it, photometric=photometric)
             self.detector = self._make_detector(tex, texel_from_template, n_features)
         self.template_refused = ""  # why the last first-frame template was refused
+        self.G_last_good = None  # the last validated pose: the re-detection's motion prior
         self.G = None          # template px -> image px, current
         self.G_prev = None
         self.frames_since_loss = 0
@@ -195,11 +199,23 @@ class PlanarTracker:
         self.roi_pending = False
         return ""
 
-    def _detect(self, img: np.ndarray) -> np.ndarray | None:
-        H = self.detector.detect(img)
+    def _detect(self, img: np.ndarray, G_prior: np.ndarray | None = None, radius_px: float | None = None) -> np.ndarray | None:
+        """Template px -> image px from features, optionally within ``radius_px`` of where
+        ``G_prior`` (template px -> image px) puts the template."""
+        prior = None if G_prior is None else G_prior @ self._template_from_small
+        H = self.detector.detect(img, G_prior=prior, radius_px=radius_px)
         if H is None:
             return None
         return H @ np.linalg.inv(self._template_from_small)
+
+    def _search_radius(self) -> float | None:
+        """The re-detection window around the last good pose: ``search_px``, growing by a
+        quarter per lost frame; None (search everywhere) once it spans the image or there was
+        no good pose yet."""
+        if self.G_last_good is None:
+            return None
+        r = self.search_px * (1.0 + 0.25 * max(0, self.frames_since_loss - 1))
+        return r if r < max(self.W, self.H) else None
 
     def _validate(self, r, G_from: np.ndarray | None, img: np.ndarray) -> str:
         if r.iterations == 0 or not np.all(np.isfinite(r.G)):
@@ -242,7 +258,8 @@ class PlanarTracker:
                 self.frames_since_loss += 1
                 return lost("not-detected")
             self.frames_since_loss += 1
-            G0 = self._detect(img)
+            radius = self._search_radius()
+            G0 = self._detect(img, self.G_last_good if radius is not None else None, radius)
             if G0 is None:
                 return lost("not-detected")
             recovered = True
@@ -265,7 +282,7 @@ class PlanarTracker:
             if not reason2 or r2.zncc > r.zncc:
                 r, reason = r2, reason2
         if reason and tracking and self.detector is not None:
-            G_det = self._detect(img)
+            G_det = self._detect(img, self.G, self.search_px)  # near the last pose: not a neighbouring repeat
             if G_det is not None:
                 r2 = self.aligner.align(img, G_det, restarts=True)
                 iterations += r2.iterations
@@ -287,6 +304,7 @@ class PlanarTracker:
             return lost(reason, iterations)
         self.G_prev = self.G if G_from is not None else None
         self.G = r.G
+        self.G_last_good = r.G
         self.ever_tracked = True
         self.frames_since_loss = 0
         # H and the points live in the ideal pinhole image; report points in the camera's pixels
