@@ -36,7 +36,7 @@ def test_summary_counts_false_accepts_as_accepted_and_over_2px():
 def test_run_on_a_folder_reports_every_method_per_image(tmp_path, capsys):
     for i in range(2):
         cv2.imwrite(str(tmp_path / f"img{i}.png"), natural_image(512, 400, seed=10 + i))
-    res = ti.run(str(tmp_path), trials=3, repeat=1, levels_px=(5.0,))
+    res = ti.run(str(tmp_path), trials=3, repeat=1, levels_px=(5.0,), sequences=False)
     assert [r["image"] for r in res["rows"]] == ["img0.png"] * 2 + ["img1.png"] * 2 + ["procedural"] * 2
     for r in res["rows"]:
         for m in res["methods"]:
@@ -51,3 +51,11 @@ def test_cli_refuses_a_missing_folder(tmp_path, capsys):
     assert tracker.main(["--images", str(tmp_path / "none")]) == 2
     err = capsys.readouterr().err.strip()
     assert "not a directory" in err and "\n" not in err
+
+
+@pytest.mark.timeout(120)
+def test_sequences_track_frame_to_frame_without_loss():
+    seqs = ti.run_sequences([("natural", natural_image(640, 480, seed=3))], n_frames=25)
+    (q,) = seqs
+    assert q["median_motion_px"] == pytest.approx(8.0, abs=1.0)
+    assert (q["lost"], q["wrong"], q["permanent_loss"], q["refused"]) == (0, 0, False, "")

@@ -22,6 +22,10 @@ Protocol (every method runs on the same seeded trials, in one run):
   (ESM / LK: :func:`vsd.vision.lock.check` as the trackers use it; ECC: its correlation >= 0.75,
   what a ZNCC gate would do).  False accept: accepted and more than 2 px wrong, as a share of
   the trials.
+* Sequences: per image, 80 frames of a camera moving the ROI's corners by 8 px per frame
+  (median, plus a projective wobble), tracked by the daemon's esm tracker (first-frame
+  template, its lock validation and re-detection): frames lost, frames tracked > 2 px off,
+  permanent loss (the last 10 frames lost).
 * CPU: per-call thread CPU time (``time.thread_time``), fastest of ``repeat`` interleaved calls;
   the ratio is ESM's median over the best ECC setting's (the ECC variant converging most often
   over all trials), both measured in this run.
@@ -190,7 +194,7 @@ def _ecc(trial: Trial, roi, gfs: int | None):
 
 
 def run(source: str = "builtin", trials: int = 20, seed: int = 1, repeat: int = 2, progress=None,
-        images: list[tuple[str, np.ndarray]] | None = None, levels_px=LEVELS_PX) -> dict:
+        images: list[tuple[str, np.ndarray]] | None = None, levels_px=LEVELS_PX, sequences: bool = True) -> dict:
     """Per image x level x (clean, +photo): each method's convergence, accepts, false accepts,
     errors and CPU; pooled per level; the targets."""
     cv2.setNumThreads(1)
@@ -230,9 +234,14 @@ def run(source: str = "builtin", trials: int = 20, seed: int = 1, repeat: int = 
                 if progress:
                     progress(row)
     pooled = _pooled(rows, methods)
+    seqs = run_sequences(images, seed=seed) if sequences else []
+    targets = check_targets(rows, pooled, methods)
+    if seqs:
+        perm = [q["image"] for q in seqs if q.get("permanent_loss") or q["refused"]]
+        targets["esm_sequences_8px_per_frame_no_permanent_loss"] = {"pass": not perm, "failing": perm}
     return {"benchmark": "tracker-images", "source": source, "trials_per_cell": trials, "seed": seed,
             "template_px": TEMPLATE_PX, "frame": [FRAME_W, FRAME_H], "opencv": cv2.__version__,
-            "methods": methods, "rows": rows, "pooled": pooled, "targets": check_targets(rows, pooled, methods)}
+            "methods": methods, "rows": rows, "pooled": pooled, "sequences": seqs, "targets": targets}
 
 
 def _summary(a: dict) -> dict:
@@ -319,8 +328,94 @@ def format_table(result: dict) -> str:
             a = e[m]
             s += f"| {'':<11}{a['convergence_rate'] * 100:>4.1f}% {a['false_accept_rate'] * 100:>4.1f}% {a['median_cpu_ms']:>6.2f} "
         lines.append(s)
+    if result.get("sequences"):
+        lines += ["", "frame-to-frame sequences (the esm tracker, first-frame template, 8 px/frame):"]
+        for q in result["sequences"]:
+            lines.append(f"{q['image']:<12} {q['frames']} frames, median motion {q.get('median_motion_px', 0):.1f} px: "
+                         f"{q['lost']} lost, {q['wrong']} tracked > 2 px off"
+                         + (", PERMANENT LOSS" if q.get("permanent_loss") else "")
+                         + (f", template refused: {q['refused']}" if q["refused"] else ""))
     lines.append("")
     for k, v in result["targets"].items():
         extra = {kk: vv for kk, vv in v.items() if kk != "pass"}
         lines.append(f"{'PASS' if v['pass'] else 'FAIL'}  {k}  {extra}")
     return "\n".join(lines)
+
+
+def make_sequence(rng: np.random.Generator, ref: np.ndarray, n_frames: int = 80, step_px: float = 8.0,
+                  side_px: float = 120.0):
+    """(frames, H_i: frame-0 px -> frame-i px, roi (4,2) in frame 0): the image seen through a
+    moving camera: the ROI square's corners follow a common random walk of ``step_px`` per frame
+    (the median corner motion, with direction persistence, kept in the image) plus a per-corner
+    projective wobble (bounded to +-15 px), frame to frame."""
+    H, W = ref.shape
+    x0, y0 = (W - side_px) / 2.0, (H - side_px) / 2.0
+    roi = np.array([[x0, y0], [x0 + side_px, y0], [x0 + side_px, y0 + side_px], [x0, y0 + side_px]])
+    pos = np.zeros(2)
+    wob = np.zeros((4, 2))
+    heading = rng.uniform(0, 2 * math.pi)
+    frames, Hs = [], []
+    limit = np.array([W, H]) / 2.0 - side_px / 2.0 - 40.0
+    for i in range(n_frames):
+        if i:
+            heading += rng.normal(0.0, 0.4)
+            step = step_px * np.array([math.cos(heading), math.sin(heading)])
+            nxt = pos + step
+            for k in range(2):  # bounce off the image borders
+                if abs(nxt[k]) > limit[k]:
+                    step[k] = -step[k]
+                    heading = math.atan2(step[1], step[0])
+            pos = pos + step
+            wob = np.clip(wob + rng.normal(0.0, 1.5, (4, 2)), -15.0, 15.0)
+        Hi = homography_from_corners(roi, roi + pos + wob)
+        Hs.append(Hi)
+        frames.append(cv2.warpPerspective(ref, Hi, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT))
+    return frames, Hs, roi
+
+
+def run_sequences(images: list[tuple[str, np.ndarray]], seed: int = 1, n_frames: int = 80, step_px: float = 8.0,
+                  tracker: str = "esm") -> list[dict]:
+    """Frame-to-frame tracking through the daemon's planar tracker (first-frame template from the
+    ROI, its validation and re-detection policy) on each image's sequence: frames lost, frames
+    tracked but more than 2 px wrong, and whether the loss at the end is permanent (the last 10
+    frames all lost)."""
+    from vsd.config import load_config
+    from vsd.interfaces import CameraInfo, Frame
+    from vsd.vision.trackers.planar import ESMTracker, LKTracker
+
+    cls = {"esm": ESMTracker, "lk": LKTracker}[tracker]
+    cfg = load_config(None, overrides={"target": {"kind": "texture"}, "vision": {"tracker": tracker}})
+    half = cfg.target.size_m / 2.0
+    square_o = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
+    pts_o = np.asarray(cfg.target.points, float)[:, :2]
+    out = []
+    for name, ref in images:
+        rng = np.random.default_rng([seed, zlib.crc32(name.encode()), 99])
+        frames, Hs, roi = make_sequence(rng, ref, n_frames, step_px)
+        cam = CameraInfo(ref.shape[1], ref.shape[0], 30.0, cfg.camera.K, np.zeros(5))
+        row = {"image": name, "frames": n_frames, "lost": 0, "wrong": 0, "refused": ""}
+        try:
+            trk = cls({"template": "first-frame", "roi_px": roi.tolist()}, cam, cfg.target)
+        except ValueError as exc:
+            row["refused"] = str(exc)
+            out.append(row)
+            continue
+        plane_to_0 = homography_from_corners(square_o, roi)
+        lost_flags = []
+        motion = []
+        for i, (img, Hi) in enumerate(zip(frames, Hs)):
+            r = trk.process(Frame(seq=i, stamp_ns=i * 33_000_000, image=img))
+            truth = apply_homography(Hi @ plane_to_0, pts_o)
+            if i:
+                motion.append(float(np.median(np.linalg.norm(apply_homography(Hi, roi) - apply_homography(Hs[i - 1], roi), axis=1))))
+            lost_flags.append(bool(r.lost))
+            if r.lost:
+                row["lost"] += 1
+                if r.reason == "untrackable-template":
+                    row["refused"] = trk.template_refused
+            elif float(np.abs(np.asarray(r.points_px) - truth).max()) > 2.0:
+                row["wrong"] += 1
+        row["permanent_loss"] = all(lost_flags[-10:])
+        row["median_motion_px"] = float(np.median(motion))
+        out.append(row)
+    return out
