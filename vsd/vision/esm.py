@@ -158,6 +158,7 @@ class ESM:
         self.coarse_restart_zncc = float(coarse_restart_zncc)
         self.probe_zncc = float(probe_zncc)
         self.final_retry_zncc = float(final_retry_zncc)
+        self.retry_margin = 0.1  # ZNCC a retry must gain over a converged result to replace it
         self._coarse_result = None  # coarsest-level result of the last pass (for the retry)
         self.level_max_iterations = int(level_max_iterations)
         self.n_levels = pyramid_levels_for(self.width, self.height) if levels is None else int(levels)
@@ -203,7 +204,9 @@ class ESM:
             # coarse minimum after all -- rerun from the coarse restarts and keep the better one
             r2 = self._align(image, G0, True, True, self.max_iterations - r.iterations, avoid=self._coarse_result)
             r2.iterations += r.iterations
-            if r2.zncc > r.zncc:
+            # a converged result is only given up for a clearly better one: on a repetitive texture
+            # a restart may reach a neighbouring repeat that correlates a little better
+            if r2.zncc > r.zncc + (self.retry_margin if r.converged else 0.0):
                 return r2
             r.iterations = r2.iterations
         return r
