@@ -38,3 +38,21 @@ def test_the_goal_uses_no_model_and_the_disambiguation_stays_consistent():
     # of the target plane (y = 0 in the world, seen along world +y)
     n_true = case.w_T_cd[:3, :3].T @ np.array([0.0, 1.0, 0.0])
     assert normals[0] @ n_true > np.cos(np.radians(2.0))
+
+
+@pytest.mark.parametrize("law", MODEL_FREE_LAWS)
+def test_model_free_laws_converge_on_a_non_planar_box_through_the_essential_matrix(law):
+    """The box (points on three faces, no model): E by OpenCV's five-point RANSAC (and the
+    eight-point refinement as a candidate), the motion by cheirality, the scale from one depth
+    known at the reference; 0.3 px noise (measured: 20 of 20 for each law at 0, 0.3 and 0.5 px)."""
+    from vsd.sim.teach import essential_study
+
+    r = essential_study(builtin_case("general"), law, starts=20, seed=0, noise_px=0.3)
+    assert r.converged >= 18, r.failures
+
+
+def test_the_box_is_not_planar():
+    from vsd.sim.teach import box_case
+    from vsd.vision.pose import is_planar
+
+    assert not is_planar(box_case(builtin_case("general")).points_w, tol_m=1e-3)

@@ -165,3 +165,156 @@ def study(case: Case, law: str, starts: int = 20, seed: int = 0, d_star_guess_m:
                       steps_median=float(np.median(steps)) if steps else None,
                       steps_max=int(max(steps)) if steps else None,
                       final_error_px_max=float(max(finite)) if finite else None, failures=failures)
+
+
+# -- a non-planar scene: the essential matrix -------------------------------------------------
+def box_case(case: Case, size_m: tuple[float, float, float] = (0.5, 0.3, 0.5), grid: int = 3) -> Case:
+    """``case`` with its target replaced by points on three faces of a box (the face towards the
+    desired camera and two side faces receding from it): a non-planar scene with no model."""
+    sx, sy, sz = size_m
+    g = np.linspace(-0.5, 0.5, grid)
+    front = [(a * sx, 0.0, b * sz) for a in g for b in g]
+    # the y axis of the world points away from the desired camera (it looks along +y)
+    side = [(0.5 * sx, (c + 0.5) * sy, b * sz) for c in g[1:] for b in g]
+    top = [(a * sx, (c + 0.5) * sy, 0.5 * sz) for c in g[1:] for a in g[:-1]]
+    points = np.array(front + side + top, float)
+    desired_uv = project(case.K, transform_points(inv(case.w_T_cd), points))
+    return Case(**{**case.__dict__, "name": f"{case.name}-box", "points_w": points, "desired_uv": desired_uv})
+
+
+def _reprojection_px(m, x1: np.ndarray, x2: np.ndarray, f_px: float) -> float:
+    """RMS distance [px] between the current points and the triangulated points reprojected
+    through the motion (Z1 h1 moved by (R, t)); inf if none projects."""
+    X2 = (m.Z1[:, None] * np.column_stack([x1, np.ones(len(x1))])) @ m.R.T + m.t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r2 = np.sum((X2[:, :2] / X2[:, 2:] - x2) ** 2, axis=1)
+    return float(np.sqrt(np.nanmean(r2)) * f_px) if np.isfinite(r2).any() else np.inf
+
+
+def _rotation_only(b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    """The rotation R minimising sum |b2 - R b1|^2 over unit bearing vectors (Kabsch)."""
+    U, _, Vt = np.linalg.svd(b2.T @ b1)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+class EssentialCamera:
+    """A Measurer for a non-planar scene without a model: the essential matrix between the
+    reference and the current view by the course's eight-point algorithm
+    (vsd.vision.epipolar), its motion by cheirality, the scale from one depth known at the
+    reference (``Z_star_ref_m`` of the first point: a depth sensor or stereo at teach time).
+    Near the goal the translation leaves no parallax and E is undetermined: when a rotation alone
+    explains the views to within ``rotation_only_px`` RMS, t = 0 and rho_Z = 1.  o := c*, as for
+    :class:`HomographyCamera`; Z = rho_Z d*_guess with rho_Z = Z/Z* from the motion (see measure)."""
+
+    def __init__(self, case: Case, Z_star_ref_m: float, d_star_guess_m: float, noise_px: float = 0.0,
+                 rotation_only_px: float = 0.05, seed: int = 0, essential: str = "5point"):
+        self.case = case
+        self.essential = essential
+        self.Z_star_ref_m = float(Z_star_ref_m)
+        self.d_star_guess_m = float(d_star_guess_m)
+        self.noise_px = float(noise_px)
+        self.rotation_only_px = float(rotation_only_px)
+        self._rng = np.random.default_rng(seed)
+        self.rotation_only_steps = 0
+
+    def _motion(self, x1: np.ndarray, x2: np.ndarray):
+        """The motion from E: OpenCV's five-point RANSAC (cv2.findEssentialMat, inlier threshold
+        ``3 noise`` px, at least 0.5 px) refined by the eight-point algorithm on its inliers, and
+        cheirality; or the eight-point algorithm alone on all points (``essential = "8point"``);
+        None when degenerate."""
+        from vsd.vision.epipolar import essential_8point, motion_from_essential
+
+        try:
+            if self.essential == "8point":
+                return motion_from_essential(essential_8point(x1, x2), x1, x2)
+            thr = max(3.0 * self.noise_px, 0.5) / self.case.K[0, 0]
+            E, mask = cv2.findEssentialMat(x1, x2, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=thr)
+            if E is None or E.shape[0] < 3:
+                return None
+            candidates = [E[3 * k:3 * k + 3] for k in range(E.shape[0] // 3)]
+            inliers = mask.ravel().astype(bool) if mask is not None else np.ones(len(x1), bool)
+            if inliers.sum() >= 8:
+                # RANSAC keeps one minimal sample's solution, exact only without noise; the
+                # eight-point least squares on its inliers is exact there but biased in noise:
+                # both are candidates, the better reprojection wins
+                try:
+                    candidates.append(essential_8point(x1[inliers], x2[inliers]))
+                except ValueError:
+                    pass
+        except cv2.error:
+            return None
+        best, best_res = None, np.inf
+        for E_k in candidates:
+            m = motion_from_essential(E_k, x1, x2)
+            res = _reprojection_px(m, x1, x2, self.case.K[0, 0])
+            if m.in_front == len(x1) and res < best_res:
+                best, best_res = m, res
+        return best
+
+    def measure(self, w_T_c: np.ndarray, iteration: int) -> Measurement | None:
+        K = self.case.K
+        uv = project(K, transform_points(inv(w_T_c), self.case.points_w))
+        uv_star = self.case.desired_uv
+        if self.noise_px > 0:
+            uv = uv + self._rng.normal(0.0, self.noise_px, uv.shape)
+        x1 = normalized(K, uv_star)[:, :2]
+        x2 = normalized(K, uv)[:, :2]
+        b1 = np.column_stack([x1, np.ones(len(x1))])
+        b2 = np.column_stack([x2, np.ones(len(x2))])
+        b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
+        b2 /= np.linalg.norm(b2, axis=1, keepdims=True)
+        R0 = _rotation_only(b1, b2)
+        p = b1 @ R0.T
+        residual_px = float(np.sqrt(np.mean(np.sum((p[:, :2] / p[:, 2:] - x2) ** 2, axis=1))) * K[0, 0])
+        m = None
+        if residual_px > self.rotation_only_px:
+            m = self._motion(x1, x2)
+            if m is not None:
+                # model selection: the full motion only where it explains the views clearly better
+                # than a rotation alone (a short baseline in pixel noise gives a wild E)
+                residual_E_px = _reprojection_px(m, x1, x2, K[0, 0])
+                if not (m.Z1[0] > 0 and m.in_front == len(x1) and residual_px > 2.0 * residual_E_px):
+                    m = None
+        if m is None:
+            self.rotation_only_steps += 1
+            R, t, rho = R0, np.zeros(3), np.ones(len(x2))
+        else:
+            scale = self.Z_star_ref_m / m.Z1[0]
+            R, t = m.R, m.t * scale
+            # rho_Z = Z2 / Z1 = (R h1)_3 + t_3 / Z1 exactly (X2 = R X1 + t, X1 = Z1 h1); only the
+            # small t_3 / Z1 term needs the triangulated depth, which a short baseline and pixel
+            # noise make unreliable: kept within [0.2, 5] x the known reference depth
+            Z1 = m.Z1 * scale
+            Z1 = np.where(np.isfinite(Z1) & (Z1 > 0), np.clip(Z1, 0.2 * self.Z_star_ref_m, 5.0 * self.Z_star_ref_m),
+                          self.Z_star_ref_m)
+            rho = (np.column_stack([x1, np.ones(len(x1))]) @ R.T)[:, 2] + t[2] / Z1
+        return Measurement(xy=x2, Z=rho * self.d_star_guess_m, c_T_o=hom(R, t), uv=uv)
+
+
+def essential_study(case: Case, law: str, starts: int = 20, seed: int = 0, noise_px: float = 0.0,
+                    max_angle_deg: float = 30.0, max_offset_m: float = 0.2, max_iterations: int = 600,
+                    rotation_only_px: float = 0.05, tolerance_px: float = 1.0) -> StartStudy:
+    """``law`` on the box scene (:func:`box_case`) from ``starts`` random starts, the scale from the
+    first point's true depth at the goal, d*_guess 1.5x the true distance."""
+    box = box_case(case)
+    rng = np.random.default_rng(seed)
+    Z_star = transform_points(inv(box.w_T_cd), box.points_w)[:, 2]
+    guess = 1.5 * float(np.median(Z_star))
+    steps, finals, failures = [], [], []
+    for k in range(starts):
+        start = random_start(box, rng, max_angle_deg, max_offset_m)
+        camera = EssentialCamera(start, float(Z_star[0]), guess, noise_px, rotation_only_px, seed=seed * 1000 + k)
+        r = simulate(start, law, measurer=camera, goal=reference_goal(start, guess),
+                     max_iterations=max_iterations, tolerance_px=tolerance_px)
+        finals.append(r.final_feature_error_px)
+        if r.converged:
+            steps.append(r.iterations)
+        else:
+            failures.append({"start": k, "stop": r.stop_reason, "message": r.message,
+                             "final_error_px": r.final_feature_error_px})
+    finite = [f for f in finals if np.isfinite(f)]
+    return StartStudy(law=law, runs=starts, converged=len(steps),
+                      steps_median=float(np.median(steps)) if steps else None,
+                      steps_max=int(max(steps)) if steps else None,
+                      final_error_px_max=float(max(finite)) if finite else None, failures=failures)
