@@ -1,7 +1,8 @@
 """Teach by showing on an unknown planar scene (issue 14): the goal is the reference image; the
 homography to the current view, decomposed and disambiguated, drives the model-free 2 1/2 D,
 Deguchi and PBVS laws with a wrong guess of the plane's distance (1.5x), from 20 random starts
-within 30 deg / 20 cm of the goal, with 0.5 px noise on 44 matched points."""
+within 30 deg / 20 cm of the goal, with 0.5 px noise on 44 matched points (8 starts per law
+here; benchmarks/teach_by_showing.py reports 20)."""
 
 from __future__ import annotations
 
@@ -17,8 +18,9 @@ pytestmark = pytest.mark.timeout(120)
 
 @pytest.mark.parametrize("law", MODEL_FREE_LAWS)
 def test_model_free_laws_converge_from_random_starts_with_a_wrong_distance_guess(law):
-    r = study(builtin_case("general"), law, starts=20, seed=0, texture_points=40, noise_px=0.5)
-    assert r.converged >= 18, r.failures  # >= 90 % (measured: 20 of 20 for each law)
+    # 8 starts here (suite time); benchmarks/teach_by_showing.py runs 20 (measured: 20 of 20)
+    r = study(builtin_case("general"), law, starts=8, seed=0, texture_points=40, noise_px=0.5)
+    assert r.converged >= 7, r.failures
     assert r.steps_max is not None and r.steps_max < 600
 
 
@@ -47,8 +49,8 @@ def test_model_free_laws_converge_on_a_non_planar_box_through_the_essential_matr
     known at the reference; 0.3 px noise (measured: 20 of 20 for each law at 0, 0.3 and 0.5 px)."""
     from vsd.sim.teach import essential_study
 
-    r = essential_study(builtin_case("general"), law, starts=20, seed=0, noise_px=0.3)
-    assert r.converged >= 18, r.failures
+    r = essential_study(builtin_case("general"), law, starts=8, seed=0, noise_px=0.3)
+    assert r.converged >= 7, r.failures
 
 
 def test_the_box_is_not_planar():
