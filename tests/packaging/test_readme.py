@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import re
 from pathlib import Path
 
@@ -42,8 +44,9 @@ def test_scalar_defaults_match_the_embedded_config():
     checked = []
     for key, cell in config_table().items():
         value = embedded(key)
-        if value is None or isinstance(value, (dict, list, tuple)) or hasattr(value, "shape"):
-            continue
+        if value is None or isinstance(value, (dict, list, tuple)) or hasattr(value, "shape") \
+                or dataclasses.is_dataclass(value):
+            continue  # tables and arrays are not scalars (a table row shows its keys inline)
         shown = literal(cell)
         if isinstance(value, bool):
             assert shown == str(value).lower(), (key, cell)
