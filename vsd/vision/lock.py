@@ -32,11 +32,11 @@ from vsd.vision.warp import apply_homography, homography_from_corners
 
 MIN_ZNCC = 0.75
 MIN_VISIBLE = 0.5
-FB_SHIFT_PX = 3.0
+FB_SHIFT_PX = 6.0
 FB_TOL_PX = 0.5
 MIN_TEMPLATE_STD = 4.0
 MAX_CONDITION = 2.0e3
-NOISE_MARGIN = 0.05
+NOISE_MARGIN = 0.03
 
 
 def noise_sigma(img: np.ndarray) -> float:
