@@ -10,8 +10,8 @@ def assert_decelerates_within_limits(r: dict, window: int = 25, factor: float = 
     timing jitter): the limiter's acceleration limit, from the logged commands.  A window with a
     stall of the control thread in it (a gap of more than 2.5 periods between commands: the
     robot held the last command meanwhile and went farther than planned, so the output check may
-    have had to clip) is left out; every output clip beyond the acceleration limit ("override")
-    must have such a stall to explain it.  On a quiet machine there are none.  ``factor`` > 1 and
+    have had to clip) is left out; every "override" (the output check needed more than one
+    period's acceleration to hold the boundary) must have such a stall to explain it.  On a quiet machine there are none.  ``factor`` > 1 and
     ``overrides_ok``: a known shortfall, the caller says which (the UR joint limit)."""
     log, a = r["log"], r["cfg"].robot.limits.acceleration
     period = 1.0 / r["cfg"].robot.rate_hz

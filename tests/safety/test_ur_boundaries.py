@@ -151,11 +151,10 @@ def test_joint_limit_is_not_passed():
     assert s["min_distance"]["joint"] >= -tol_rad, s
     assert np.radians(80.0) - r["poses"][:, 3 + 2].max() >= -tol_rad
     assert np.degrees(r["poses"][-1, 3 + 2]) > 78.0
-    # Second shortfall, the same cause: when a late reading brings the elbow closer than the guard
-    # planned, the output check clips harder than one period's acceleration ("overrides"; 1-2 per
-    # run, the command changing by up to 1.24 x the acceleration limit over 50 ms in a window
-    # without a stall, seen at load 4-6).  Bounded here at 2 x, not 1 x.
-    assert_decelerates_within_limits(r, factor=2.0, overrides_ok=True)
+    # When a late reading brings the elbow closer than the guard planned, the output check would
+    # need more than one period's acceleration to stop it; it decelerates at the limit instead
+    # ("overrides", counted: 1-2 per run here) and the elbow passes the limit by the amount above.
+    assert_decelerates_within_limits(r, overrides_ok=True)
 
 
 def wrist_singular_scene() -> tuple[list[str], dict]:

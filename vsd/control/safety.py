@@ -8,7 +8,8 @@ One :class:`SafetyGuard` per controller.  Each cycle, after the law (and the sta
    between two condition numbers when it moves toward a singularity, and to zero beyond;
 2. after the limiter, :meth:`SafetyGuard.check_output` is the last check that no command
    carries the tool past a boundary within one period (it clips the output and restarts the
-   limiter from it; this breaks the deceleration limit and is counted in ``overrides``).
+   limiter from it, but never by more than one period's acceleration: where that is not enough
+   the boundary may be passed a little, counted in ``overrides``).
 
 ``reasons`` is the bit mask (:data:`vsd.control.envelope.REASON_BITS`) of what acted this cycle;
 ``cycles_by_reason`` counts cycles per reason since the start.  Twist robots (speedL: TCP twist
@@ -239,16 +240,19 @@ class SafetyGuard:
             hard = np.maximum(D, 0.0) / self.period_s
             clipped, over = env.scale_into_rows(np.asarray(out, float), G, hard)
             if np.any(over):
-                # a clip within one period's acceleration keeps the limits (the braking curve's
-                # last fraction of a mm, or a position reading one quantum past); a bigger one
-                # breaks them and is counted as an override
-                # (against the command before: what the robot had)
-                if np.any(np.abs(clipped - self._last_out) > limiter.max_acceleration * self.period_s * (1 + 1e-9)):
+                # The clip is held to one period's acceleration from the command before (what the
+                # robot had): the deceleration limit always holds.  Within it (the braking curve's
+                # last fraction of a mm, a reading one quantum past) it is a "clip"; where the
+                # boundary needed more (a late reading, a stall) the robot decelerates at the
+                # limit instead and may pass the boundary a little: an "override", counted.
+                step = limiter.max_acceleration * self.period_s
+                held = np.clip(clipped, self._last_out - step, self._last_out + step)
+                if np.any(np.abs(held - clipped) > 1e-12):
                     self.overrides += 1
                 else:
                     self.clips += 1
                 self.reasons |= int(np.bitwise_or.reduce(bits[over]))
-                limiter.reset(clipped)
+                limiter.reset(held)
                 out = limiter.velocity
         self._count()
         self._last_out = np.array(out, dtype=float)
