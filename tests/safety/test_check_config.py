@@ -88,3 +88,11 @@ def test_run_dry_run_on_the_simulated_default():
     p = vsd("run", "--dry-run")
     assert p.returncode == 0, p.stderr
     assert "target:               seen" in p.stdout and "goal:" in p.stdout
+
+
+def test_goal_outside_the_envelope_is_a_problem_exit_1():
+    # the simulated default's goal puts the tool at z = 0.50 m: a workspace floor at 0.55 excludes it
+    p = vsd("check-config", str(ROOT / "vsd" / "data" / "default.toml"),
+            "--set", "safety.envelope.workspace_min=[0, -1, 0.55]", "--set", "safety.envelope.workspace_max=[1, 1, 1]")
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "problem: the goal is outside the workspace box" in p.stdout
