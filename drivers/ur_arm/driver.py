@@ -567,7 +567,8 @@ class URArm:
                 ok = self._servo(link, np.array(v), now)
         except (RuntimeError, ValueError) as exc:
             if not link.connected():  # lost during the call: say so, ur-rtde's text as detail
-                self._refuse("disconnected", (f"{self._loss_of(link)} (then ur-rtde's own reconnect: {exc})",))
+                # (in-process, ur-rtde may also have tried its own reconnect inside the call)
+                self._refuse("disconnected", (f"{self._loss_of(link)} (the command: {exc})",))
             raise HardwareError(f"ur: {st.command}: {exc}") from None
         finally:
             self._cmd_lock.release()
