@@ -4,13 +4,10 @@ daemons (``vsd run`` on simulated hardware) connected to it as clients.  Everyth
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
-import zenoh
-
-from tests.ops.daemon_proc import DaemonProcess
+from tests.ops.daemon_proc import DaemonProcess, client_session
 
 REPO = Path(__file__).resolve().parents[2]
 PLANT_CONFIGS = REPO / "configs" / "plant"
@@ -39,13 +36,8 @@ def plant_daemon(workdir: Path, name: str, endpoint: str, config_file: Path | No
     return DaemonProcess(d, overrides, duration_s=170.0)
 
 
-def session(endpoint: str, config_file: Path | None = None, timeout_s: float = 3.0):
-    conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("connect/timeout_ms", str(int(timeout_s * 1000)))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
+# a raw zenoh client session to the router (ZError if it cannot connect): the ops helper's
+session = client_session
 
 
 def statuses(sess, pattern: str = "*", timeout_s: float = 3.0) -> dict:

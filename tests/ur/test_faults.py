@@ -66,6 +66,15 @@ def _run(arm, cmd: RobotCommand, seconds: float, always_write: bool) -> tuple[li
     return errors, states
 
 
+def reenable_and_check_it_moves(arm) -> None:
+    """reenable(), then 0.3 s of 2 cm/s up: the TCP rose by more than 2 mm."""
+    arm.reenable()
+    z0 = arm.read_state(0.1).b_T_e[2, 3]
+    run(arm, twist(0.0, 0.0, 0.02, 0.0, 0.0, 0.0), 0.3)
+    arm.halt()
+    assert arm.read_state(0.1).b_T_e[2, 3] > z0 + 0.002
+
+
 def wait_mode(arm, pred, timeout_s: float, what: str):
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
@@ -114,11 +123,7 @@ def test_a_safety_or_program_stop_names_itself_once_and_needs_reenable(arm, emul
     # the cause is gone on the controller, yet only an explicit re-enable brings motion back
     time.sleep(0.1)
     assert not arm.read_state(0.1).can_move
-    arm.reenable()
-    z0 = arm.read_state(0.1).b_T_e[2, 3]
-    run(arm, twist(0.0, 0.0, 0.02, 0.0, 0.0, 0.0), 0.3)
-    arm.halt()
-    assert arm.read_state(0.1).b_T_e[2, 3] > z0 + 0.002
+    reenable_and_check_it_moves(arm)
 
 
 def test_a_stalled_stream_is_one_event_and_one_fault_text_then_a_summary(arm, emulator):
@@ -181,11 +186,11 @@ def test_dropped_connections_name_the_loss_and_recover_after_reconnect_and_reena
     assert arm.read_state(0.1).mode == "running"
 
 
-def drop_and_wait_for_reconnect(arm, emulator, timeout_s: float = 10.0) -> None:
-    """The emulator drops the RTDE connections (refusing new ones for 0.2 s); wait until the
-    driver's supervisor has reconnected once more."""
+def drop_and_wait_for_reconnect(arm, emulator, timeout_s: float = 10.0, refuse_s: float = 0.2) -> None:
+    """The emulator drops the RTDE connections (refusing new ones for ``refuse_s``); wait until
+    the driver's supervisor has reconnected once more."""
     n = arm.counters["reconnects"]
-    emulator.faults.call("drop_connections", refuse_s=0.2)
+    emulator.faults.call("drop_connections", refuse_s=refuse_s)
     t_end = time.monotonic() + timeout_s
     while arm.counters["reconnects"] == n:
         assert time.monotonic() < t_end, "no reconnect"
@@ -206,11 +211,7 @@ def test_reconnects_reuse_the_rtde_objects_so_no_descriptor_or_object_accumulate
         drop_and_wait_for_reconnect(arm, emulator)
     assert fds() <= before + 2, (before, fds())  # was +24 per reconnect
     assert arm._retired == []
-    arm.reenable()
-    z0 = arm.read_state(0.1).b_T_e[2, 3]
-    run(arm, twist(0.0, 0.0, 0.02, 0.0, 0.0, 0.0), 0.3)
-    arm.halt()
-    assert arm.read_state(0.1).b_T_e[2, 3] > z0 + 0.002
+    reenable_and_check_it_moves(arm)
 
 
 def test_a_lost_link_starts_no_python_thread(arm, emulator, monkeypatch):
@@ -248,22 +249,13 @@ def test_ur_rtde_reconnecting_by_itself_neither_crashes_the_daemon_nor_storms_th
     reenable()."""
     assert arm.settings.rtde_process
     for _ in range(4):
-        n = arm.counters["reconnects"]
-        emulator.faults.call("drop_connections", refuse_s=0.0)
-        t_end = time.monotonic() + 10.0
-        while arm.counters["reconnects"] == n:
-            assert time.monotonic() < t_end, "no reconnect"
-            time.sleep(0.01)
+        drop_and_wait_for_reconnect(arm, emulator, refuse_s=0.0)
     before = script_uploads(emulator)
     time.sleep(1.0)  # a storm would go on uploading after the reconnect
     assert script_uploads(emulator) == before, emulator.status()["events"]
     evs = events(arm)
     assert names(evs).count("disconnected") == 4, evs
-    arm.reenable()
-    z0 = arm.read_state(0.1).b_T_e[2, 3]
-    run(arm, twist(0.0, 0.0, 0.02, 0.0, 0.0, 0.0), 0.3)
-    arm.halt()
-    assert arm.read_state(0.1).b_T_e[2, 3] > z0 + 0.002
+    reenable_and_check_it_moves(arm)
 
 
 def test_a_crash_of_ur_rtde_is_a_lost_link_that_says_so(arm, emulator):

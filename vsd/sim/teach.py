@@ -145,14 +145,21 @@ def study(case: Case, law: str, starts: int = 20, seed: int = 0, d_star_guess_m:
     """``law`` teach-by-showing from ``starts`` random starts (``d_star_guess_m`` default: 1.5x the
     true distance, a deliberately wrong guess; ``texture_points`` matched points on the plane,
     ``noise_px`` Gaussian noise on every match)."""
-    rng = np.random.default_rng(seed)
     d_true = float(np.median(transform_points(inv(case.w_T_cd), case.points_w)[:, 2]))
     guess = d_star_guess_m if d_star_guess_m is not None else 1.5 * d_true
+    return _run_starts(case, law, starts, seed, guess, max_angle_deg, max_offset_m, max_iterations, tolerance_px,
+                       lambda start, k: HomographyCamera(start, guess, texture_points, noise_px, seed=seed * 1000 + k))
+
+
+def _run_starts(case: Case, law: str, starts: int, seed: int, guess: float, max_angle_deg: float,
+                max_offset_m: float, max_iterations: int, tolerance_px: float, make_camera) -> StartStudy:
+    """``law`` from ``starts`` random starts of ``case`` toward the reference goal at ``guess``
+    (m), each measured by ``make_camera(start_case, k)``."""
+    rng = np.random.default_rng(seed)
     steps, finals, failures = [], [], []
     for k in range(starts):
         start = random_start(case, rng, max_angle_deg, max_offset_m)
-        camera = HomographyCamera(start, guess, texture_points, noise_px, seed=seed * 1000 + k)
-        r = simulate(start, law, measurer=camera, goal=reference_goal(start, guess),
+        r = simulate(start, law, measurer=make_camera(start, k), goal=reference_goal(start, guess),
                      max_iterations=max_iterations, tolerance_px=tolerance_px)
         finals.append(r.final_feature_error_px)
         if r.converged:
@@ -165,7 +172,6 @@ def study(case: Case, law: str, starts: int = 20, seed: int = 0, d_star_guess_m:
                       steps_median=float(np.median(steps)) if steps else None,
                       steps_max=int(max(steps)) if steps else None,
                       final_error_px_max=float(max(finite)) if finite else None, failures=failures)
-
 
 # -- a non-planar scene: the essential matrix -------------------------------------------------
 def box_case(case: Case, size_m: tuple[float, float, float] = (0.5, 0.3, 0.5), grid: int = 3) -> Case:
@@ -298,23 +304,8 @@ def essential_study(case: Case, law: str, starts: int = 20, seed: int = 0, noise
     """``law`` on the box scene (:func:`box_case`) from ``starts`` random starts, the scale from the
     first point's true depth at the goal, d*_guess 1.5x the true distance."""
     box = box_case(case)
-    rng = np.random.default_rng(seed)
     Z_star = transform_points(inv(box.w_T_cd), box.points_w)[:, 2]
     guess = 1.5 * float(np.median(Z_star))
-    steps, finals, failures = [], [], []
-    for k in range(starts):
-        start = random_start(box, rng, max_angle_deg, max_offset_m)
-        camera = EssentialCamera(start, float(Z_star[0]), guess, noise_px, rotation_only_px, seed=seed * 1000 + k)
-        r = simulate(start, law, measurer=camera, goal=reference_goal(start, guess),
-                     max_iterations=max_iterations, tolerance_px=tolerance_px)
-        finals.append(r.final_feature_error_px)
-        if r.converged:
-            steps.append(r.iterations)
-        else:
-            failures.append({"start": k, "stop": r.stop_reason, "message": r.message,
-                             "final_error_px": r.final_feature_error_px})
-    finite = [f for f in finals if np.isfinite(f)]
-    return StartStudy(law=law, runs=starts, converged=len(steps),
-                      steps_median=float(np.median(steps)) if steps else None,
-                      steps_max=int(max(steps)) if steps else None,
-                      final_error_px_max=float(max(finite)) if finite else None, failures=failures)
+    return _run_starts(box, law, starts, seed, guess, max_angle_deg, max_offset_m, max_iterations, tolerance_px,
+                       lambda start, k: EssentialCamera(start, float(Z_star[0]), guess, noise_px, rotation_only_px,
+                                                        seed=seed * 1000 + k))
