@@ -126,6 +126,8 @@ class RemoteLink:
             raise HardwareError(f"ur: cannot start the ur-rtde process: {exc}") from None
         for s in children:
             s.close()
+        for s in parents:
+            s.settimeout(RPC_TIMEOUT_S)  # once: every round trip's bound (call)
         link = cls(proc, parents)
         deadline = time.monotonic() + timeout_s
         try:
@@ -169,7 +171,6 @@ class RemoteLink:
         with self._locks[k]:
             try:
                 sock.send(pickle.dumps((target, method, args), protocol=pickle.HIGHEST_PROTOCOL))
-                sock.settimeout(RPC_TIMEOUT_S)
                 data = sock.recv(MAX_MESSAGE)
             except socket.timeout:
                 self.kill()
@@ -199,11 +200,15 @@ class RemoteLink:
         return self.call("link", "status")
 
     def connected(self) -> bool:
-        if self._dead or self.proc.poll() is not None:
+        if self._dead:
             return False
         value, at_ns = self._connected_at
         if time.monotonic_ns() - at_ns < CONNECTED_FRESH_NS:
-            return value  # this cycle's snapshot said so: no second round trip per cycle
+            # this cycle's snapshot said so (had the child died, that round trip would have
+            # failed): no second round trip and no waitpid per control cycle
+            return value
+        if self.proc.poll() is not None:
+            return False
         try:
             return bool(self.call("link", "connected"))
         except (RuntimeError, ValueError):
