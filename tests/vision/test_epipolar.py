@@ -72,7 +72,7 @@ def test_the_four_motions_are_the_twisted_pairs_and_cheirality_picks_one():
         assert np.allclose(Rk @ Rk.T, np.eye(3), atol=1e-12) and np.isclose(np.linalg.det(Rk), 1.0)
         Z1, Z2 = triangulate(x1, x2, Rk, tk)
         counts.append(int(np.count_nonzero((Z1 > 0) & (Z2 > 0))))
-    assert sorted(counts) == [0, 0, 0, len(x1)] or counts.count(len(x1)) == 1, counts
+    assert counts.count(len(x1)) == 1 and max(c for c in counts if c != len(x1)) < len(x1), counts
 
 
 def test_noise_degrades_gracefully_and_bad_input_is_refused():
