@@ -104,7 +104,8 @@ class DaemonProcess:
             if self.proc.poll() is not None:
                 raise AssertionError(f"daemon exited with {self.proc.returncode}: {self.stderr()[-2000:]}")
             st = get_json(session, f"vsd/{name}/status", timeout_s=0.5)
-            if st is not None and st.get("timing", {}).get("cycles", 1) > 0:
+            # no "timing": the bus process answered without the control process's status record
+            if st is not None and st.get("timing", {}).get("cycles", 0) > 0:
                 return st
             time.sleep(0.1)
         raise AssertionError(f"daemon did not answer within {timeout_s} s: {self.stderr()[-2000:]}")
