@@ -32,7 +32,7 @@ starts again from the measurement.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -72,16 +72,45 @@ def axis_process_noise(order: int, dt: float) -> np.ndarray:
                      [dt**3 / 6.0, dt**2 / 2.0, dt]])
 
 
+def _kron_eye6(A: np.ndarray, diag6: np.ndarray | None = None) -> np.ndarray:
+    """``np.kron(A, np.diag(diag6))`` (``np.eye(6)`` when None) built directly, the same
+    products (block (i, j) is ``A[i, j] * diag6`` on its diagonal, exact zeros elsewhere);
+    np.kron costs ~35 us a call here, this ~5 us (the observer's update calls it twice)."""
+    k = A.shape[0]
+    m = 6 * k
+    out = np.zeros((m, m))
+    flat = out.reshape(-1)  # a view: block (i, j)'s diagonal is every (m + 1)th element from 6 i m + 6 j
+    for i in range(k):
+        for j in range(k):
+            a = float(A[i, j])
+            if a != 0.0 or diag6 is not None:
+                start = 6 * i * m + 6 * j
+                flat[start:start + 5 * (m + 1) + 1:m + 1] = a if diag6 is None else a * diag6
+    return out
+
+
 def transition(order: int, dt: float) -> np.ndarray:
     """(6 order, 6 order) transition of the full state (derivative-major layout)."""
-    return np.kron(axis_transition(order, dt), np.eye(6))
+    return _kron_eye6(axis_transition(order, dt))
+
+
+def propagate_state(x: np.ndarray, order: int, dt: float) -> np.ndarray:
+    """``transition(order, dt) @ x`` written out (a new (6 order,) array): value, derivative
+    (and second derivative) blocks of 6; the same terms, summed in the matmul's order."""
+    out = x.copy()
+    if order == 2:
+        out[:6] = x[:6] + dt * x[6:12]
+    else:
+        out[:6] = x[:6] + dt * x[6:12] + (0.5 * dt * dt) * x[12:18]
+        out[6:12] = x[6:12] + dt * x[12:18]
+    return out
 
 
 def process_noise(order: int, dt: float, q_translation: float, q_rotation: float) -> np.ndarray:
     """(6 order, 6 order) process noise; ``q_translation`` in m^2/s^(2 order - 1), ``q_rotation``
     in rad^2/s^(2 order - 1) (spectral densities of the highest derivative's white noise)."""
     q = np.array([q_translation] * 3 + [q_rotation] * 3)
-    return np.kron(axis_process_noise(order, dt), np.diag(q))
+    return _kron_eye6(axis_process_noise(order, dt), q)
 
 
 def pose_covariance_from_pixels(K: np.ndarray, c_T_o: np.ndarray, points_o: np.ndarray,
@@ -134,14 +163,47 @@ class ObserverParams:
 class TargetEstimate:
     """The observer at time ``t_s``: ``b_T_o`` (4,4), ``v`` (3,) m/s and ``w`` (3,) rad/s in b,
     ``a`` (3,) m/s^2 (zero for CV), ``P`` (n,n) the state covariance (layout in the module
-    docstring; the rotation entries are about the pose's own orientation)."""
+    docstring; the rotation entries are about the pose's own orientation).
+
+    ``P`` is propagated when first read (F P F^T + Q, ~0.2 ms: the control step reads only the
+    pose and ``v`` every cycle), from the posterior as it was at the prediction."""
 
     t_s: float
     b_T_o: np.ndarray
     v: np.ndarray
     w: np.ndarray
     a: np.ndarray
-    P: np.ndarray
+    #: (P,) or, to propagate when read, (posterior P (copy), order, dt, q_translation, q_rotation)
+    _P_from: tuple = field(repr=False, compare=False)
+
+    @property
+    def P(self) -> np.ndarray:
+        src = self._P_from
+        if len(src) > 1:
+            P, order, dt, q_t, q_r = src
+            F = transition(order, dt)
+            src = (F @ P @ F.T + process_noise(order, dt, q_t, q_r),)
+            object.__setattr__(self, "_P_from", src)
+        return src[0]
+
+
+def _pose(x: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+    """(4,4) ``[exp([delta]x) R_ref, p]`` of a state ``x`` (p = x[:3], delta = x[3:6]): what
+    ``rot_from_thetau(delta) @ R_ref`` gives, the same Rodrigues terms on Python floats (the
+    numpy form is ~30 us a call, this ~5 us; equal to rounding)."""
+    p0, p1, p2, t0, t1, t2 = x[:6].tolist()
+    theta = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    if theta < 1e-12:
+        s, c, u0, u1, u2 = 1.0, 0.0, t0, t1, t2  # I + [delta]x (rot_from_thetau's small angle)
+    else:
+        s, c, u0, u1, u2 = math.sin(theta), 1.0 - math.cos(theta), t0 / theta, t1 / theta, t2 / theta
+    # I + s K + c K K, K = [u]x
+    R = [[1.0 - c * (u1 * u1 + u2 * u2), -s * u2 + c * u0 * u1, s * u1 + c * u0 * u2],
+         [s * u2 + c * u0 * u1, 1.0 - c * (u0 * u0 + u2 * u2), -s * u0 + c * u1 * u2],
+         [-s * u1 + c * u0 * u2, s * u0 + c * u1 * u2, 1.0 - c * (u0 * u0 + u1 * u1)]]
+    B = R_ref.tolist()
+    rows = [[r[0] * B[0][k] + r[1] * B[1][k] + r[2] * B[2][k] for k in range(3)] for r in R]
+    return np.array([rows[0] + [p0], rows[1] + [p1], rows[2] + [p2], [0.0, 0.0, 0.0, 1.0]])
 
 
 class TargetObserver:
@@ -245,12 +307,15 @@ class TargetObserver:
         if self.t_s is None:
             return None
         dt = t_s - self.t_s
-        x, P = self._propagate(dt) if dt > 0.0 else (self.x, self.P)
-        T = np.eye(4)
-        T[:3, :3] = rot_from_thetau(x[3:6]) @ self.R_ref
-        T[:3, 3] = x[:3]
+        # the state term by term (propagate_state); the covariance when read (TargetEstimate.P)
+        if dt > 0.0:
+            x = propagate_state(self.x, self.order, dt)
+            P_from = (self.P.copy(), self.order, dt, self.params.q_translation, self.params.q_rotation)
+        else:
+            x, P_from = self.x, (self.P,)
+        T = _pose(x, self.R_ref)
         a = x[12:15].copy() if self.order == 3 else np.zeros(3)
-        return TargetEstimate(t_s=t_s, b_T_o=T, v=x[6:9].copy(), w=x[9:12].copy(), a=a, P=P)
+        return TargetEstimate(t_s=t_s, b_T_o=T, v=x[6:9].copy(), w=x[9:12].copy(), a=a, _P_from=P_from)
 
     def export_into(self, out: np.ndarray) -> None:
         """The posterior into ``out`` (25,): its time (s), b_p_o (3, m), b_thetau_o (3, rad), v (3),
