@@ -77,6 +77,7 @@ class SimCamera:
         self._ctl_sock: socket.socket | None = None
         self._hide_until_ns = 0
         self._stall_until_ns = 0
+        self._b_T_e = np.eye(4)  # the tool pose of the last exposure (set by _camera_pose)
 
     @classmethod
     def from_config(cls, options: dict, context) -> "SimCamera":
@@ -202,18 +203,20 @@ class SimCamera:
         return f
 
     def _camera_pose(self) -> np.ndarray:
+        """(4,4) w_T_c at this exposure; keeps the tool pose for the target (eye-to-hand)."""
         pose = self._pose_source()
         if pose is None:
             raise Timeout("sim camera: no robot pose yet")
         _, b_T_e = pose
-        return self._world.w_T_b @ b_T_e @ self._e_T_c
+        self._b_T_e = b_T_e
+        return self._world.w_T_c(b_T_e, self._e_T_c)
 
     def _render(self, w_T_c: np.ndarray, t_exp_ns: int, seq: int) -> np.ndarray:
         t_s = (t_exp_ns - self._t0_ns) * 1e-9
         start = self._control_start_s()
         visible = start is None or not any(a <= t_s - start < b for a, b in self._hide)
         visible = visible and t_exp_ns >= self._hide_until_ns
-        c_T_o = inv(w_T_c) @ self._world.w_T_o(t_s)
+        c_T_o = inv(w_T_c) @ self._world.w_T_o_at(t_s, self._b_T_e)
         opts = self._opts
         if self._wave > 0:
             g = 1.0 + self._wave * np.sin(2 * np.pi * t_s / self._wave_period_s)

@@ -43,6 +43,10 @@ class RobotConfig:
     e_T_c: np.ndarray  # (4,4) camera pose in the end-effector (flange / tilt link) frame
     limits: Limits
     options: dict
+    # "hand" (eye-in-hand: e_T_c) or "fixed" (eye-to-hand: b_T_c (4,4), the camera in the base
+    # frame, watching a target carried by the tool); vsd/control/mount.py maps the laws' twist
+    camera_mount: str = "hand"
+    b_T_c: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -128,6 +132,7 @@ class SimConfig:
     motion_amplitude_m: float
     motion_period_s: float
     seed: int
+    e_T_o: np.ndarray | None = None  # robot.camera_mount = "fixed": the target on the tool (4,4)
 
 
 @dataclass(frozen=True)
@@ -237,12 +242,19 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
     r = root.sub("robot")
     driver = r.str("driver")
     n_axes = r.int("axes", 6, lo=1, hi=7)
+    mount = r.str("camera_mount", "hand", choices=("hand", "fixed"))
+    if mount == "fixed" and not r.has("b_T_c"):
+        raise ConfigError("robot.b_T_c", 'is required with robot.camera_mount = "fixed" (the camera in the base frame)')
+    if mount == "hand" and r.has("b_T_c"):
+        raise ConfigError("robot.b_T_c", 'is only for robot.camera_mount = "fixed" (on the hand: robot.e_T_c)')
     robot = RobotConfig(
         driver=driver,
         rate_hz=r.float("rate_hz", 500.0, lo=1.0, hi=2000.0),
         e_T_c=r.pose("e_T_c", {"xyz": [0.0, 0.0, 0.0]}),
         limits=_limits(r.sub("limits"), n_axes),
         options=_options(r, "options"),
+        camera_mount=mount,
+        b_T_c=r.pose("b_T_c") if mount == "fixed" else None,
     )
     r.finish()
 
@@ -315,7 +327,8 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
         rcond=k.float("rcond", 1e-6, lo=0.0, lo_open=True, hi=0.5),
         delay_aware=k.bool("delay_aware", True),
         predict=k.bool("predict", True),
-        target_motion=k.str("target_motion", "estimate", choices=("estimate", "kalman", "none")),
+        # a fixed camera's target rides on the tool: its motion is the robot's own, never estimated
+        target_motion=_target_motion(k, mount),
         target_velocity_filter_s=k.float("target_velocity_filter_s", 0.3, lo=0.0, lo_open=True, hi=60.0),
         observer=parse_observer(k),
         lq=parse_lq(k),
@@ -341,8 +354,11 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
         motion_amplitude_m=s.float("motion_amplitude_m", 0.02, lo=0.0, hi=10.0),
         motion_period_s=s.float("motion_period_s", 8.0, lo=0.01, hi=1e6),
         seed=s.int("seed", 0, lo=0),
+        e_T_o=_sim_e_T_o(s, mount),
     )
     s.finish()
+    if mount == "fixed" and sim.target_motion != "none":
+        raise ConfigError("sim.target_motion", 'must be "none" with robot.camera_mount = "fixed" (the target rides on the tool)')
 
     z = root.sub("zenoh")
     zenoh = ZenohConfig(
@@ -388,6 +404,26 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
                   control=control, vision=vision, sim=sim, zenoh=zenoh, telemetry=telemetry,
                   runtime=runtime, source=source, raw=data, record=record, view=view,
                   safety=safety, ros2=ros2)
+
+
+def _target_motion(k: Section, mount: str) -> str:
+    if mount == "hand":
+        return k.str("target_motion", "estimate", choices=("estimate", "kalman", "none"))
+    value = k.str("target_motion", "none", choices=("estimate", "kalman", "none"))
+    if value != "none":
+        raise ConfigError("control.target_motion", 'must be "none" with robot.camera_mount = "fixed" '
+                                                   "(the target rides on the tool: its motion is the robot's own)")
+    return value
+
+
+def _sim_e_T_o(s: Section, mount: str):
+    """``sim.e_T_o``: the simulated target's pose on the tool (fixed camera only; default 5 cm
+    along the tool's z axis, facing along it)."""
+    if mount == "hand":
+        if s.has("e_T_o"):
+            raise ConfigError("sim.e_T_o", 'is only for robot.camera_mount = "fixed" (the target carried by the tool)')
+        return None
+    return s.pose("e_T_o", {"xyz": [0.0, 0.0, 0.05]})
 
 
 def _record_view(root: Section) -> tuple[RecordConfig, ViewConfig]:
@@ -496,6 +532,10 @@ def check_against_robot(cfg: Config, info) -> None:
     * The limit vectors have one value per command axis (6 for a twist, one per joint).
     """
     driver = cfg.robot.driver
+    if cfg.robot.camera_mount == "fixed" and info.kind != "arm":
+        raise ConfigError("robot.camera_mount", f'"fixed" needs an arm carrying the target, but robot.driver = '
+                                                f"{driver!r} is a {info.kind}: it cannot carry a target in view "
+                                                "of a fixed camera")
     if cfg.control.law == "ptu" and info.command_space != "joint_velocity":
         from vsd.control.laws import CAMERA_LAWS
 

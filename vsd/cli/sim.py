@@ -3,6 +3,7 @@
     vsd sim --law LAW (--case CASE | --case-file FILE) [--gain G] [--dt S]
             [--max-iterations N] [--json FILE] [--plot FILE] [--render [--tracker NAME]]
             [--record FILE.mcap [--record-images jpeg|raw|none]] [--limits [CONFIG]]
+            [--mount hand|fixed]
     vsd sim --compare (--case CASE | --case-file FILE) --plot FILE [--json FILE]
     vsd sim --target-motion MOTION [options]   (a moving target: vsd/cli/sim_tracking.py)
 
@@ -53,6 +54,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "camera's own motion (estimate, as MVTB's depthest), or the goal's Z* (constant)")
     p.add_argument("--depth-smoothing", type=float, default=0.0, metavar="S",
                    help="with --depth estimate: first-order filter weight of the previous estimate [0, 1)")
+    p.add_argument("--mount", choices=("hand", "fixed"), default=None,
+                   help="camera on the hand, or fixed in the base watching a target the tool carries "
+                        "(eye-to-hand, same relative start; default: the case's [mount], else hand)")
     p.add_argument("--tolerance-px", type=float, default=1.0,
                    help="convergence: every point within this many pixels of its goal")
     p.add_argument("--render", action="store_true",
@@ -182,10 +186,20 @@ def run(args: argparse.Namespace) -> int:
         limits, problem = daemon_limits(args)  # one per law: its own limiter state
         if problem:
             return _usage(problem)
+        fixed = None
+        if (args.mount or case.mount) == "fixed":
+            from vsd.sim.eye_to_hand import fixed_camera_for
+
+            if limits is not None or law == "ptu" or args.render:
+                if limits is not None:
+                    limits.release()
+                return _usage(f"--mount fixed runs the camera laws on the ideal camera (not {law}"
+                              f"{', --limits' if limits is not None else ''}{', --render' if args.render else ''})")
+            fixed = fixed_camera_for(case)
         r = simulate(case, law, gain=schedule, dt=args.dt, max_iterations=args.max_iterations,
                      delay_iterations=args.delay, rcond=args.rcond or RCOND,
                      tolerance_px=args.tolerance_px, measurer=measurer, limits=limits,
-                     depth=args.depth, depth_smoothing=args.depth_smoothing)
+                     depth=args.depth, depth_smoothing=args.depth_smoothing, mount=fixed)
         if limits is not None:
             limits.release()
         results.append(r)

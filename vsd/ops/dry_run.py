@@ -103,13 +103,13 @@ def _camera(cfg, b_T_e, report: DryRun):
 
 def _goal_check(cfg, b_T_e, meas, report: DryRun) -> None:
     """Where the goal puts the tool (from the measured target pose) against the envelope."""
-    from vsd.geometry.se3 import inv
-
     env = cfg.safety.envelope
     if meas is None or not meas.valid or meas.c_T_o is None:
         report.say("goal", "not checked (no target pose)")
         return
-    b_T_e_goal = b_T_e @ cfg.robot.e_T_c @ meas.c_T_o @ inv(cfg.goal.cd_T_o) @ inv(cfg.robot.e_T_c)
+    from vsd.control.mount import Mount  # the goal's tool pose depends on where the camera is
+
+    b_T_e_goal = Mount.from_config(cfg.robot).goal_tool_pose(b_T_e, meas.c_T_o, cfg.goal.cd_T_o)
     p = b_T_e_goal[:3, 3]
     report.data["goal_b_T_e"] = b_T_e_goal.tolist()
     outside = []

@@ -37,6 +37,7 @@ from vsd.control.kernels.codes import NOT_FINITE as STEP_NOT_FINITE
 from vsd.control.kernels.prepare import load_servo_command
 from vsd.control.laws import Features, Goal, get_law
 from vsd.control.limiter import VelocityLimiter
+from vsd.control.mount import Mount
 from vsd.control.lq import design as lq_design
 from vsd.control.observer import TargetObserver, covariance_in_base, pose_covariance_from_pixels
 from vsd.control.pinv import pinv_rank
@@ -131,6 +132,11 @@ class ServoController:
         self.c_T_e = inv(cfg.robot.e_T_c)
         self.e_V_c = twist_transform(cfg.robot.e_T_c)
         self.c_V_e = twist_transform(self.c_T_e)
+        # robot.camera_mount: "fixed" (eye-to-hand) maps the law's twist with the current b_T_e
+        # (vsd/control/mount.py), on the numpy step (the compiled kernel knows the hand only)
+        self.mount = Mount.from_config(cfg.robot)
+        if self.mount.fixed:
+            kernels = "numpy"
         self.law_name = cfg.control.law
         self.law = get_law(cfg.control.law)
         self.gain = cfg.control.gain
@@ -454,6 +460,8 @@ class ServoController:
             # c_now_T_c_cap = c_T_e inv(b_T_e_now) b_T_e_cap e_T_c: camera motion since capture.
             c_T_b = self.c_T_e @ inv(state.b_T_e)
             M = c_T_b @ b_T_e_cap @ self.e_T_c
+            if self.mount.fixed:  # the target moved since capture, not the camera
+                M = self.mount.features_motion(state.b_T_e, b_T_e_cap)
             P = np.column_stack([xy * Z[:, None], Z]) @ M[:3, :3].T + M[:3, 3]
             if self.estimate_target:
                 u_c = np.matmul(c_T_b[:3, :3], self.v_target_b)  # target velocity, current camera frame
@@ -469,7 +477,8 @@ class ServoController:
                 c_T_o = M @ c_T_o
         c_J_q = None
         if self.info.command_space == "joint_velocity":
-            c_J_q = np.matmul(self.c_V_e, self.jacobian(state.q))
+            c_J_q = (self.mount.camera_jacobian(self.jacobian(state.q), state.b_T_e) if self.mount.fixed
+                     else np.matmul(self.c_V_e, self.jacobian(state.q)))
         features = Features(xy=xy, Z=Z, c_T_o=c_T_o, c_J_q=c_J_q)
         gain = self.current_gain(self._error_x)
         self.status.gain = gain
@@ -497,6 +506,8 @@ class ServoController:
                 LJ_pinv, _, _ = pinv_rank(np.matmul(L, c_J_q))
                 qdot_ff = np.matmul(LJ_pinv, np.matmul(L, v_ff))
         if self.info.command_space == "twist":
+            if self.mount.fixed:
+                return self.mount.tool_twist_base(v_c, state.b_T_e)
             # Camera twist -> end-effector twist (at e's origin, in e) -> orientation of the base.
             v_e = np.matmul(self.e_V_c, v_c)
             R = state.b_T_e[:3, :3]

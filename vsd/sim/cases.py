@@ -40,6 +40,12 @@ Case file format (every key is required unless marked optional; units in bracket
     dt = 0.05            # [s] time a command is applied per iteration
     max_iterations = 400
 
+    [mount]              # optional table: where the camera is (vsd/sim/eye_to_hand.py)
+    camera = "hand"      # "hand" (default) or "fixed": the same relative start, the tool
+                         # carries the target past a camera fixed in the base
+    b_T_c = { xyz = [0.5, 0.0, 1.2], rpy_deg = [180.0, 0.0, 0.0] }  # fixed only (this default)
+    e_T_o = { xyz = [0.0, 0.0, 0.05] }                              # fixed only (this default)
+
 A bad file is rejected with one line naming the key (:class:`vsd.errors.ConfigError`).
 """
 
@@ -91,6 +97,9 @@ class Case:
     gain: float = 1.0
     dt: float = 0.05
     max_iterations: int = 400
+    mount: str = "hand"  # "fixed": eye-to-hand with b_T_c and e_T_o (None: the defaults)
+    b_T_c: np.ndarray | None = None
+    e_T_o: np.ndarray | None = None
 
 
 def _orthonormalize(T: np.ndarray) -> np.ndarray:
@@ -215,8 +224,16 @@ def parse_case(root_table: dict, name: str = "file") -> Case:
     dt = srv.float("dt", 0.05, lo=0.0, lo_open=True, hi=10.0)
     max_iterations = srv.int("max_iterations", 400, lo=1, hi=1_000_000)
     srv.finish()
+    mnt = root.sub("mount")
+    mount = mnt.str("camera", "hand", choices=("hand", "fixed"))
+    poses = {}
+    for key in ("b_T_c", "e_T_o"):
+        if mnt.has(key) and mount == "hand":
+            raise ConfigError(mnt.key(key), 'is only for mount.camera = "fixed"')
+        poses[key] = _orthonormalize(mnt.pose(key)) if mnt.has(key) else None
+    mnt.finish()
     root.finish()
     # poses are validated to 1e-4; the loop wants them exactly rigid
     return Case(name=name, width=width, height=height, K=K, points_w=points_w,
                 w_T_c0=_orthonormalize(w_T_c0), w_T_cd=_orthonormalize(w_T_cd), desired_uv=desired_uv, gain=gain, dt=dt,
-                max_iterations=max_iterations)
+                max_iterations=max_iterations, mount=mount, **poses)

@@ -9,7 +9,9 @@ a ``speedL`` twist: the camera centre moves with the linear velocity fixed in th
 (``w_R_c <- w_R_c exp([w dt]x)``).  (Holding the twist fixed in the moving camera frame
 instead, i.e. the SE(3) exponential, would bend PBVS's straight line into helix pieces.)
 
-The target frame o is the world frame w, so ``c_T_o = c_T_w``.  A measurement delay of d
+The target frame o is the world frame w, so ``c_T_o = c_T_w``.  With a fixed camera
+(``mount``, :mod:`vsd.sim.eye_to_hand`) ``w_T_c`` is still the camera relative to the target,
+but the tool carrying the target moves, not the camera.  A measurement delay of d
 iterations hands the law the measurement taken d iterations earlier.
 
 Stop rules: ``converged`` (every point within ``tolerance_px`` of its goal), ``stalled``
@@ -122,6 +124,8 @@ class SimResult:
     points_w: list = field(default_factory=list)
     w_T_cd: list = field(default_factory=list)
     limits: dict | None = None  # vsd sim --limits: what the daemon's limiter and envelope did
+    mount: str = "hand"  # "fixed": eye-to-hand (the tool carries the target)
+    tool_positions: list = field(default_factory=list)     # fixed: (k+1) x b_p_e [m]
 
     @property
     def iterations(self) -> int:
@@ -160,6 +164,9 @@ class SimResult:
                 out["depth_estimates"] = self.depth_estimates
         if self.limits is not None:
             out["limits"] = self.limits
+        if self.mount != "hand":
+            out["mount"] = self.mount
+            out["tool_positions"] = self.tool_positions
         return _finite(out)
 
 
@@ -203,16 +210,21 @@ def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None
              dt: float | None = None, max_iterations: int | None = None,
              delay_iterations: int = 0, rcond: float = RCOND, tolerance_px: float = 1.0,
              measurer: Measurer | None = None, limits=None, depth: str = "true",
-             depth_smoothing: float = 0.0, goal: Goal | None = None) -> SimResult:
+             depth_smoothing: float = 0.0, goal: Goal | None = None, mount=None) -> SimResult:
     """Run ``law_name`` on ``case``; gain/dt/max_iterations default to the case's.  ``limits``:
     a :class:`vsd.sim.limits.DaemonLimits`, moving the camera as the daemon's limiter and
     envelope would (None: the law's command is held exactly).  ``depth``: the point depths the
     law gets: "true" (the measurement's), "estimate" (from the camera's own motion,
     vsd.control.depth.DepthEstimator, starting at the goal's Z*; ``depth_smoothing`` its
     filter) or "constant" (Z = Z*).  ``goal``: the law's goal (default: from the case's desired
-    pose, :func:`goal_for`; teach by showing gives one from the reference image alone)."""
+    pose, :func:`goal_for`; teach by showing gives one from the reference image alone).
+    ``mount``: None (eye-in-hand) or a :class:`vsd.sim.eye_to_hand.FixedCamera` (eye-to-hand:
+    the same relative start, the tool moves the target; not with ``limits`` nor ``ptu``)."""
     if depth not in ("true", "estimate", "constant"):
         raise ValueError(f"depth must be true, estimate or constant, got {depth!r}")
+    if mount is not None and (limits is not None or law_name == "ptu"):
+        raise ValueError("a fixed camera (eye-to-hand) runs the camera laws without --limits "
+                         "(ptu is a pan-tilt law; the daemon's limiter acts on the camera here)")
     law = get_law(law_name)
     schedule = gain if isinstance(gain, GainSchedule) else GainSchedule(
         gain=case.gain if gain is None else float(gain))
@@ -233,7 +245,8 @@ def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None
                     delay_iterations=delay_iterations, max_iterations=max_iterations,
                     desired_uv=case.desired_uv.tolist(),
                     width=case.width, height=case.height, points_w=case.points_w.tolist(),
-                    w_T_cd=case.w_T_cd.tolist(), depth=depth)
+                    w_T_cd=case.w_T_cd.tolist(), depth=depth,
+                    mount="hand" if mount is None else "fixed")
     if schedule.delay_aware:
         decision = clamp_gain(schedule.gain, dt, delay_iterations * dt)
         res.gain_bound = decision.bound
@@ -246,6 +259,8 @@ def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None
         res.min_point_depth_m = min(res.min_point_depth_m, float(Z_true.min()))
         res.camera_positions.append(w_T_c[:3, 3].tolist())
         res.camera_axes.append(w_T_c[:3, :3].tolist())
+        if mount is not None:
+            res.tool_positions.append(mount.tool_pose(w_T_c)[:3, 3].tolist())
         res.max_camera_distance_m = max(res.max_camera_distance_m,
                                         float(np.linalg.norm(w_T_c[:3, 3] - centroid)))
         if Z_true.min() <= 0.0:
@@ -322,6 +337,8 @@ def simulate(case: Case, law_name: str, gain: float | GainSchedule | None = None
         w_T_c_before = w_T_c.copy()
         if limits is not None:
             w_T_c = limits.move(w_T_c, v, dt)
+        elif mount is not None:
+            w_T_c = mount.move(w_T_c, v, dt)
         else:
             R = w_T_c[:3, :3]
             w_T_c[:3, 3] += (R @ v[:3]) * dt

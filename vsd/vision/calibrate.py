@@ -372,14 +372,16 @@ def camera_toml(cal: CameraCalibration, source: str = "") -> str:
 
 
 def hand_eye_toml(cal: HandEyeCalibration, source: str = "") -> str:
-    """A ``[robot]`` fragment (``e_T_c``) for eye-in-hand; a commented ``b_T_c`` for eye-to-hand."""
+    """A ``[robot]`` fragment: ``e_T_c`` for eye-in-hand; ``camera_mount = "fixed"`` and
+    ``b_T_c`` for eye-to-hand (the camera in the robot base frame)."""
     rows = ",\n    ".join("[" + ", ".join(_num(v) for v in row) + "]" for row in cal.X)
     head = (f"# vsd calibrate hand-eye{(' from ' + source) if source else ''} ({cal.method}, {cal.setup}): "
             f"{len(cal.used)} views, target pose spread {cal.translation_rms_m * 1000:.2f} mm / "
             f"{cal.rotation_rms_deg:.3f} deg RMS")
     if cal.setup == "eye-in-hand":
         return f"{head}\n[robot]\ne_T_c = [\n    {rows},\n]\n"
-    return f"{head}\n# camera pose in the robot base frame (eye-to-hand):\n# b_T_c = [\n#     {rows.replace(chr(10), chr(10) + '#')},\n# ]\n"
+    return (f"{head}\n[robot]\ncamera_mount = \"fixed\"   # eye-to-hand: the camera pose in the robot base frame\n"
+            f"b_T_c = [\n    {rows},\n]\n")
 
 
 def parse_camera_toml(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
