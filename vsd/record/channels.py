@@ -9,7 +9,7 @@ from vsd.record import schema as sc
 class ChannelSet:
     """Typed channels for the foxglove topics, JSON channels for the vsd topics, on ``ctx``."""
 
-    def __init__(self, ctx, images: str = "jpeg"):
+    def __init__(self, ctx, images: str = "jpeg", snapshots: bool = False):
         import foxglove
         from foxglove.channels import (CameraCalibrationChannel, CompressedImageChannel, FrameTransformsChannel,
                                        ImageAnnotationsChannel, LogChannel, RawImageChannel)
@@ -22,13 +22,21 @@ class ChannelSet:
         self.tf = FrameTransformsChannel(sc.TOPIC_TF, context=ctx)
         self.log = LogChannel(sc.TOPIC_LOG, context=ctx)
         self.json = {t: foxglove.Channel(t, schema=sc.json_schema(t), context=ctx) for t in sc.JSON_TOPICS}
+        # the recorder only: the controller's state a replay starts from (vsd/record/snapshot.py)
+        self.snapshot = None
+        if snapshots:
+            from vsd.record import snapshot
+
+            self.snapshot = foxglove.Channel(snapshot.TOPIC, message_encoding=snapshot.ENCODING, context=ctx,
+                                             schema=foxglove.Schema(name=snapshot.SCHEMA, encoding=snapshot.ENCODING,
+                                                                    data=b""))
 
     def log_json(self, topic: str, text: bytes, log_time_ns: int) -> None:
         self.json[topic].log(text, log_time=log_time_ns)
 
     def close(self) -> None:
         for ch in (self.image, self.image_raw, self.calibration, self.annotations, self.tf, self.log,
-                   *self.json.values()):
+                   self.snapshot, *self.json.values()):
             if ch is not None:
                 try:
                     ch.close()

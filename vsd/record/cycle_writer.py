@@ -38,6 +38,11 @@ class CycleWriter:
         self._mode_index = {m: i for i, m in enumerate(SERVO_MODES)}
         self._robot_mode_index = {m: i for i, m in enumerate(ROBOT_MODES)}
         self.written = 0
+        # the ServoController (set by the control loop): its state goes out when the recorder
+        # asks (a new file: vsd/record/snapshot.py), at the end of the next cycle
+        self.controller = None
+        self._snapshots_seen = wanted.snapshot_requests if hasattr(wanted, "snapshot_requests") else 0
+        self.snapshots = self.snapshot_failures = 0
         # views made once: filling them costs no slicing on the control thread
         r, lay = self.rec, layout
         i = layout.idx
@@ -153,3 +158,24 @@ class CycleWriter:
             self.written += 1
         else:
             self.ring.count_drop()  # the bus process fell behind: count, never wait
+        if self.controller is not None and getattr(self.wanted, "snapshot_requests", 0) != self._snapshots_seen:
+            self._snapshot(cycle)
+
+    def _snapshot(self, cycle: int) -> None:
+        """The controller's state after this cycle into the ring (about 1-2 ms, once per new
+        file; the cycle's compute time is already taken).  No room: asked again next cycle."""
+        from vsd.record import snapshot
+
+        try:
+            blob = snapshot.capture(self.controller, cycle)
+            recs = snapshot.chunk_records(blob, self.snapshots + 1, cycle, self.ring.record_bytes)
+        except Exception:  # never the control loop's end: the file just cannot be replayed exactly
+            self._snapshots_seen = self.wanted.snapshot_requests
+            self.snapshot_failures += 1
+            return
+        if self.ring.capacity - len(self.ring) < len(recs):
+            return
+        self._snapshots_seen = self.wanted.snapshot_requests
+        self.snapshots += 1
+        for r in recs:
+            self.ring.push(r)

@@ -32,7 +32,7 @@ class Recorder:
         self.rcfg = rcfg
         self.metadata = metadata
         self.ctx = foxglove.Context()
-        self.channels = ChannelSet(self.ctx, rcfg.images)
+        self.channels = ChannelSet(self.ctx, rcfg.images, snapshots=True)
         self.writer = None
         self.path: str | None = None  # the first file of the current recording
         self.current: str | None = None  # the file being written
@@ -41,6 +41,7 @@ class Recorder:
         self.opened_at = 0.0
         self.flushed_at = 0.0
         self.new_file = False  # set on open: the next frame sends the calibration again
+        self.snapshot_wanted = False  # set on open: ask the control thread for its state
 
     @property
     def active(self) -> bool:
@@ -71,7 +72,7 @@ class Recorder:
         self.writer, self.current = w, path
         self.files.append(path)
         self.opened_at = self.flushed_at = time.monotonic()
-        self.new_file = True
+        self.new_file = self.snapshot_wanted = True
 
     def tick(self) -> None:
         """Flush (end the chunk) every ``flush_s``; rotate past ``rotate_mb`` or ``rotate_s``."""

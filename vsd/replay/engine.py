@@ -82,6 +82,8 @@ class ReplayResult:
     frames_processed: int = 0
     frames_missing: int = 0
     starts_at_cycle: int = 0
+    state_restored_after: int | None = None  # a file started mid-run: the recorded state's cycle
+    cycles_before_state: int = 0  # that file's records before it (not replayed)
     cycle_gaps: int = 0  # records the recorder dropped (cycle numbers skipped)
     truncated: bool = False
     notes: list = field(default_factory=list)
@@ -113,6 +115,7 @@ class ReplayResult:
                                              else self.first_measurement_divergence.to_json()),
             "frames_processed": self.frames_processed, "frames_missing": self.frames_missing,
             "starts_at_cycle": self.starts_at_cycle, "cycle_gaps": self.cycle_gaps,
+            "state_restored_after": self.state_restored_after, "cycles_before_state": self.cycles_before_state,
             "truncated": self.truncated, "notes": self.notes,
         }
 
@@ -315,6 +318,7 @@ def replay(rec: Recording, options: ReplayOptions | None = None) -> ReplayResult
     meas = None  # the Measurement object the step holds (identity tells it "new")
     last_seq = None
     prev_cycle = None
+    state_after = None  # the cycle after which the recorded controller state was restored
     for c in rec.cycles():
         if opts.max_cycles is not None and len(res.cycles) >= opts.max_cycles:
             break
@@ -323,9 +327,17 @@ def replay(rec: Recording, options: ReplayOptions | None = None) -> ReplayResult
             now_s = float(c["now_s"])
         except (KeyError, TypeError, ValueError):
             raise RecordingError(f"{rec.path}: a {sc.TOPIC_CYCLE} record without cycle/now_s") from None
+        if prev_cycle is None and state_after is None and cycle > 1:
+            state_after = _restore_state(rec, ctl, opts, res, cycle)
+            if state_after is not None:
+                meas = ctl._last_meas  # the object the step holds: "new" is told by identity
+                last_seq = None if meas is None else meas.seq
+        if state_after is not None and cycle <= state_after:
+            res.cycles_before_state += 1  # before the state the file's replay starts from
+            continue
         if prev_cycle is None:
             res.starts_at_cycle = cycle
-            if cycle > 1:
+            if cycle > 1 and state_after is None:
                 res.notes.append(f"the recording starts at cycle {cycle}: the controller's state before it is "
                                  f"not recorded, so the first commands need not reproduce")
         elif cycle != prev_cycle + 1:
@@ -362,6 +374,36 @@ def replay(rec: Recording, options: ReplayOptions | None = None) -> ReplayResult
     if not res.cycles:
         raise RecordingError(f"{rec.path}: no {sc.TOPIC_CYCLE} records: nothing to replay")
     return res
+
+
+def _restore_state(rec: Recording, ctl, opts: ReplayOptions, res: ReplayResult, first_cycle: int) -> int | None:
+    """A file that starts mid-run (cycle ``first_cycle``): restore the controller's state the
+    recorder logged at the file's start (``/vsd/replay_state``, vsd/record/snapshot.py) into
+    ``ctl``; returns the cycle it follows, or None (no usable state: a note says why)."""
+    from vsd.record import snapshot
+
+    if opts.overrides:
+        res.notes.append(f"the recording starts at cycle {first_cycle}: with overrides the controller starts "
+                         f"afresh (the recorded state belongs to the recorded config)")
+        return None
+    for _topic, _t, data in rec.messages([snapshot.TOPIC]):
+        try:
+            snap = snapshot.read(data)
+        except ValueError as exc:
+            res.notes.append(f"the controller state at the start of {rec.path} is unusable: {exc}")
+            return None
+        if snap["after_cycle"] + 1 < first_cycle:
+            continue  # older than this file's first cycle (cannot happen within one file)
+        snapshot.restore(ctl, snap)
+        res.state_restored_after = snap["after_cycle"]
+        res.notes.append(f"the recording starts at cycle {first_cycle}: the controller's recorded state after "
+                         f"cycle {snap['after_cycle']} was restored; the replay starts at the next cycle")
+        if snap["missing"]:
+            res.notes.append(f"not in the recorded controller state (did not pickle): {', '.join(snap['missing'])}")
+        return snap["after_cycle"]
+    res.notes.append(f"the recording starts at cycle {first_cycle} and holds no controller state "
+                     f"({snapshot.TOPIC}): the first commands need not reproduce")
+    return None
 
 
 def _replay_cycle(ctl, c: dict, remeasure, res: ReplayResult, opts: ReplayOptions, n_points: int,

@@ -118,6 +118,7 @@ def control_loop(d) -> None:
     cyc = d.cycle_writer  # the per-cycle record for the recorder (vsd/record/cycle_writer.py), or None
     if cyc is not None:
         ctl.command_time_s = cyc.wrap_time_source(ctl.command_time_s)
+        cyc.controller = ctl  # its state at the start of each recorded file (vsd/record/snapshot.py)
     ctl.limiter.ticks = effect_ns is not None
     sched.start()
     d.control_start_s = (d.clock.now_ns() - d.t0_ns) * 1e-9

@@ -601,7 +601,10 @@ class Daemon:
         because it was behind (None: no recording channels)."""
         if self.ch_cycles is None:
             return getattr(self, "_record_counts_at_close", None)
-        return {"cycles_sent": int(self.ch_cycles.pushed), "cycles_dropped": int(self.ch_cycles.dropped),
+        # cycle records only: the ring also carries the controller snapshots (vsd/record/snapshot.py)
+        cw = self.cycle_writer
+        return {"cycles_sent": int(cw.written if cw is not None else self.ch_cycles.pushed),
+                "cycles_dropped": int(self.ch_cycles.dropped),
                 "frames_sent": int(self.ch_frames.pushed), "frames_dropped": int(self.ch_frames.dropped)}
 
     def status_record(self) -> dict:
