@@ -38,6 +38,8 @@ async def watch(url: str, seconds: float, topics=None, connect_timeout_s: float 
         while t_end is None or time.monotonic() < t_end:
             try:
                 raw = await asyncio.wait_for(ws.recv(), timeout=1.0)
+            except websockets.exceptions.ConnectionClosed:
+                break  # the server stopped (the daemon's run ended first): what arrived so far
             except asyncio.TimeoutError:
                 if t_end is None and time.monotonic() > deadline + connect_timeout_s:
                     break
