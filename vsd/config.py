@@ -106,6 +106,8 @@ class ControlConfig:
     # "kalman": the target observer's table; the LQ servo's table (vsd/control/tracking_config.py)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
     lq: LQConfig = field(default_factory=LQConfig)
+    # [control.joint_limit_avoidance]: the null-space secondary task (vsd/control/joint_limit_task.py)
+    joint_limit_avoidance: object = None
 
 
 @dataclass(frozen=True)
@@ -332,6 +334,7 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
         target_velocity_filter_s=k.float("target_velocity_filter_s", 0.3, lo=0.0, lo_open=True, hi=60.0),
         observer=parse_observer(k),
         lq=parse_lq(k),
+        joint_limit_avoidance=_joint_limit_avoidance(k),
     )
     k.finish()
     _check_law(control.law)
@@ -394,6 +397,9 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
     rt.finish()
     record, view = _record_view(root)
     safety = parse_safety(root, n_axes)
+    if control.joint_limit_avoidance is not None and (safety.joints.limits_rad is None or safety.joints.kinematics is None):
+        raise ConfigError("control.joint_limit_avoidance", "needs [safety.joints] with limits_deg and kinematics "
+                                                           "(the arm's joint limits and model)")
     ros2 = parse_ros2(root.sub("ros2"), name, telemetry.state_rate_hz)
     root.finish()
     if not telemetry.enabled and (record.enabled or view.enabled):
@@ -404,6 +410,12 @@ def parse_config(data: dict, source: str = "<dict>") -> Config:
                   control=control, vision=vision, sim=sim, zenoh=zenoh, telemetry=telemetry,
                   runtime=runtime, source=source, raw=data, record=record, view=view,
                   safety=safety, ros2=ros2)
+
+
+def _joint_limit_avoidance(k: Section):
+    from vsd.control.joint_limit_task import parse_joint_limit_avoidance  # noqa: PLC0415
+
+    return parse_joint_limit_avoidance(k)
 
 
 def _target_motion(k: Section, mount: str) -> str:
@@ -536,6 +548,9 @@ def check_against_robot(cfg: Config, info) -> None:
         raise ConfigError("robot.camera_mount", f'"fixed" needs an arm carrying the target, but robot.driver = '
                                                 f"{driver!r} is a {info.kind}: it cannot carry a target in view "
                                                 "of a fixed camera")
+    if cfg.control.joint_limit_avoidance is not None and info.command_space != "twist":
+        raise ConfigError("control.joint_limit_avoidance", f"runs on a twist robot with an arm model; robot.driver = "
+                                                           f"{driver!r} takes {info.command_space} commands")
     if cfg.control.law == "ptu" and info.command_space != "joint_velocity":
         from vsd.control.laws import CAMERA_LAWS
 

@@ -37,6 +37,7 @@ from vsd.control.kernels.codes import NOT_FINITE as STEP_NOT_FINITE
 from vsd.control.kernels.prepare import load_servo_command
 from vsd.control.laws import Features, Goal, get_law
 from vsd.control.limiter import VelocityLimiter
+from vsd.control.joint_limit_task import JointLimitTask
 from vsd.control.mount import Mount
 from vsd.control.lq import design as lq_design
 from vsd.control.observer import TargetObserver, covariance_in_base, pose_covariance_from_pixels
@@ -136,6 +137,11 @@ class ServoController:
         # (vsd/control/mount.py), on the numpy step (the compiled kernel knows the hand only)
         self.mount = Mount.from_config(cfg.robot)
         if self.mount.fixed:
+            kernels = "numpy"
+        # [control.joint_limit_avoidance]: the null-space secondary task (twist robots, numpy step)
+        self.joint_task = (JointLimitTask(cfg, self.mount)
+                           if cfg.control.joint_limit_avoidance is not None and info.command_space == "twist" else None)
+        if self.joint_task is not None:
             kernels = "numpy"
         self.law_name = cfg.control.law
         self.law = get_law(cfg.control.law)
@@ -507,11 +513,12 @@ class ServoController:
                 qdot_ff = np.matmul(LJ_pinv, np.matmul(L, v_ff))
         if self.info.command_space == "twist":
             if self.mount.fixed:
-                return self.mount.tool_twist_base(v_c, state.b_T_e)
+                return self._with_joint_task(self.mount.tool_twist_base(v_c, state.b_T_e), state, xy, Z)
             # Camera twist -> end-effector twist (at e's origin, in e) -> orientation of the base.
             v_e = np.matmul(self.e_V_c, v_c)
             R = state.b_T_e[:3, :3]
-            return np.concatenate([np.matmul(R, v_e[:3]), np.matmul(R, v_e[3:])])
+            return self._with_joint_task(np.concatenate([np.matmul(R, v_e[:3]), np.matmul(R, v_e[3:])]),
+                                         state, xy, Z)
         if out.qdot is not None:
             qdot = out.qdot
         else:
@@ -520,6 +527,13 @@ class ServoController:
         if self.lq is not None:
             qdot = self._lq_feedback(qdot)
         return qdot if qdot_ff is None else qdot + qdot_ff
+
+    def _with_joint_task(self, v_b: np.ndarray, state: RobotState, xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
+        """The law's tool twist plus the joint-limit secondary task's (when configured)."""
+        if self.joint_task is None:
+            return v_b
+        dv = self.joint_task.tool_twist(state.q, state.b_T_e, xy, Z, self.goal.s)
+        return v_b if dv is None else v_b + dv
 
     # -- moving targets: the observer and the LQ servo (issue 16) ------------------------------
     def _observe(self, meas: Measurement) -> None:
