@@ -10,7 +10,7 @@ camera-to-target start.  A measurement, not a test.
 
 "met" (exit 0): every law that converges on the hand converges on the fixed camera too.
 
-    python benchmarks/eye_to_hand.py [--daemon] [--duration S] [--json FILE]
+    python benchmarks/eye_to_hand.py [--daemon [--duration S] [--rate-hz HZ]] [--json FILE]
 """
 
 from __future__ import annotations
@@ -44,14 +44,15 @@ def offline_rows() -> list[dict]:
     return rows
 
 
-def daemon_run(config: str | None, law: str, duration_s: float) -> dict:
+def daemon_run(config: str | None, law: str, duration_s: float, rate_hz: float) -> dict:
     """One ``vsd run --until-converged`` (subprocess, loopback only, no telemetry)."""
     with tempfile.TemporaryDirectory() as tmp:
         summary = Path(tmp) / "summary.json"
         argv = [sys.executable, "-m", "vsd", "run", "--until-converged", "--duration", str(duration_s),
                 "--summary-json", str(summary), "--set", f'control.law="{law}"',
                 "--set", 'control.target_motion="none"', "--set", "telemetry.enabled=false",
-                "--set", "runtime.fifo_priority=0", "--set", 'runtime.progress="never"']
+                "--set", "runtime.fifo_priority=0", "--set", 'runtime.progress="never"',
+                "--set", f"robot.rate_hz={rate_hz}"]
         if config:
             argv += ["--config", config]
         try:  # a cold compiled-kernel cache (hand runs) can take minutes to build on a loaded machine
@@ -67,13 +68,13 @@ def daemon_run(config: str | None, law: str, duration_s: float) -> dict:
             "missed_deadlines": s["missed_deadlines"]}
 
 
-def daemon_rows(duration_s: float) -> list[dict]:
+def daemon_rows(duration_s: float, rate_hz: float) -> list[dict]:
     from vsd.control.laws import CAMERA_LAWS
 
     rows = []
     for law in CAMERA_LAWS:
         for mount, config in (("hand", None), ("fixed", str(E2H_CONFIG))):
-            r = daemon_run(config, law, duration_s)
+            r = daemon_run(config, law, duration_s, rate_hz)
             rows.append({"where": "daemon", "case": "default start", "law": law, "mount": mount, **r})
             print(f"daemon {law:12s} {mount:5s} converged {r['converged']!s:5s} "
                   f"t {r.get('time_to_converge_s')} s  final {r.get('final_error_px')} px {r.get('error', '')}",
@@ -111,6 +112,9 @@ def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--daemon", action="store_true", help="also run the daemon on simulated hardware")
     p.add_argument("--duration", type=float, default=30.0, help="--daemon: at most this long per run [s]")
+    p.add_argument("--rate-hz", type=float, default=125.0,
+                   help="--daemon: robot.rate_hz for both mounts (125, a CB3's rate: a loaded machine "
+                        "misses most 2 ms periods, and that, not the mount, then decides the run)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     if args.json:
@@ -122,7 +126,7 @@ def main(argv: list[str]) -> int:
             return 2
     rows = offline_rows()
     if args.daemon:
-        rows += daemon_rows(args.duration)
+        rows += daemon_rows(args.duration, args.rate_hz)
     print(table(rows))
     ok, misses = met(rows)
     print("met: every law converging on the hand converges with the fixed camera" if ok
