@@ -108,6 +108,52 @@ def test_nothing_is_written_while_no_consumer_wants_it_and_a_full_ring_drops_and
     assert d["state"] is None and d["measurement"] is None and not d["stepped"]
 
 
+class _Ctl:
+    """A controller-like object: its attributes are what a snapshot carries."""
+
+    def __init__(self):
+        self.gain = 1.5
+        self.history = np.arange(3000.0)  # > one ring record: several chunks
+
+
+def test_a_snapshot_request_puts_the_state_after_the_cycle_and_waits_for_room(shm, monkeypatch):
+    from vsd.record import snapshot
+
+    lay = _layout()
+    ring = shm(ShmRing(64, lay.nbytes))
+    on = shm(ShmSwitch())
+    on.set(True)
+    w = CycleWriter(lay, ring, on, 0)
+    w.controller = _Ctl()
+    captures = []
+    real = snapshot.capture
+    monkeypatch.setattr(snapshot, "capture", lambda c, k: captures.append(k) or real(c, k))
+    w.begin(0, False)
+    w.end(0, "disabled", 0, 0, 0, np.zeros(6), np.zeros((4, 2)))
+    assert len(ring) == 1 and not captures  # nothing asked
+    on.request_snapshot()
+    w._snapshot_records = 70  # more than the ring has room for: nothing is even pickled
+    for k in (1, 2):
+        w.begin(k, False)
+        w.end(k, "disabled", 0, 0, 0, np.zeros(6), np.zeros((4, 2)))
+    assert not captures and len(ring) == 3
+    w._snapshot_records = 4
+    w.begin(3, False)
+    w.end(3, "disabled", 0, 0, 0, np.zeros(6), np.zeros((4, 2)))
+    assert captures == [3] and w.snapshots == 1
+    recs = [np.frombuffer(ring.pop(), dtype=np.float64) for _ in range(len(ring))]
+    assert [r[0] for r in recs[:4]] == [0, 1, 2, 3]  # the cycle records, then the chunks
+    a = snapshot.Assembler()
+    done = [a.add(r.tobytes()) for r in recs[4:]]
+    after, blob = done[-1]
+    snap = snapshot.read(blob)
+    assert after == 3 and snap["after_cycle"] == 3 and snap["state"]["gain"] == 1.5
+    assert np.array_equal(snap["state"]["history"], np.arange(3000.0))
+    w.begin(4, False)  # answered: no second snapshot
+    w.end(4, "disabled", 0, 0, 0, np.zeros(6), np.zeros((4, 2)))
+    assert captures == [3] and len(ring) == 1
+
+
 def test_frames_through_their_ring(shm):
     n = record_size(4)
     ring = shm(ShmRing(2, frame_record_bytes(64, 48, n)))

@@ -43,6 +43,7 @@ class CycleWriter:
         self.controller = None
         self._snapshots_seen = wanted.snapshot_requests if hasattr(wanted, "snapshot_requests") else 0
         self.snapshots = self.snapshot_failures = 0
+        self._snapshot_records = 128  # ring records a snapshot needs (~250 KB), refined by the last one
         # views made once: filling them costs no slicing on the control thread
         r, lay = self.rec, layout
         i = layout.idx
@@ -163,9 +164,13 @@ class CycleWriter:
 
     def _snapshot(self, cycle: int) -> None:
         """The controller's state after this cycle into the ring (about 1-2 ms, once per new
-        file; the cycle's compute time is already taken).  No room: asked again next cycle."""
+        file; the cycle's compute time is already taken).  No room: tried again next cycle,
+        the room checked before anything is pickled (a ring the recorder fell behind on does not
+        cost a pickle per cycle)."""
         from vsd.record import snapshot
 
+        if self.ring.capacity - len(self.ring) < self._snapshot_records:
+            return
         try:
             blob = snapshot.capture(self.controller, cycle)
             recs = snapshot.chunk_records(blob, self.snapshots + 1, cycle, self.ring.record_bytes)
@@ -173,6 +178,7 @@ class CycleWriter:
             self._snapshots_seen = self.wanted.snapshot_requests
             self.snapshot_failures += 1
             return
+        self._snapshot_records = len(recs) + len(recs) // 4  # the next one: room for a bigger state
         if self.ring.capacity - len(self.ring) < len(recs):
             return
         self._snapshots_seen = self.wanted.snapshot_requests
