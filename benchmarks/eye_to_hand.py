@@ -6,7 +6,8 @@ camera-to-target start.  A measurement, not a test.
   the default fixed camera of vsd/sim/eye_to_hand.py; steps and final error per run;
 * ``--daemon``: ``vsd run --until-converged`` on the simulated arm and camera, the embedded
   default (hand) against configs/sim-eye-to-hand.toml (fixed; the same start), one run per law
-  and mount (``control.target_motion = "none"`` on both, the fixed camera's only choice).
+  and mount (``control.target_motion = "none"`` on both, the fixed camera's only choice; 15
+  frames/s and ``--rate-hz``, so a loaded machine still runs most control periods).
 
 "met" (exit 0): every law that converges on the hand converges on the fixed camera too.
 
@@ -52,7 +53,7 @@ def daemon_run(config: str | None, law: str, duration_s: float, rate_hz: float) 
                 "--summary-json", str(summary), "--set", f'control.law="{law}"',
                 "--set", 'control.target_motion="none"', "--set", "telemetry.enabled=false",
                 "--set", "runtime.fifo_priority=0", "--set", 'runtime.progress="never"',
-                "--set", f"robot.rate_hz={rate_hz}"]
+                "--set", f"robot.rate_hz={rate_hz}", "--set", "camera.fps=15.0"]
         if config:
             argv += ["--config", config]
         try:  # a cold compiled-kernel cache (hand runs) can take minutes to build on a loaded machine
