@@ -157,3 +157,17 @@ def test_soft_bounds_vectorised_equals_the_scalar_one():
     a, j = rng.uniform(0.5, 3, 50), rng.uniform(5, 60, 50)
     want = [env.soft_bound(*x, 0.004) for x in zip(d, m, vm, a, j)]
     np.testing.assert_allclose(env.soft_bounds(d, m, vm, a, j, 0.004), want, rtol=1e-12, atol=1e-15)
+
+
+def test_a_row_past_its_boundary_moves_the_command_back_out_not_to_rest():
+    # one row with b < 0 (past the boundary): the projection meets it exactly, to rounding; the
+    # final check once read that rounding as "over" and stopped the command (494 of these 2000)
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        G = rng.normal(size=(1, 6))
+        b = np.array([-abs(rng.normal()) * 0.1])
+        v0 = rng.normal(size=6)
+        v, acted = env.project_onto_rows(v0, G, b)
+        if float(G[0] @ v0) > b[0]:  # it had to act: onto the row (moving back out at the bound's rate)
+            assert acted[0]
+            assert abs(float(G[0] @ v) - b[0]) <= 1e-12 * (1.0 + abs(b[0])), (G, b, v)

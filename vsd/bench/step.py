@@ -14,6 +14,8 @@ and of the limiter update inside each controller's step, and the servo-command r
 And the start-up cost the compiled step adds to ``vsd run`` (a fresh interpreter
 importing the controller with and without loading the kernels from the cache; ``--cold``
 also compiles into an empty cache).
+Variants: ``ibvs+safety`` (with ``[safety]``'s envelope) and ``ibvs+kalman`` (with
+``target_motion = "kalman"``), the same protocol.
 Targets: ibvs compiled step <= 1/10 of the numpy step; every law's compiled step <= 30 us p50;
 start-up added <= 2 s of CPU (warm cache; the wall time is printed beside it).  Exits 1 when a target or the equivalence check fails.
 """
@@ -67,6 +69,16 @@ PTU_OVERRIDES = {
 PTU_OPTIONS = {"tilt_offset_m": [0.0, 0.0, 0.05], "initial_deg": [6.0, -4.0]}
 ARM_OVERRIDES = {"robot": {"rate_hz": RATE_HZ},
                  "sim": {"target_motion": "circle", "motion_amplitude_m": 0.02, "motion_period_s": 6.0}}
+#: the step with more in it (issue 11): "law+what" runs the law with these config sections added
+#: ([safety]: all four envelope kinds around the simulated arm's start, none of them active there,
+#: so the guard builds and checks every row each cycle; kalman: the target observer's prediction)
+VARIANTS = {
+    "ibvs+safety": ("ibvs", {"safety": {"envelope": {
+        "workspace_min": [0.2, -0.4, 0.1], "workspace_max": [0.8, 0.4, 0.8],
+        "keepout": [{"min": [0.6, 0.2, 0.0], "max": [0.7, 0.3, 0.2]}],
+        "max_tilt_deg": 45.0, "max_distance_m": 0.5}}}),
+    "ibvs+kalman": ("ibvs", {"control": {"target_motion": "kalman"}}),
+}
 
 
 class Rig:
@@ -74,8 +86,9 @@ class Rig:
     (a ServoController); ``shadow`` controllers are stepped with the same inputs."""
 
     def __init__(self, law: str, kernels: tuple[str, ...] = ("numpy", "compiled")):
+        law, extra = VARIANTS.get(law, (law, {}))
         over = PTU_OVERRIDES if law == "ptu" else ARM_OVERRIDES
-        self.cfg = load_config(None, {**over, "control": {"law": law}})
+        self.cfg = load_config(None, {**over, **extra, "control": {**extra.get("control", {}), "law": law}})
         self.clock = FakeClock(start_ns=0)
         ctx = DriverContext("robot.options", self.clock.now_ns, self.cfg)
         options = PTU_OPTIONS if law == "ptu" else self.cfg.robot.options  # not merged with the arm's
@@ -243,17 +256,19 @@ def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="vsd bench step", description=doc_summary(__doc__))
     p.add_argument("--cycles", type=int, default=5000, help="timed cycles per law (default 5000)")
     p.add_argument("--warmup", type=int, default=500, help="untimed cycles first (default 500)")
-    p.add_argument("--laws", default=None, help="comma-separated subset (default: all)")
+    p.add_argument("--laws", default=None, help="comma-separated subset of the laws and the variants "
+                   f"{', '.join(VARIANTS)} (default: all)")
     p.add_argument("--cold", action="store_true", help="also time a compile into an empty cache")
     p.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON")
     a = p.parse_args(argv)
-    laws = list(LAWS)
+    laws = list(LAWS) + list(VARIANTS)
     if a.laws:
         laws = [n.strip() for n in a.laws.split(",") if n.strip()]
-        bad = [n for n in laws if n not in LAWS]
+        bad = [n for n in laws if n not in LAWS and n not in VARIANTS]
         if bad:
-            print(f"vsd bench step: unknown law {bad[0]!r} (known: {', '.join(sorted(LAWS))})", file=sys.stderr)
+            print(f"vsd bench step: unknown law {bad[0]!r} (known: {', '.join(sorted(LAWS) + list(VARIANTS))})",
+                  file=sys.stderr)
             return 2
     if a.cycles < 100 or a.warmup < 0:
         print("vsd bench step: --cycles must be >= 100 and --warmup >= 0", file=sys.stderr)

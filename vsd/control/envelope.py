@@ -205,7 +205,10 @@ def project_onto_rows(v: np.ndarray, G: np.ndarray, b: np.ndarray, rounds: int =
         if not changed:
             break
     rates = G @ v
-    over = rates > b
+    # met to rounding counts as met, as in the projections above: a row just projected onto has
+    # g . v = b give or take an ulp, and "over" there with b < 0 stopped the robot on a coin flip
+    # (a quarter of single past-boundary rows) instead of moving it back out
+    over = rates - b > 1e-12 * (1.0 + np.abs(b))
     if np.any(over):
         # scaling toward 0 meets a row with b >= 0 at b / rate; one with b < 0 (past a boundary,
         # where the rows ask to move back) it cannot meet: then no motion at all
@@ -222,7 +225,9 @@ def scale_into_rows(v: np.ndarray, G: np.ndarray, b: np.ndarray) -> tuple[np.nda
     """``v`` (n,) scaled uniformly (direction kept) by the largest s in [0, 1] with
     ``G @ (s v) <= b`` (b >= 0).  Returns (v', rows that were exceeded)."""
     rates = G @ v
-    over = rates > b
+    # met to rounding is met (as project_onto_rows): a command the check clipped last cycle sits
+    # on the bound, and a rounding-level "over" would restart the limiter (zero acceleration)
+    over = rates - b > 1e-12 * (1.0 + np.abs(b))
     if not np.any(over):
         return v, over
     s = float(np.min(b[over] / rates[over]))

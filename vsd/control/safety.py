@@ -110,9 +110,50 @@ class SafetyGuard:
         self._eye = np.eye(self.n)
         self._D_ahead = np.zeros(0)  # the rows' distances with the joints predicted ahead
         self._last_out = np.zeros(self.n)  # the last command out of check_output
-        # per reason, the smallest distance (m or rad) to its boundary the measured state had
-        # (negative: past it); the proof, from the robot's own reports, that none was crossed
-        self.min_distance = {}
+        # per reason (index: the bit's position), the smallest distance (m or rad) to its boundary
+        # the measured state had (negative: past it); the proof, from the robot's own reports,
+        # that none was crossed.  :attr:`min_distance` is its dict view.
+        self._md = np.full(len(env.REASONS), np.inf)
+        self._kernels = None  # vsd.control.kernels.guard once use_compiled() was called
+
+    @property
+    def min_distance(self) -> dict:
+        """{reason bit: smallest distance} for the kinds of boundary seen so far."""
+        return {1 << i: float(d) for i, d in enumerate(self._md) if d != np.inf}
+
+    def use_compiled(self) -> None:
+        """Run :meth:`constrain` and :meth:`check_output`'s arithmetic in the compiled kernels of
+        :mod:`vsd.control.kernels.guard` (the same results to rounding; the arm's model and
+        the singularity probe stay here).  Call it where the kernels may load (never on the
+        control thread: the controller does, with its compiled step)."""
+        from vsd.control.kernels import guard as kg  # noqa: PLC0415 (numba)
+
+        e = self.s.envelope
+        self._kernels = kg
+        self._k_params = kg.pack_params(e, self.s.margin_m, self.s.margin_rad, self.latency_s,
+                                        self.lookahead_s, env.RESTORE_S)
+        boxes = np.zeros((len(e.keepout_b), 2, 3))
+        for i, (lo, hi) in enumerate(e.keepout_b):
+            boxes[i, 0], boxes[i, 1] = lo, hi
+        self._k_boxes = boxes if self.twist else np.zeros((0, 2, 3))
+        flags = 0
+        if self.twist:
+            flags |= kg.TWIST
+            flags |= (kg.WORKSPACE if e.workspace_min_b is not None else 0) | \
+                (kg.TILT if e.max_tilt_rad is not None else 0) | (kg.DISTANCE if e.max_distance_m is not None else 0)
+        self._k_flags = flags
+        k = 0 if self.joint_limits_rad is None else self.joint_limits_rad.shape[0]
+        m_max = 6 + len(e.keepout_b) + 2 + 2 * k
+        n = self.n
+        self._k_G, self._k_D, self._k_D_ahead = np.zeros((m_max, n)), np.zeros(m_max), np.zeros(m_max)
+        self._k_bits = np.zeros(m_max, dtype=np.int64)
+        self._k_v, self._k_held = np.zeros(n), np.zeros(n)
+        self._k_lim_q = np.zeros((0, 2)) if self.joint_limits_rad is None else \
+            np.ascontiguousarray(self.joint_limits_rad, dtype=float)
+        self._k_no_jinv = np.zeros((0, n))
+        self._k_p0 = np.zeros(3)
+        self._k_m = 0
+        self._k_limits = None  # (limiter's limit arrays, their (3,n) stack)
 
     # -- rows ---------------------------------------------------------------------------------------
     def _rows_for(self, state, v_now: np.ndarray, lim) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
@@ -191,16 +232,18 @@ class SafetyGuard:
     # -- per cycle ------------------------------------------------------------------------------------
     def constrain(self, target: list, state, limiter) -> list:
         """The limiter's target (n floats) limited to the braking speeds of the boundaries."""
+        if self._kernels is not None:
+            return self._constrain_compiled(target, state, limiter)
         reasons = 0
         v_now = limiter.velocity
         G, D, bits, J_inv = self._rows_for(state, v_now, limiter)
         self._rows = (G, D, bits)
-        md = self.min_distance
+        md = self._md
         if D.size:
             for bit in set(bits.tolist()):
                 d = float(np.min(D[bits == bit]))
-                if d < md.get(bit, math.inf):
-                    md[bit] = d
+                if d < md[bit.bit_length() - 1]:
+                    md[bit.bit_length() - 1] = d
         v = np.asarray(target, dtype=float)
         if self.kinematics_problem is not None or (self.model is not None and J_inv is None):
             # an untrusted model or an exact singularity: no motion (the output check brakes)
@@ -216,16 +259,66 @@ class SafetyGuard:
                 reasons |= int(np.bitwise_or.reduce(bits[acted]))
         sg = self.s.singularity
         if sg.enabled and J_inv is not None and np.any(v):
-            q_next = np.asarray(state.q, float) + SINGULARITY_PROBE_S * np.matmul(J_inv, v)
-            J_next, _ = self.jac(self.model, q_next)
-            try:
-                cond_next = float(np.linalg.norm(J_next) * np.linalg.norm(np.linalg.solve(J_next, np.eye(6))))
-            except np.linalg.LinAlgError:
-                cond_next = math.inf
-            k = env.singularity_scale(self.cond, cond_next, sg.lower, sg.hard)
-            if k < 1.0:
-                v = v * k
-                reasons |= env.REASON_BITS["singularity"]
+            v, bit = self._singularity(v, state, J_inv)
+            reasons |= bit
+        self.reasons = reasons
+        return v.tolist()
+
+    def _singularity(self, v: np.ndarray, state, J_inv: np.ndarray) -> tuple[np.ndarray, int]:
+        """The singularity guard's scale of ``v`` (as in :meth:`constrain`): (v', reason bits)."""
+        q_next = np.asarray(state.q, float) + SINGULARITY_PROBE_S * np.matmul(J_inv, v)
+        J_next, _ = self.jac(self.model, q_next)
+        try:
+            cond_next = float(np.linalg.norm(J_next) * np.linalg.norm(np.linalg.solve(J_next, np.eye(6))))
+        except np.linalg.LinAlgError:
+            cond_next = math.inf
+        sg = self.s.singularity
+        k = env.singularity_scale(self.cond, cond_next, sg.lower, sg.hard)
+        if k < 1.0:
+            return v * k, env.REASON_BITS["singularity"]
+        return v, 0
+
+    def _limits_stack(self, limiter) -> np.ndarray:
+        """(3,n) the limiter's acceleration, jerk and velocity limits (restacked when they change)."""
+        lims = (limiter.max_acceleration, limiter.max_jerk, limiter.max_velocity)
+        c = self._k_limits
+        if c is None or any(a is not b for a, b in zip(c[0], lims)):
+            c = self._k_limits = (lims, np.ascontiguousarray(np.stack(lims), dtype=float))
+        return c[1]
+
+    def _constrain_compiled(self, target: list, state, limiter) -> list:
+        """:meth:`constrain` with the rows, the soft bounds and the projection in one compiled call."""
+        kg = self._kernels
+        J_inv = None
+        flags = self._k_flags
+        b_T_e = state.b_T_e
+        if self.twist:
+            if self.p0_b is None:
+                self.p0_b = b_T_e[:3, 3].copy()
+                self._k_p0[:] = self.p0_b
+            if self.model is not None:
+                J_inv = self._inverse_jacobian(state)
+        lim_q = self.joint_limits_rad
+        if lim_q is not None and (not self.twist or J_inv is not None):
+            flags |= kg.JOINTS | (kg.JOINTS_VIA_JINV if J_inv is not None else 0)
+            q, dq = np.asarray(state.q, float), np.asarray(state.dq, float)
+        else:
+            q = dq = self._k_p0  # unused
+        m, reasons = kg.constrain_rows(flags, self._k_params, self._k_boxes, b_T_e, self._k_p0,
+                                       limiter.velocity, limiter.acceleration, self._limits_stack(limiter),
+                                       q, dq, self._k_lim_q, self._k_no_jinv if J_inv is None else J_inv,
+                                       np.asarray(target, dtype=float), self._k_G, self._k_D, self._k_D_ahead,
+                                       self._k_bits, self._md, self._k_v)
+        self._k_m = m
+        self._rows = None
+        if self.kinematics_problem is not None or (self.model is not None and J_inv is None):
+            self.reasons = env.REASON_BITS["joint" if self.kinematics_problem else "singularity"]
+            return [0.0] * self.n
+        v = self._k_v
+        sg = self.s.singularity
+        if sg.enabled and J_inv is not None and np.any(v):
+            v, bit = self._singularity(v.copy(), state, J_inv)
+            reasons |= bit
         self.reasons = reasons
         return v.tolist()
 
@@ -234,6 +327,8 @@ class SafetyGuard:
         would carry the robot past a boundary within one period; counts the cycle's reasons."""
         if limiter.limits_hit:
             self.reasons |= env.REASON_BITS["velocity"]
+        if self._kernels is not None:
+            return self._check_output_compiled(out, limiter)
         rows = self._rows
         if rows is not None and rows[0].shape[0]:
             G, D, bits = rows
@@ -256,6 +351,23 @@ class SafetyGuard:
                 out = limiter.velocity
         self._count()
         self._last_out = np.array(out, dtype=float)
+        return out
+
+    def _check_output_compiled(self, out: np.ndarray, limiter) -> np.ndarray:
+        if self._k_m:
+            kg = self._kernels
+            status, bits = kg.check_rows(self._k_G, self._k_D, self._k_bits, self._k_m, out, self._last_out,
+                                         limiter.max_acceleration, self.period_s, self._k_held)
+            if status != kg.NOTHING:
+                if status == kg.OVERRIDE:
+                    self.overrides += 1
+                else:
+                    self.clips += 1
+                self.reasons |= bits
+                limiter.reset(self._k_held)
+                out = limiter.velocity
+        self._count()
+        self._last_out[:] = out
         return out
 
     def _count(self) -> None:

@@ -241,6 +241,8 @@ class ServoController:
         # the flags fixed for the run (the pose and the prediction are decided per cycle)
         self._flags = (kstep.ESTIMATE if self.estimate_target else 0) | (kstep.TWIST if self._twist else 0)
         self._servo_kernel = kernel
+        if self.safety is not None:
+            self.safety.use_compiled()  # its kernels load with the step's (vsd/control/kernels/guard.py)
         self.kernels = "compiled"
 
     def finish_loading(self, timeout_s: float | None = None) -> str:

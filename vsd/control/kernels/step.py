@@ -32,6 +32,7 @@ from vsd.control.kernels.linalg import pinv_rank
 from vsd.control.pinv import RCOND
 
 from vsd.control.kernels.codes import BEHIND_CAMERA, COMMAND, LAW_REFUSED, NOT_FINITE
+from vsd.control.kernels import guard as _guard  # noqa: F401 (the safety guard's kernels load with the step)
 
 _f8 = types.float64
 _i8 = types.int64
