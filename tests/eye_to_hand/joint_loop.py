@@ -1,6 +1,6 @@
 """A kinematic UR5e in closed loop with the ServoController (fake time, no I/O): the joints
-integrate ``qdot = J_b^-1 v_b`` of the commanded TCP twist, the camera on the flange sees four
-target points exactly (30 Hz, no latency).  For the joint-limit secondary task's tests."""
+integrate ``qdot = J_b^-1 v_b`` of the commanded TCP twist, the camera on the flange (or fixed,
+the target then on the flange) sees four target points exactly (30 Hz, no latency).  For the joint-limit secondary task's tests."""
 
 from __future__ import annotations
 
@@ -21,19 +21,28 @@ Q_GOAL = np.array([0.2, -1.7, 1.7, -1.6, -1.57, 0.25])
 Q_START = Q_GOAL + np.array([0.08, 0.06, -0.08, 0.1, 0.08, -0.35])
 
 
-def overrides(avoid: dict | None, limits_deg) -> dict:
+#: the target on the tool when the camera is fixed (it faces back along the tool's z axis)
+E_T_O = hom(rpy_to_rot(np.radians([180.0, 0.0, 0.0])), [0.0, 0.0, 0.05])
+
+
+def overrides(avoid: dict | None, limits_deg, mount: str = "hand") -> dict:
     over = {"control": {"law": "ibvs", "gain": 1.0, "target_motion": "none", "startup_time_constant_s": 0.0},
             "robot": {"rate_hz": 1.0 / DT, "limits": {"velocity": [1.0] * 3 + [3.0] * 3, "acceleration": [20.0] * 3 + [60.0] * 3,
                                  "jerk": [500.0] * 3 + [1500.0] * 3}},
             "safety": {"joints": {"limits_deg": limits_deg, "kinematics": "ur5e"}}}
     if avoid is not None:
         over["control"]["joint_limit_avoidance"] = avoid
+    if mount == "fixed":  # the camera stands where it sees the goal with the arm at Q_GOAL
+        cd_T_o = load_config(None).goal.cd_T_o
+        over["robot"]["camera_mount"] = "fixed"
+        over["robot"]["b_T_c"] = (forward(MODEL, Q_GOAL) @ E_T_O @ inv(cd_T_o)).tolist()
+        over["sim"] = {"e_T_o": E_T_O.tolist()}
     return over
 
 
 class JointLoop:
-    def __init__(self, avoid: dict | None, limits_deg, q0=Q_START):
-        self.cfg = cfg = load_config(None, overrides(avoid, limits_deg))
+    def __init__(self, avoid: dict | None, limits_deg, q0=Q_START, mount: str = "hand"):
+        self.cfg = cfg = load_config(None, overrides(avoid, limits_deg, mount))
         lim = cfg.robot.limits
         info = RobotInfo(name="ur5e-model", kind="arm", command_space="twist",
                          joint_names=tuple(f"q{i}" for i in range(6)), control_rate_hz=1.0 / DT,
@@ -42,6 +51,7 @@ class JointLoop:
         self.q = np.array(q0, float)
         self.e_T_c = cfg.robot.e_T_c
         self.b_T_o = forward(MODEL, Q_GOAL) @ self.e_T_c @ cfg.goal.cd_T_o  # the goal is reachable at Q_GOAL
+        self.fixed = cfg.robot.b_T_c if mount == "fixed" else None
         self.t = 0.0
         self.meas = None
         self.next_frame = 0.0
@@ -54,10 +64,12 @@ class JointLoop:
         for _ in range(int(round(seconds / DT))):
             b_T_e = forward(MODEL, self.q)
             if self.t >= self.next_frame - 1e-12:
-                p = transform_points(inv(b_T_e @ self.e_T_c) @ self.b_T_o, pts)
+                c_T_o = (inv(b_T_e @ self.e_T_c) @ self.b_T_o if self.fixed is None
+                         else inv(self.fixed) @ b_T_e @ E_T_O)
+                p = transform_points(c_T_o, pts)
                 uv = project(K, p)
                 self.meas = Measurement(valid=True, seq=0, capture_s=self.t, done_s=self.t, points_px=uv,
-                                        Z=p[:, 2].copy(), c_T_o=inv(b_T_e @ self.e_T_c) @ self.b_T_o)
+                                        Z=p[:, 2].copy(), c_T_o=c_T_o)
                 self.error_norm_px.append(float(np.linalg.norm(uv - self.ctl.goal_px)))
                 self.q_log.append(self.q.copy())
                 self.next_frame += 1.0 / 30.0

@@ -50,22 +50,18 @@ def test_the_task_needs_the_joint_limits_and_the_model():
     assert exc.value.key == "control.joint_limit_avoidance.activation"
 
 
-@pytest.fixture(scope="module")
-def runs():
-    return {name: JointLoop(avoid, LIMITS_DEG).run(3.0) for name, avoid in (("off", None), ("on", AVOID))}
-
-
-def test_wrist_kept_away_from_its_limit_with_the_same_error_decay(runs):
-    off, on = runs["off"], runs["on"]
+@pytest.mark.parametrize("mount", ["hand", "fixed"])
+def test_wrist_kept_away_from_its_limit_with_the_same_error_decay(mount):
+    off, on = (JointLoop(avoid, LIMITS_DEG, mount=mount).run(3.0) for avoid in (None, AVOID))
     q6_off, q6_on = (np.degrees(np.array(r.q_log)[:, 5]) for r in (off, on))
     # the primary error's decay: the same trajectory (||s - s*|| per frame, px) within 1 % of the start
     e_off, e_on = np.array(off.error_norm_px), np.array(on.error_norm_px)
-    assert e_off[0] > 200 and e_off[-1] < 0.1 * e_off[0]
+    assert e_off[0] > 100 and e_off[-1] < 0.1 * e_off[0]
     assert np.max(np.abs(e_on - e_off)) < 0.01 * e_off[0]
-    # wrist 3 enters its band (above 4 deg) without the task; with it, it stays lower, by > 3 deg midway
-    mid = len(q6_off) // 2
-    assert q6_off[mid] > 8.0
-    assert q6_on[mid] < q6_off[mid] - 3.0
+    # wrist 3 enters its band (above 4 deg) without the task; with it, it stays lower (never higher),
+    # by more than 3 deg at some point of the approach
+    assert q6_off.max() > 10.0
+    assert np.max(q6_off - q6_on) > 3.0 and np.all(q6_on <= q6_off + 0.1)
     assert q6_on.max() < q6_off.max()
     assert not on.ctl.safety or on.ctl.status.limits_reason == off.ctl.status.limits_reason
 
