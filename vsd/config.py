@@ -175,7 +175,7 @@ class RecordConfig:
     jpeg_quality: int = 85
     rotate_mb: float = 0.0  # start a new file past this size (0: never)
     rotate_s: float = 0.0  # start a new file after this long (0: never)
-    flush_s: float = 1.0  # chunks end at least this often: a SIGKILL loses at most about this much
+    flush_s: float = 0.5  # chunks end at least this often: a SIGKILL loses at most about this much (+ the backlog)
     chunk_kb: int = 1024  # target uncompressed chunk size
     compression: str = "zstd"  # zstd | lz4 (faster, larger) | none
 

@@ -142,7 +142,7 @@ def test_record_sigterm_setpoints_and_read_back(tmp_path):
 def test_sigkilled_recorder_file_is_readable_up_to_the_last_seconds(tmp_path):
     port = free_port()
     path = tmp_path / "killed.mcap"
-    dp = RecordingDaemon(tmp_path, [f"zenoh.listen=['tcp/127.0.0.1:{port}']"],  # default flush_s (1 s)
+    dp = RecordingDaemon(tmp_path, [f"zenoh.listen=['tcp/127.0.0.1:{port}']"],  # default flush_s (0.5 s)
                          str(path)).start()
     s = None
     try:
