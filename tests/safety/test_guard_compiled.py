@@ -123,7 +123,34 @@ def test_joint_rows_and_singularity_on_the_ur_model_match_the_reference():
     s = _same_summaries(guards)
     assert max(diffs) <= TOL
     assert s["cycles_by_reason"]["joint"] > 0 and s["cycles_by_reason"]["singularity"] > 0, s
-    assert guards[0].cond == guards[1].cond
+    assert abs(guards[0].cond - guards[1].cond) <= 1e-12 * guards[0].cond
+
+
+def test_arm_model_matches_the_emulators_kinematics():
+    from vsd.control.kernels import guard as kg
+    from vsd.sim_drivers.ur_emulator.kinematics import MODELS, jacobian
+
+    rng = np.random.default_rng(5)
+    for name, model in MODELS.items():
+        dh = kg.pack_dh(model)
+        for q in [rng.uniform(-math.pi, math.pi, 6) for _ in range(50)] + [np.zeros(6)]:
+            J_ref, T_ref = jacobian(model, q)
+            J, T, J_inv = np.zeros((6, 6)), np.zeros((4, 4)), np.zeros((6, 6))
+            cond = kg.ur_inverse_jacobian(dh, q, J, T, J_inv)
+            np.testing.assert_allclose(J, J_ref, rtol=0, atol=1e-14)
+            np.testing.assert_allclose(T, T_ref, rtol=0, atol=1e-14)
+            try:
+                J_inv_ref = np.linalg.solve(J_ref, np.eye(6))
+            except np.linalg.LinAlgError:
+                assert cond == math.inf
+                continue
+            cond_ref = np.linalg.norm(J_ref) * np.linalg.norm(J_inv_ref)
+            if cond_ref > 1e8:  # numerically singular (q = 0: the arm stretched out): both huge
+                assert cond > 1e6, (name, q, cond, cond_ref)
+                continue
+            assert abs(cond - cond_ref) <= 1e-12 * cond_ref * cond_ref, (name, q, cond, cond_ref)
+            np.testing.assert_allclose(J_inv, J_inv_ref, rtol=0, atol=1e-14 * cond_ref * np.max(np.abs(J_inv_ref)))
+            assert kg.ur_condition(dh, q) == cond
 
 
 def test_joint_velocity_robot_rows_match_the_reference():

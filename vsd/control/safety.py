@@ -123,9 +123,10 @@ class SafetyGuard:
 
     def use_compiled(self) -> None:
         """Run :meth:`constrain` and :meth:`check_output`'s arithmetic in the compiled kernels of
-        :mod:`vsd.control.kernels.guard` (the same results to rounding; the arm's model and
-        the singularity probe stay here).  Call it where the kernels may load (never on the
-        control thread: the controller does, with its compiled step)."""
+        :mod:`vsd.control.kernels.guard` (the same results to rounding; with a UR model, its
+        Jacobian, inverse and condition number too, for the joint rows and the singularity
+        probe).  Call it where the kernels may load (never on the control thread: the
+        controller does, with its compiled step)."""
         from vsd.control.kernels import guard as kg  # noqa: PLC0415 (numba)
 
         e = self.s.envelope
@@ -154,6 +155,9 @@ class SafetyGuard:
         self._k_p0 = np.zeros(3)
         self._k_m = 0
         self._k_limits = None  # (limiter's limit arrays, their (3,n) stack)
+        if self.model is not None:  # the arm's Jacobian, its inverse and condition number compiled too
+            self._k_dh = kg.pack_dh(self.model)
+            self._k_J, self._k_T, self._k_J_inv = np.zeros((6, 6)), np.zeros((4, 4)), np.zeros((6, 6))
 
     # -- rows ---------------------------------------------------------------------------------------
     def _rows_for(self, state, v_now: np.ndarray, lim) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
@@ -215,6 +219,8 @@ class SafetyGuard:
         return np.concatenate(Gs), D, np.array(bits, dtype=np.int64), J_inv
 
     def _inverse_jacobian(self, state) -> np.ndarray | None:
+        if self._kernels is not None:
+            return self._inverse_jacobian_compiled(state)
         J, T = self.jac(self.model, np.asarray(state.q, float))
         if self.kinematics_problem is None:
             err = float(np.linalg.norm(T[:3, 3] - state.b_T_e[:3, 3]))
@@ -228,6 +234,19 @@ class SafetyGuard:
             return None
         self.cond = float(np.linalg.norm(J) * np.linalg.norm(J_inv))  # Frobenius condition number
         return J_inv
+
+    def _inverse_jacobian_compiled(self, state) -> np.ndarray | None:
+        """:meth:`_inverse_jacobian` in one compiled call (J, its inverse and condition number)."""
+        cond = self._kernels.ur_inverse_jacobian(self._k_dh, np.asarray(state.q, dtype=float), self._k_J,
+                                                 self._k_T, self._k_J_inv)
+        if self.kinematics_problem is None:
+            d0, d1, d2 = (self._k_T[:3, 3] - state.b_T_e[:3, 3]).tolist()
+            err = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if err > KINEMATICS_TOLERANCE_M:
+                self.kinematics_problem = (f"safety.joints.kinematics = {self.model.name!r}: its forward kinematics "
+                                           f"puts the TCP {err * 1000:.1f} mm from the pose the robot reports")
+        self.cond = cond
+        return None if cond == math.inf else self._k_J_inv
 
     # -- per cycle ------------------------------------------------------------------------------------
     def constrain(self, target: list, state, limiter) -> list:
@@ -267,11 +286,14 @@ class SafetyGuard:
     def _singularity(self, v: np.ndarray, state, J_inv: np.ndarray) -> tuple[np.ndarray, int]:
         """The singularity guard's scale of ``v`` (as in :meth:`constrain`): (v', reason bits)."""
         q_next = np.asarray(state.q, float) + SINGULARITY_PROBE_S * np.matmul(J_inv, v)
-        J_next, _ = self.jac(self.model, q_next)
-        try:
-            cond_next = float(np.linalg.norm(J_next) * np.linalg.norm(np.linalg.solve(J_next, np.eye(6))))
-        except np.linalg.LinAlgError:
-            cond_next = math.inf
+        if self._kernels is not None:
+            cond_next = self._kernels.ur_condition(self._k_dh, q_next)
+        else:
+            J_next, _ = self.jac(self.model, q_next)
+            try:
+                cond_next = float(np.linalg.norm(J_next) * np.linalg.norm(np.linalg.solve(J_next, np.eye(6))))
+            except np.linalg.LinAlgError:
+                cond_next = math.inf
         sg = self.s.singularity
         k = env.singularity_scale(self.cond, cond_next, sg.lower, sg.hard)
         if k < 1.0:

@@ -3,9 +3,10 @@
 same operations in the same order (tests/safety/test_guard_compiled.py: the same commands to
 1e-12 on trajectories that hit every kind of boundary).
 
-What stays in Python around them: the arm's model (the inverse Jacobian of a twist robot and the
-singularity guard's probe, vsd.sim_drivers.ur_emulator.kinematics), the limiter's restart, the
-counters.  Frames and units as :mod:`vsd.control.envelope`: rows ``g . v <= b`` on the command
+The UR arm's model (vsd.sim_drivers.ur_emulator.kinematics: DH chain, geometric Jacobian) with
+its inverse and condition number is here too (:func:`ur_inverse_jacobian`, :func:`ur_condition`:
+the joint rows and the singularity guard's probe).  What stays in Python around them: the
+singularity scale, the limiter's restart, the counters.  Frames and units as :mod:`vsd.control.envelope`: rows ``g . v <= b`` on the command
 (TCP twist in the base frame b, or joint velocities), distances in m or rad.
 """
 
@@ -306,3 +307,105 @@ def check_rows(G, D, bits, m, out, last_out, max_acceleration, period_s, held):
         if abs(h - clipped) > 1e-12:
             status = OVERRIDE
     return status, reasons
+
+
+# -- the UR arm's model for the joint rows and the singularity guard ------------------------------
+def pack_dh(model) -> np.ndarray:
+    """(3,6) a, d, alpha of a :class:`vsd.sim_drivers.ur_emulator.kinematics.URModel`."""
+    return np.array([model.a, model.d, model.alpha], dtype=float)
+
+
+@helper
+def _ur_jacobian(dh, q, J, T):
+    """``kinematics.jacobian(model, q)`` into J (6,6) and T (4,4) (b_T_flange): the DH chain
+    b_T_0 = I, b_T_i = b_T_(i-1) DH_i, then J's columns [z_i x (p - p_i); z_i] for i = 0..5."""
+    F = np.zeros((7, 4, 4))
+    for r in range(4):
+        F[0, r, r] = 1.0
+    D = np.zeros((4, 4))
+    for i in range(6):
+        ct, st = math.cos(q[i]), math.sin(q[i])
+        ca, sa = math.cos(dh[2, i]), math.sin(dh[2, i])
+        a, d = dh[0, i], dh[1, i]
+        D[0, 0], D[0, 1], D[0, 2], D[0, 3] = ct, -st * ca, st * sa, a * ct
+        D[1, 0], D[1, 1], D[1, 2], D[1, 3] = st, ct * ca, -ct * sa, a * st
+        D[2, 0], D[2, 1], D[2, 2], D[2, 3] = 0.0, sa, ca, d
+        D[3, 0], D[3, 1], D[3, 2], D[3, 3] = 0.0, 0.0, 0.0, 1.0
+        for r in range(4):
+            for c in range(4):
+                F[i + 1, r, c] = (F[i, r, 0] * D[0, c] + F[i, r, 1] * D[1, c] + F[i, r, 2] * D[2, c]
+                                  + F[i, r, 3] * D[3, c])
+    for r in range(4):
+        for c in range(4):
+            T[r, c] = F[6, r, c]
+    for i in range(6):
+        z0, z1, z2 = F[i, 0, 2], F[i, 1, 2], F[i, 2, 2]
+        r0, r1, r2 = T[0, 3] - F[i, 0, 3], T[1, 3] - F[i, 1, 3], T[2, 3] - F[i, 2, 3]
+        J[0, i] = z1 * r2 - z2 * r1
+        J[1, i] = z2 * r0 - z0 * r2
+        J[2, i] = z0 * r1 - z1 * r0
+        J[3, i], J[4, i], J[5, i] = z0, z1, z2
+
+
+@helper
+def _inverse6(J, J_inv):
+    """J_inv (6,6) <- J^-1 by Gauss-Jordan elimination with partial pivoting (what
+    ``np.linalg.solve(J, I)`` computes, to rounding); False for an exactly singular J."""
+    n = 6
+    A = np.empty((n, 2 * n))
+    for r in range(n):
+        for c in range(n):
+            A[r, c] = J[r, c]
+            A[r, n + c] = 1.0 if r == c else 0.0
+    for c in range(n):
+        p = c
+        best = abs(A[c, c])
+        for r in range(c + 1, n):
+            if abs(A[r, c]) > best:
+                best, p = abs(A[r, c]), r
+        if best == 0.0 or best != best:
+            return False
+        if p != c:
+            for k in range(2 * n):
+                A[c, k], A[p, k] = A[p, k], A[c, k]
+        inv_p = 1.0 / A[c, c]
+        for k in range(2 * n):
+            A[c, k] *= inv_p
+        for r in range(n):
+            if r != c:
+                f = A[r, c]
+                if f != 0.0:
+                    for k in range(2 * n):
+                        A[r, k] -= f * A[c, k]
+    for r in range(n):
+        for c in range(n):
+            J_inv[r, c] = A[r, n + c]
+    return True
+
+
+@helper
+def _frobenius(M):
+    acc = 0.0
+    for r in range(M.shape[0]):
+        for c in range(M.shape[1]):
+            acc += M[r, c] * M[r, c]
+    return math.sqrt(acc)
+
+
+@kernel(_f8(_A2, _A1, _A2, _A2, _A2))
+def ur_inverse_jacobian(dh, q, J, T, J_inv):
+    """The arm's Jacobian J (6,6) at q (6,) (rad), its flange pose T (4,4) and J^-1 into
+    ``J_inv``; returns the Frobenius condition number |J| |J^-1| (inf: singular, J_inv unset)."""
+    _ur_jacobian(dh, q, J, T)
+    if not _inverse6(J, J_inv):
+        return math.inf
+    return _frobenius(J) * _frobenius(J_inv)
+
+
+@kernel(_f8(_A2, _A1))
+def ur_condition(dh, q):
+    """The Frobenius condition number of the arm's Jacobian at q (6,) (inf when singular)."""
+    J = np.empty((6, 6))
+    T = np.empty((4, 4))
+    J_inv = np.empty((6, 6))
+    return ur_inverse_jacobian(dh, q, J, T, J_inv)
