@@ -19,7 +19,8 @@ WANTED = ("/vsd/command", "/camera/image", "/camera/annotations", "/vsd/cycle", 
 
 
 def _watch(url: str, seconds: float) -> tuple[dict, dict]:
-    info, channels, got = asyncio.run(watch(url, seconds, topics=WANTED))
+    # 4 s, then up to 20 s more until every topic had 3 messages (a starved loaded machine)
+    info, channels, got = asyncio.run(watch(url, seconds, topics=WANTED, min_each=3, max_extra_s=20.0))
     assert info.get("op") == "serverInfo"
     return channels, got
 
@@ -44,7 +45,9 @@ def test_live_view_serves_the_channels_with_throttled_images(tmp_path):
     assert channels["/camera/image"]["schemaName"] == "foxglove.CompressedImage"
     assert channels["/vsd/command"]["encoding"] == "json"
     for topic in WANTED:
-        assert got[topic], f"nothing received on {topic}; recorder status {st.get('record')}"
+        assert got[topic], (f"nothing received on {topic}; received {({t: len(v) for t, v in got.items()})}; "
+                            f"recorder status {st.get('record')}; timing {st.get('timing', {}).get('cycles')} cycles; "
+                            f"daemon stderr: {dp.stderr()[-1500:]}")
     # downscaled by view.image_scale: the JPEG inside the CompressedImage is 320x240
     import cv2
     import numpy as np

@@ -13,10 +13,12 @@ SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]  # the SDK's name, t
 
 
 async def watch(url: str, seconds: float, topics=None, connect_timeout_s: float = 60.0,
-                keep_payloads: bool = True) -> tuple[dict, dict, dict]:
+                keep_payloads: bool = True, min_each: int = 0, max_extra_s: float = 0.0) -> tuple[dict, dict, dict]:
     """``(server_info, channels by topic, received)``: received[topic] = [(log_time_ns, payload)]
     (payload b"" when not kept) for ``seconds`` after every wanted topic was advertised (or
-    after the first advertisement when ``topics`` is None: every topic)."""
+    after the first advertisement when ``topics`` is None: every topic).  ``min_each``: past
+    those seconds, go on (at most ``max_extra_s`` more) until every wanted topic has received
+    that many messages (a starved daemon is waited for, a healthy one watched no longer)."""
     import websockets
 
     deadline = time.monotonic() + connect_timeout_s
@@ -34,8 +36,13 @@ async def watch(url: str, seconds: float, topics=None, connect_timeout_s: float 
     subscribed: set[int] = set()
     server_info: dict = {}
     t_end = None
+
+    def short() -> bool:  # a wanted topic with fewer than min_each messages, within the extra time
+        return (min_each > 0 and time.monotonic() < t_end + max_extra_s
+                and any(len(got.get(t, ())) < min_each for t in (topics or got)))
+
     try:
-        while t_end is None or time.monotonic() < t_end:
+        while t_end is None or time.monotonic() < t_end or short():
             try:
                 raw = await asyncio.wait_for(ws.recv(), timeout=1.0)
             except websockets.exceptions.ConnectionClosed:
