@@ -558,6 +558,8 @@ class ServoController:
         est = self.observer.predict(now_s)
         if est is None:
             return None
+        if self._servo_kernel is not None:  # the same arithmetic in one compiled call
+            return self._observed_now_compiled(now_s, state, meas, est)
         c_T_o = self.c_T_e @ inv(state.b_T_e) @ est.b_T_o
         p_c = transform_points(c_T_o, self.points_o)
         if np.any(p_c[:, 2] <= 1e-3) or not np.all(np.isfinite(p_c)):
@@ -565,6 +567,20 @@ class ServoController:
         self.v_target_b[:] = est.v
         return Measurement(valid=True, seq=meas.seq, capture_s=now_s, done_s=meas.done_s,
                            points_px=project(self.K, p_c), Z=p_c[:, 2].copy(), c_T_o=c_T_o)
+
+    def _observed_now_compiled(self, now_s: float, state: RobotState, meas: Measurement, est) -> Measurement | None:
+        n = self.points_o.shape[0]
+        points_px, Z, c_T_o = np.empty((n, 2)), np.empty(n), np.empty((4, 4))
+        try:
+            ok = self._kstep.observed_points(self.K, self.c_T_e, state.b_T_e, est.b_T_o, self.points_o,
+                                             points_px, Z, c_T_o)
+        except TypeError:  # an input of another dtype or shape than the kernel's: no command
+            return None
+        if not ok:
+            return None
+        self.v_target_b[:] = est.v
+        return Measurement(valid=True, seq=meas.seq, capture_s=now_s, done_s=meas.done_s,
+                           points_px=points_px, Z=Z, c_T_o=c_T_o)
 
     def _lq_gain(self) -> float:
         """The LQ gain lambda for this cycle's delay in whole periods (held to the delay-aware

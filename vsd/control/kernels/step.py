@@ -293,3 +293,33 @@ def servo_command(law, flags, consts, points_px, Z, c_T_o, hist_t, hist_T, hist_
     if blend:
         _blend_into(out, n_q, blend_offset, blend_factor)
     return float(COMMAND), float(rank), error_x
+
+
+@kernel(_b1(_A2, _A2, _A2, _A2, _A2, _A2, _A1, _A2))
+def observed_points(K, c_T_e, b_T_e, b_T_o, points_o, points_px, Z, c_T_o):
+    """The target's points seen from the camera now, from the observer's pose ``b_T_o`` (4,4):
+    ``c_T_o`` (4,4) <- c_T_e inv(b_T_e) b_T_o, ``Z`` (N,) <- the points' depths (m) and
+    ``points_px`` (N,2) <- their pixels, for ``points_o`` (N,3) in the target frame: the numpy
+    of ``ServoController._observed_now``.  False (outputs then unspecified) when a point is at
+    depth <= 1 mm or not finite."""
+    c_T_b = matmul44(c_T_e, inv_pose(b_T_e))
+    T = matmul44(c_T_b, b_T_o)
+    for r in range(4):
+        for c in range(4):
+            c_T_o[r, c] = T[r, c]
+    n = points_o.shape[0]
+    ok = True
+    for i in range(n):
+        p = np.empty(3)
+        for r in range(3):
+            p[r] = points_o[i, 0] * T[r, 0] + points_o[i, 1] * T[r, 1] + points_o[i, 2] * T[r, 2] + T[r, 3]
+            if not math.isfinite(p[r]):
+                ok = False
+        if p[2] <= 1e-3:
+            ok = False
+        Z[i] = p[2]
+        x = p[0] / p[2]
+        y = p[1] / p[2]
+        points_px[i, 0] = x * K[0, 0] + y * K[0, 1] + K[0, 2]
+        points_px[i, 1] = x * K[1, 0] + y * K[1, 1] + K[1, 2]
+    return ok
