@@ -4,6 +4,8 @@ pixel), blurred and noised."""
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -24,23 +26,41 @@ def board_texture(pattern=PATTERN, square_m=SQUARE_M) -> render.PlanarTexture:
     return render.PlanarTexture(tex.image, tex.px_per_m[0])
 
 
-def distortion_maps(K: np.ndarray, dist: np.ndarray, width: int = W, height: int = H, iterations: int = 30,
+def distortion_maps(K: np.ndarray, dist: np.ndarray, width: int = W, height: int = H, tol_px: float = 1e-9,
                     supersample: int = SUPERSAMPLE):
     """For every pixel of the (supersampled) distorted image, the (supersampled) ideal pinhole pixel
-    it shows: the Brown-Conrady model (k1 k2 p1 p2 k3) inverted by fixed-point iteration.  The lens
-    distorts first and the sensor integrates after (area averaging), as in a camera."""
+    it shows: the Brown-Conrady model (k1 k2 p1 p2 k3) inverted by fixed-point iteration until no
+    pixel moves by more than ``tol_px`` (10 iterations for the tests' lens).  The lens distorts
+    first and the sensor integrates after (area averaging), as in a camera.  The same maps are
+    computed once per test session (5 million pixels: seconds each)."""
+    return _maps(tuple(np.asarray(K, float).ravel()), tuple(np.asarray(dist, float).ravel()), width, height,
+                 tol_px, supersample)
+
+
+@functools.lru_cache(maxsize=4)
+def _maps(K_flat: tuple, dist: tuple, width: int, height: int, tol_px: float, supersample: int):
+    K = np.array(K_flat).reshape(3, 3)
     s = supersample
     off = (s - 1) / 2.0
     u, v = np.meshgrid((np.arange(width * s) - off) / s, (np.arange(height * s) - off) / s)
     xd, yd = (u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]
     k1, k2, p1, p2, k3 = dist
     x, y = xd.copy(), yd.copy()
-    for _ in range(iterations):
+    for _ in range(100):
         r2 = x * x + y * y
         radial = 1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
-        x, y = ((xd - 2 * p1 * x * y - p2 * (r2 + 2 * x * x)) / radial,
-                (yd - p1 * (r2 + 2 * y * y) - 2 * p2 * x * y) / radial)
-    return ((x * K[0, 0] + K[0, 2]) * s + off).astype(np.float32), ((y * K[1, 1] + K[1, 2]) * s + off).astype(np.float32)
+        x_new = (xd - 2 * p1 * x * y - p2 * (r2 + 2 * x * x)) / radial
+        y_new = (yd - p1 * (r2 + 2 * y * y) - 2 * p2 * x * y) / radial
+        moved_px = max(float(np.abs(x_new - x).max()) * K[0, 0], float(np.abs(y_new - y).max()) * K[1, 1])
+        x, y = x_new, y_new
+        if moved_px < tol_px:
+            break
+    else:
+        raise RuntimeError(f"distortion {dist} not inverted to {tol_px} px in 100 iterations")
+    mx = ((x * K[0, 0] + K[0, 2]) * s + off).astype(np.float32)
+    my = ((y * K[1, 1] + K[1, 2]) * s + off).astype(np.float32)
+    mx.flags.writeable = my.flags.writeable = False  # shared by the tests that ask for the same lens
+    return mx, my
 
 
 def render_board(board: render.PlanarTexture, c_T_o: np.ndarray, rng: np.random.Generator, K=K_TRUE,
