@@ -36,9 +36,9 @@ def late_files(tmp_path_factory):
             time.sleep(0.1)  # the controller has a history (limiter, startup blend, pose history) by then
         started = get_json(s, "vsd/sim/setpoint/record", '"late.mcap"')
         assert started["applied"], started
-        _wait_recording(s, lambda r: r["file"] is not None and r["file"].endswith("late.1.mcap")
-                        and r["snapshots"] >= 2, timeout_s=60.0)
-        _wait_recording(s, lambda r: r["cycles"] > 300 + 200)  # some cycles into the second file
+        rotated = _wait_recording(s, lambda r: r["file"] is not None and r["file"].endswith("late.1.mcap")
+                                  and r["snapshots"] >= 2, timeout_s=60.0)["record"]["cycles"]
+        _wait_recording(s, lambda r: r["cycles"] > rotated + 250)  # some cycles into the second file
     finally:
         if s is not None:
             s.close()
