@@ -71,6 +71,11 @@ class Mount:
     def fixed(self) -> bool:
         return self.kind == "fixed"
 
+    def camera_parent(self) -> tuple[str, np.ndarray]:
+        """The camera's fixed link in a frame tree: ("tool", e_T_c) on the hand, ("base", b_T_c)
+        for a fixed camera (both (4,4)); what the recorder and the ROS 2 node publish."""
+        return ("tool", self.e_T_c) if self.kind == "hand" else ("base", self.b_T_c)
+
     def current_e_T_c(self, b_T_e: np.ndarray) -> np.ndarray:
         """(4,4) the camera in the tool frame now (constant on the hand)."""
         return self.e_T_c if self.kind == "hand" else inv(b_T_e) @ self.b_T_c

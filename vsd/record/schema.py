@@ -363,9 +363,10 @@ def frame_transform(parent: str, child: str, p_T_c: np.ndarray, t_s: float, epoc
 
 
 def frame_transforms(t_s: float, epoch_t0_ns: int, b_T_e: np.ndarray | None, e_T_c: np.ndarray,
-                     c_T_o: np.ndarray | None, cd_T_o: np.ndarray | None):
-    """The frame tree at ``t_s``: base->tool, tool->camera, camera->target (when measured),
-    target->goal_camera (when the target is measured: the goal is relative to it)."""
+                     c_T_o: np.ndarray | None, cd_T_o: np.ndarray | None, camera_parent: str = FRAME_TOOL):
+    """The frame tree at ``t_s``: base->tool, tool->camera (``camera_parent`` "base": base->camera,
+    ``e_T_c`` is then b_T_c: a fixed camera), camera->target (when measured), target->goal_camera
+    (when the target is measured: the goal is relative to it)."""
     from foxglove.messages import FrameTransforms
 
     from vsd.geometry.se3 import inv
@@ -373,7 +374,7 @@ def frame_transforms(t_s: float, epoch_t0_ns: int, b_T_e: np.ndarray | None, e_T
     tfs = []
     if b_T_e is not None:
         tfs.append(frame_transform(FRAME_BASE, FRAME_TOOL, b_T_e, t_s, epoch_t0_ns))
-    tfs.append(frame_transform(FRAME_TOOL, FRAME_CAMERA, e_T_c, t_s, epoch_t0_ns))
+    tfs.append(frame_transform(camera_parent, FRAME_CAMERA, e_T_c, t_s, epoch_t0_ns))
     if c_T_o is not None and np.all(np.isfinite(c_T_o)):
         tfs.append(frame_transform(FRAME_CAMERA, FRAME_TARGET, c_T_o, t_s, epoch_t0_ns))
         if cd_T_o is not None:

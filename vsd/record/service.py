@@ -102,7 +102,10 @@ class RecordService:
         self.n_meas = 0
         self._last_stats = 0.0
         self._last_calib_t = -1e9
-        self._e_T_c = cfg.robot.e_T_c
+        from vsd.control.mount import Mount
+
+        # the camera's link: tool->camera on the hand, base->camera when fixed
+        self._camera_parent, self._p_T_c = Mount.from_config(cfg.robot).camera_parent()
         self._cd_T_o = cfg.goal.cd_T_o
         self._drops0 = (self.cycles.dropped, self.frames.dropped)
         self._meas_cache: dict = {}
@@ -186,7 +189,7 @@ class RecordService:
         ts = sc.wall_ns(t, self.epoch)
         text = dumps(msg)
         b_T_e = np.asarray(msg["b_T_e"], float).reshape(4, 4) if msg.get("b_T_e") else None
-        tf = sc.frame_transforms(t, self.epoch, b_T_e, self._e_T_c, self.c_T_o, self._cd_T_o)
+        tf = sc.frame_transforms(t, self.epoch, b_T_e, self._p_T_c, self.c_T_o, self._cd_T_o, self._camera_parent)
         for chs in self._sinks(sc.TOPIC_STATE):
             chs.log_json(sc.TOPIC_STATE, text, ts)
         for chs in self._sinks(sc.TOPIC_TF):

@@ -29,10 +29,14 @@ class Ros2Attach:
                 from vsd.ros2.node import Ros2Node
 
                 try:
+                    from vsd.control.mount import Mount
+
                     n_axes = len(self.facts.hard_limits[0])
+                    parent, p_T_c = Mount.from_config(self.cfg.robot).camera_parent()
                     self.node = Ros2Node(self.bus.session, self.cfg.ros2, self.cfg.name, self.facts.command_space,
-                                         n_axes, self.cfg.robot.e_T_c, self.cfg.camera.K, self.bus.handle_setpoint,
-                                         joint_names=tuple(getattr(self.facts, "joint_names", ())))
+                                         n_axes, p_T_c, self.cfg.camera.K, self.bus.handle_setpoint,
+                                         joint_names=tuple(getattr(self.facts, "joint_names", ())),
+                                         camera_parent=parent)
                     self.bus.status_extras["ros2"] = self.node.status
                     log.info("ROS 2 node %s/%s on domain %d (rmw_zenoh format)", self.cfg.ros2.namespace,
                              self.cfg.ros2.node_name, self.cfg.ros2.domain_id)

@@ -81,12 +81,13 @@ def transform_stamped(stamp_ns: int, parent: str, child: str, p_T_c) -> object:
                                                     transform=tr)
 
 
-def tf_message(stamp_ns: int, prefix: str, b_T_e, e_T_c, c_T_o) -> object:
-    """base->tool (when the robot reports its pose), tool->camera, camera->target (measured)."""
+def tf_message(stamp_ns: int, prefix: str, b_T_e, e_T_c, c_T_o, camera_parent: str = "tool") -> object:
+    """base->tool (when the robot reports its pose), tool->camera (``camera_parent`` "base":
+    base->camera, ``e_T_c`` is then b_T_c: a fixed camera), camera->target (measured)."""
     tfs = []
     if b_T_e is not None:
         tfs.append(transform_stamped(stamp_ns, prefix + "base", prefix + "tool", b_T_e))
-    tfs.append(transform_stamped(stamp_ns, prefix + "tool", prefix + "camera", e_T_c))
+    tfs.append(transform_stamped(stamp_ns, prefix + camera_parent, prefix + "camera", e_T_c))
     if c_T_o is not None and np.all(np.isfinite(c_T_o)):
         tfs.append(transform_stamped(stamp_ns, prefix + "camera", prefix + "target", c_T_o))
     return _t(TF)(transforms=tfs)

@@ -54,15 +54,17 @@ class _Throttle:
 
 class Ros2Node:
     """``handle_setpoint(field, payload: bytes, via) -> dict``: the bus's validated setpoint path.
-    ``e_T_c``: tool->camera (4x4); ``K``: the camera's intrinsics (3x3, px)."""
+    ``e_T_c``: the camera in ``camera_parent``'s frame (4x4): tool->camera on the hand, base->camera
+    (b_T_c) for a fixed camera; ``K``: the camera's intrinsics (3x3, px)."""
 
     def __init__(self, session, rcfg, name: str, command_space: str, n_axes: int, e_T_c, K, handle_setpoint,
-                 joint_names: tuple = ()):
+                 joint_names: tuple = (), camera_parent: str = "tool"):
         self.cfg = rcfg
         self.name = name
         self.command_space = command_space
         self.joint_names = list(joint_names) or [f"joint_{i}" for i in range(n_axes)]
         self.e_T_c = np.asarray(e_T_c, float)
+        self.camera_parent = camera_parent
         self.K = np.asarray(K, float)
         self.handle_setpoint = handle_setpoint
         self.prefix = rcfg.namespace.strip("/") + "/" if rcfg.namespace != "/" else ""
@@ -166,7 +168,8 @@ class Ros2Node:
                 elif self.command_space != "twist":
                     self._put("command", m.joint_state(stamp_ns, self.joint_names[:len(cmd)], cmd), stamp_ns)
                 b_T_e = np.asarray(msg["b_T_e"], float).reshape(4, 4) if msg.get("b_T_e") else None
-                self._put("tf", m.tf_message(stamp_ns, self.prefix, b_T_e, self.e_T_c, self._c_T_o), stamp_ns)
+                self._put("tf", m.tf_message(stamp_ns, self.prefix, b_T_e, self.e_T_c, self._c_T_o,
+                                                          self.camera_parent), stamp_ns)
             if self._status.due(now):
                 self._put("diagnostics", m.diagnostics(stamp_ns, self.name, msg, extra_status), stamp_ns)
         except Exception:
