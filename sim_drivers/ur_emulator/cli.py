@@ -92,7 +92,7 @@ def initial_joints(args, model_name: str, flange_T_tcp) -> tuple[np.ndarray, flo
 def run(args) -> int:
     from vsd.geometry.se3 import hom, rot_from_thetau
 
-    from .emulator import EmulatorOptions, URControllerEmulator
+    from .emulator import EmulatorOptions, URControllerEmulator, set_fifo
     from .fault_port import DEFAULT_PORT
 
     model = args.model or ("ur5e" if args.controller_version == "5.11" else "ur5")
@@ -120,6 +120,12 @@ def run(args) -> int:
                            unlock_delay_s=args.unlock_delay, seed=args.seed,
                            echo_registers=not args.no_echo_registers, scheduled_faults=faults,
                            rt_priority=args.rt_priority)
+    # Every thread of the emulator at the cycle's priority, not only the cycle and the RTDE
+    # threads: they share one GIL, and a SCHED_OTHER thread holding it (dashboard, script port,
+    # fault port, acceptors) while preempted by other load held the FIFO cycle back (measured in a
+    # quiet flood-only soak: a tick 98.9 ms late, an RTDE send gap of 109 ms).  Threads made
+    # from here on inherit it.
+    set_fifo(args.rt_priority)
     emu = None
     for attempt in range(50):  # a predecessor on this address may still be closing its sockets
         try:
