@@ -566,6 +566,15 @@ class URArm:
             else:
                 ok = self._servo(link, np.array(v), now)
         except (RuntimeError, ValueError) as exc:
+            if isinstance(exc, RuntimeError) and hasattr(link, "abandon"):
+                # ur-rtde raises from a realtime command only when its connection failed under
+                # it ("End of file"; or its own reconnect inside the call failed: "Timeout
+                # connecting to UR dashboard server"; a refused command returns False).  It may
+                # then go on reconnecting by itself (rtde_process.py) and even report itself
+                # connected, and a halt's speedStop on it waited 10 s for a reply that never
+                # came (measured: vsd soak --faults dropped_connection,emulator_killed, every
+                # run).  End that child now: the supervisor reconnects with fresh objects.
+                link.abandon()
             if not link.connected():  # lost during the call: say so, ur-rtde's text as detail
                 # (in-process, ur-rtde may also have tried its own reconnect inside the call)
                 self._refuse("disconnected", (f"{self._loss_of(link)} (the command: {exc})",))

@@ -49,6 +49,12 @@ MAX_MESSAGE = 1 << 16
 # timeout for the script's reply): the child is killed and the link is lost.  The longest
 # legitimate call, speedStop from full speed at the lowest stop acceleration, is under 2 s.
 RPC_TIMEOUT_S = 10.0
+# Shorter bounds for the supervisor's blocking calls, which a control connection that ended
+# under ur-rtde (it reconnects by itself) left waiting for a script reply that never came
+# (measured: setWatchdog and speedStop hung the full 10 s after a dropped connection).  Each
+# is many times its longest legitimate wait (setWatchdog under load: 198 ms; speedStop: < 2 s).
+CALL_TIMEOUT_S = {"setWatchdog": 1.0, "kickWatchdog": 1.0, "isProgramRunning": 1.0,
+                  "speedStop": 3.0, "servoStop": 3.0}
 CONNECTED_FRESH_NS = 1_000_000  # a snapshot's "connected" stands for 1 ms (half a UR e-Series cycle)
 SETTINGS_FIELDS = ("host", "upper_range_registers", "remote_control_check", "rtde_thread_priority",
                    "supervisor_priority", "tcp_nodelay", "connect_timeout_s", "rtde_thread_nice")
@@ -168,17 +174,26 @@ class RemoteLink:
             raise RuntimeError(f"the ur-rtde process is gone ({self.death()})")
         k = self._channel()
         sock = self._socks[k]
+        bound_s = CALL_TIMEOUT_S.get(method)  # None: the channel's RPC_TIMEOUT_S (the hot path)
         with self._locks[k]:
             try:
+                if bound_s is not None:
+                    sock.settimeout(bound_s)
                 sock.send(pickle.dumps((target, method, args), protocol=pickle.HIGHEST_PROTOCOL))
                 data = sock.recv(MAX_MESSAGE)
             except socket.timeout:
                 self.kill()
-                raise RuntimeError(f"the ur-rtde process did not answer {method} within {RPC_TIMEOUT_S:g} s "
-                                   "(killed)") from None
+                raise RuntimeError(f"the ur-rtde process did not answer {method} within "
+                                   f"{bound_s or RPC_TIMEOUT_S:g} s (killed)") from None
             except OSError as exc:
                 self._dead = True
                 raise RuntimeError(f"the ur-rtde process is gone ({exc.strerror or exc})") from None
+            finally:
+                if bound_s is not None and not self._dead:
+                    try:
+                        sock.settimeout(RPC_TIMEOUT_S)
+                    except OSError:
+                        pass
         if not data:
             self._dead = True
             raise RuntimeError(f"the ur-rtde process is gone ({self.death()})")
@@ -229,6 +244,16 @@ class RemoteLink:
         return f"ur-rtde process ended ({signal_name(code)})"
 
     # -- ending ----------------------------------------------------------------------------
+    def abandon(self) -> None:
+        """Declare the link lost now, from any thread, without waiting: SIGKILL the child and
+        answer ``connected()`` False from here on (the supervisor then disposes of it, which
+        reaps the child, and reconnects with fresh objects)."""
+        self._dead = True
+        try:
+            self.proc.kill()
+        except OSError:
+            pass
+
     def kill(self) -> None:
         """SIGKILL the child at once (a lost link: its ur-rtde may be reconnecting by itself)."""
         self._dead = True

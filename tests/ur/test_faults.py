@@ -355,3 +355,38 @@ def test_reenable_while_reconnecting_cuts_the_backoff_short():
         if restarted is not None:
             restarted.close()
         emu.close()
+
+
+def _command_until_the_link_fails_then_halt(arm, seconds: float) -> str | None:
+    """The daemon's reaction, on a SCHED_FIFO thread: command at ~500 Hz (also when the state
+    says it cannot move: a link dying between the read and the write), and at the first error
+    halt() as the daemon does after a fault.  Returns that error."""
+    def body():
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            err, _ = step(arm, twist(0.0, 0.0, 0.01, 0.0, 0.0, 0.0), always_write=True)
+            if err is not None:
+                arm.halt()
+                return err
+            time.sleep(0.002)
+        return None
+    return on_control_thread(body)
+
+
+def test_a_connection_ending_under_a_command_is_a_lost_link_reconnected_at_once(arm, emulator):
+    """The soak's finding: when the connection ended under a speedL (ur-rtde: "End of file", or
+    its own reconnect inside the call failing), the halt that follows waited 10 s on speedStop
+    before the child was killed, and an enable meanwhile failed.  Now the link is lost at once:
+    reconnected and moving again after reenable() within a few seconds, every time (6 drops:
+    before the fix about half of them hung; 1 of 2 runs of 4 drops passed by luck)."""
+    for _ in range(6):
+        n = arm.counters["reconnects"]
+        t0 = time.monotonic()
+        emulator.faults.call("drop_connections", refuse_s=0.3)
+        assert _command_until_the_link_fails_then_halt(arm, 2.0) is not None, "no fault after the drop"
+        while arm.counters["reconnects"] == n:
+            assert time.monotonic() - t0 < 5.0, f"not reconnected 5 s after the drop: {names(events(arm))}"
+            time.sleep(0.01)
+        reenable_and_check_it_moves(arm)
+        evs = events(arm)  # a call left hanging is ended within its own bound (1-3 s), never 10 s
+        assert not any("within 10 s" in str(e.get("reason", "")) for e in evs), evs
