@@ -49,12 +49,12 @@ MAX_MESSAGE = 1 << 16
 # timeout for the script's reply): the child is killed and the link is lost.  The longest
 # legitimate call, speedStop from full speed at the lowest stop acceleration, is under 2 s.
 RPC_TIMEOUT_S = 10.0
-# Shorter bounds for the supervisor's blocking calls, which a control connection that ended
-# under ur-rtde (it reconnects by itself) left waiting for a script reply that never came
-# (measured: setWatchdog and speedStop hung the full 10 s after a dropped connection).  Each
-# is many times its longest legitimate wait (setWatchdog under load: 198 ms; speedStop: < 2 s).
-CALL_TIMEOUT_S = {"setWatchdog": 1.0, "kickWatchdog": 1.0, "isProgramRunning": 1.0,
-                  "speedStop": 3.0, "servoStop": 3.0}
+# Shorter bounds for the supervisor's quick blocking calls, which a control connection that
+# ended under ur-rtde (it reconnects by itself) left waiting for a script reply that never came
+# (measured: setWatchdog hung the full 10 s after a dropped connection).  10x their longest
+# legitimate wait measured (setWatchdog under load: 198 ms).  speedStop keeps RPC_TIMEOUT_S: with
+# 200 ms of stream latency it took over 3 s (vsd soak, fault "latency").
+CALL_TIMEOUT_S = {"setWatchdog": 2.0, "kickWatchdog": 2.0, "isProgramRunning": 2.0}
 CONNECTED_FRESH_NS = 1_000_000  # a snapshot's "connected" stands for 1 ms (half a UR e-Series cycle)
 SETTINGS_FIELDS = ("host", "upper_range_registers", "remote_control_check", "rtde_thread_priority",
                    "supervisor_priority", "tcp_nodelay", "connect_timeout_s", "rtde_thread_nice")
