@@ -566,7 +566,7 @@ class URArm:
             else:
                 ok = self._servo(link, np.array(v), now)
         except (RuntimeError, ValueError) as exc:
-            if isinstance(exc, RuntimeError) and hasattr(link, "abandon"):
+            if isinstance(exc, RuntimeError):
                 # ur-rtde raises from a realtime command only when its connection failed under
                 # it ("End of file"; or its own reconnect inside the call failed: "Timeout
                 # connecting to UR dashboard server"; a refused command returns False).  It may

@@ -196,6 +196,11 @@ class Link:
         except Exception:
             return False
 
+    def abandon(self) -> None:
+        """A call found the connection ended (rtde_process.RemoteLink.abandon ends its child at
+        once).  In this process ur-rtde's objects cannot be ended from here: nothing to do, the
+        supervisor notices the loss through ``connected()``."""
+
     def dispose(self) -> None:
         """Disconnect both interfaces, one after the other on the calling thread (each ur-rtde
         disconnect sleeps 0.5 s, with the GIL released).  Not on two helper threads: under the

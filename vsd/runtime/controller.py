@@ -467,9 +467,9 @@ class ServoController:
         if b_T_e_cap is not None:
             # c_now_T_c_cap = c_T_e inv(b_T_e_now) b_T_e_cap e_T_c: camera motion since capture.
             c_T_b = self.c_T_e @ inv(state.b_T_e)
-            M = c_T_b @ b_T_e_cap @ self.e_T_c
-            if self.mount.fixed:  # the target moved since capture, not the camera
-                M = self.mount.features_motion(state.b_T_e, b_T_e_cap)
+            # a fixed camera: the target moved since capture, not the camera
+            M = (self.mount.features_motion(state.b_T_e, b_T_e_cap) if self.mount.fixed
+                 else c_T_b @ b_T_e_cap @ self.e_T_c)
             P = np.column_stack([xy * Z[:, None], Z]) @ M[:3, :3].T + M[:3, 3]
             if self.estimate_target:
                 u_c = np.matmul(c_T_b[:3, :3], self.v_target_b)  # target velocity, current camera frame

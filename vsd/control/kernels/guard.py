@@ -69,6 +69,17 @@ def _dot(G, i, v, n):
 
 
 @helper
+def _box_face(boxes, b, i, p):
+    """Keep-out box ``b`` along axis ``i`` from the point ``p``: (sign, gap) of its nearer face
+    (+1: the box's low face, -1: its high face; gap > 0: outside the box on that side, m)."""
+    below = boxes[b, 0, i] - p[i]
+    above = p[i] - boxes[b, 1, i]
+    if below >= above:
+        return 1.0, below
+    return -1.0, above
+
+
+@helper
 def _rows(flags, params, boxes, b_T_e, p0, v_now, limits3, q, dq, lim_q, J_inv, n, G, D, D_ahead, bits):
     """The rows of ``SafetyGuard._rows_for`` into G (m,n), D, D_ahead (m,), bits; returns m."""
     m = 0
@@ -94,12 +105,7 @@ def _rows(flags, params, boxes, b_T_e, p0, v_now, limits3, q, dq, lim_q, J_inv, 
             best_i, best_sign, best_gap, best_slack, found = 0, 1.0, 0.0, 0.0, False
             any_out = False
             for i in range(3):
-                below = boxes[b, 0, i] - p[i]
-                above = p[i] - boxes[b, 1, i]
-                if below >= above:
-                    sign, gap = 1.0, below
-                else:
-                    sign, gap = -1.0, above
+                sign, gap = _box_face(boxes, b, i, p)
                 if gap > 0.0:
                     any_out = True
                     slack = gap - _stop_distance(max(0.0, sign * v_now[i]), a, j, params[P_LATENCY])
@@ -109,12 +115,7 @@ def _rows(flags, params, boxes, b_T_e, p0, v_now, limits3, q, dq, lim_q, J_inv, 
                 # inside: the shallowest axis (the first largest gap), distance 0
                 best_gap = -math.inf
                 for i in range(3):
-                    below = boxes[b, 0, i] - p[i]
-                    above = p[i] - boxes[b, 1, i]
-                    if below >= above:
-                        sign, gap = 1.0, below
-                    else:
-                        sign, gap = -1.0, above
+                    sign, gap = _box_face(boxes, b, i, p)
                     if gap > best_gap:
                         best_i, best_sign, best_gap = i, sign, gap
                 best_gap = 0.0
