@@ -29,8 +29,12 @@ from vsd.errors import ConfigError
 #: the probe step (s) along the target's joint velocity that tells the singularity guard
 #: whether the command moves toward the singularity
 SINGULARITY_PROBE_S = 0.02
-#: how far ahead (s) the joint rows predict the joints from their measured velocity
+#: how far ahead (s) the joint rows predict the joints from their measured velocity, beyond the
+#: reading's own age (the command's delay and a fresh reading's transport)
 JOINT_LOOKAHEAD_S = 0.02
+#: the oldest reading age (s) the guard predicts over; a driver reports a reading older than this
+#: as a fault (the Dynamixel driver bridges missed reads for 80 ms at most, silent_after_ms)
+MAX_READING_AGE_S = 0.25
 #: the largest TCP position mismatch (m) between the model's forward kinematics and the robot's
 #: reported pose before the joint guards refuse to trust the model
 KINEMATICS_TOLERANCE_M = 0.005
@@ -110,6 +114,7 @@ class SafetyGuard:
         self._eye = np.eye(self.n)
         self._D_ahead = np.zeros(0)  # the rows' distances with the joints predicted ahead
         self._last_out = np.zeros(self.n)  # the last command out of check_output
+        self._age_s = 0.0  # the reading's age (s) at this cycle (constrain's reading_age_s, clamped)
         # per reason (index: the bit's position), the smallest distance (m or rad) to its boundary
         # the measured state had (negative: past it); the proof, from the robot's own reports,
         # that none was crossed.  :attr:`min_distance` is its dict view.
@@ -204,7 +209,7 @@ class SafetyGuard:
             # (the target's bounds only: the output check and min_distance use the reading itself)
             k = lim_q.shape[0]
             q = np.asarray(state.q, float)[:k]
-            ahead = np.asarray(state.dq, float)[:k] * self.lookahead_s
+            ahead = np.asarray(state.dq, float)[:k] * (self.lookahead_s + self._age_s)
             g = self._eye[:k] if J_inv is None else J_inv[:k]
             Gs += [g, -g]
             Ds += [lim_q[:, 1] - q, q - lim_q[:, 0]]
@@ -249,8 +254,14 @@ class SafetyGuard:
         return None if cond == math.inf else self._k_J_inv
 
     # -- per cycle ------------------------------------------------------------------------------------
-    def constrain(self, target: list, state, limiter) -> list:
-        """The limiter's target (n floats) limited to the braking speeds of the boundaries."""
+    def constrain(self, target: list, state, limiter, reading_age_s: float = 0.0) -> list:
+        """The limiter's target (n floats) limited to the braking speeds of the boundaries.
+
+        ``reading_age_s``: how old ``state`` is at this cycle (s; a driver bridging missed reads
+        hands out its last reading, older every cycle).  The joint rows predict the joints over it
+        on top of :data:`JOINT_LOOKAHEAD_S`, and :meth:`check_output` takes the motion the
+        commands since made off every boundary's distance."""
+        self._age_s = min(max(float(reading_age_s), 0.0), MAX_READING_AGE_S)
         if self._kernels is not None:
             return self._constrain_compiled(target, state, limiter)
         reasons = 0
@@ -326,6 +337,7 @@ class SafetyGuard:
             q, dq = np.asarray(state.q, float), np.asarray(state.dq, float)
         else:
             q = dq = self._k_p0  # unused
+        self._k_params[kg.P_LOOKAHEAD] = self.lookahead_s + self._age_s
         m, reasons = kg.constrain_rows(flags, self._k_params, self._k_boxes, b_T_e, self._k_p0,
                                        limiter.velocity, limiter.acceleration, self._limits_stack(limiter),
                                        q, dq, self._k_lim_q, self._k_no_jinv if J_inv is None else J_inv,
@@ -354,7 +366,9 @@ class SafetyGuard:
         rows = self._rows
         if rows is not None and rows[0].shape[0]:
             G, D, bits = rows
-            hard = np.maximum(D, 0.0) / self.period_s
+            # the distances now: the reading's, less what the commands since covered toward them
+            D_now = D - np.maximum(G @ self._last_out, 0.0) * self._age_s
+            hard = np.maximum(D_now, 0.0) / self.period_s
             clipped, over = env.scale_into_rows(np.asarray(out, float), G, hard)
             if np.any(over):
                 # The clip is held to one period's acceleration from the command before (what the
@@ -379,7 +393,7 @@ class SafetyGuard:
         if self._k_m:
             kg = self._kernels
             status, bits = kg.check_rows(self._k_G, self._k_D, self._k_bits, self._k_m, out, self._last_out,
-                                         limiter.max_acceleration, self.period_s, self._k_held)
+                                         limiter.max_acceleration, self.period_s, self._age_s, self._k_held)
             if status != kg.NOTHING:
                 if status == kg.OVERRIDE:
                     self.overrides += 1

@@ -296,6 +296,7 @@ def replay(rec: Recording, options: ReplayOptions | None = None) -> ReplayResult
     check_against_robot(cfg, info)
     ctl = ServoController(cfg, info, jacobian, kernels=opts.kernels)
     ctl.limiter.ticks = ticks
+    ctl.state_t0_ns = 0  # the recorded states' stamps are rebuilt from t0 = 0 (state_from_dict)
     clock = [None]  # the recorded command_time_s of the cycle being replayed
     ctl.command_time_s = lambda: clock[0]
     n_points, n_axes = cfg.target.points.shape[0], ctl.n_axes

@@ -161,6 +161,9 @@ class ServoController:
         # () -> s on the step's clock: when a command computed now takes effect on the robot
         # (set by the daemon; None: at ``now_s``).  The limiter's steps are real intervals of it.
         self.command_time_s = None
+        # the robot state's stamp_ns of now_s = 0 (the daemon's t0_ns; 0 in a replay): the
+        # reading's age each cycle, for the safety guard.  None: readings taken as fresh.
+        self.state_t0_ns: int | None = None
         # Setpoint changes waiting for the next cycle.  Bounded by submit() refusing (never by
         # dropping what was accepted); stop/disable/enable are sequence-numbered requests.
         self.pending: deque = deque()
@@ -400,7 +403,9 @@ class ServoController:
             self._servoing = False
         safety = self.safety
         if safety is not None:
-            target = safety.constrain(target, state, self.limiter)
+            t0 = self.state_t0_ns
+            age_s = 0.0 if t0 is None else now_s - (state.stamp_ns - t0) * 1e-9
+            target = safety.constrain(target, state, self.limiter, age_s)
         self._target = target
         out = self.limiter.update(target, now_s if self.command_time_s is None else self.command_time_s())
         if safety is not None:

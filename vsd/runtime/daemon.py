@@ -155,6 +155,7 @@ class Daemon:
         self.controller = ServoController(cfg, self.robot.info, getattr(self.robot, "jacobian", None),
                                           load_in_background=True)
         self.controller.command_time_s = self._command_time_source()
+        self.controller.state_t0_ns = self.t0_ns  # the drivers stamp readings on this clock
         self._publish_pose(state)
         self._open_channels()
         launched = self._launch_bus() if cfg.telemetry.enabled else None

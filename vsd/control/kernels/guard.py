@@ -281,17 +281,19 @@ def constrain_rows(flags, params, boxes, b_T_e, p0, v_now, a_now, limits3, q, dq
     return m, reasons
 
 
-@kernel(types.UniTuple(_i8, 2)(_A2, _A1, _I1, _i8, _A1, _A1, _A1, _f8, _A1))
-def check_rows(G, D, bits, m, out, last_out, max_acceleration, period_s, held):
+@kernel(types.UniTuple(_i8, 2)(_A2, _A1, _I1, _i8, _A1, _A1, _A1, _f8, _f8, _A1))
+def check_rows(G, D, bits, m, out, last_out, max_acceleration, period_s, age_s, held):
     """``SafetyGuard.check_output``'s arithmetic: ``out`` (n,) scaled into the hard bounds
-    ``max(D, 0) / period_s`` of the first m rows, then held within one period's acceleration of
-    ``last_out`` into ``held`` (n,).  Returns (NOTHING, 0) when no row was exceeded, else
+    ``max(D - max(G last_out, 0) age_s, 0) / period_s`` of the first m rows (the reading's
+    distances less what the commands since its ``age_s`` covered), then held within one
+    period's acceleration of ``last_out`` into ``held`` (n,).  Returns (NOTHING, 0) when no row was exceeded, else
     (CLIP or OVERRIDE, reason bits of the exceeded rows); ``held`` is valid then."""
     n = out.shape[0]
     s = math.inf
     reasons = 0
     for i in range(m):
-        hard = max(D[i], 0.0) / period_s
+        covered = max(_dot(G, i, last_out, n), 0.0) * age_s
+        hard = max(D[i] - covered, 0.0) / period_s
         rate = _dot(G, i, out, n)
         if rate - hard > 1e-12 * (1.0 + hard):  # met to rounding is met (envelope.scale_into_rows)
             s = min(s, hard / rate)
