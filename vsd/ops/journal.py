@@ -232,6 +232,9 @@ def setup_logging(level: str | int = "info", stream: IO | None = None, env: Mapp
         handler: logging.Handler = DroppingQueueHandler(queue.Queue(maxsize=queue_size))
         listener = _Listener(handler.queue, writer, respect_handler_level=False)
         listener.start()
+        # named, so the daemon can raise it with its other helpers (vsd.runtime.realtime)
+        if getattr(listener, "_thread", None) is not None:
+            listener._thread.name = "vsd-journal"
     else:
         handler = writer
     repeats = None

@@ -14,6 +14,7 @@ run`` exits 1.
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -22,7 +23,7 @@ from vsd.errors import HardwareError, SafetyStop
 from vsd.interfaces import RobotCommand
 from vsd.modes import SERVO_MODES
 from vsd.runtime.loop import FixedPeriodScheduler
-from vsd.runtime.realtime import make_current_thread_realtime
+from vsd.runtime.realtime import make_current_thread_realtime, raise_helper_threads
 from vsd.record.schema import F_BACKOFF, F_HW_ERROR, F_ROBOT_FAULT
 from vsd.runtime.records import LAW_NAMES, S, apply_command
 from vsd.vision.measurement import decode
@@ -101,6 +102,8 @@ def control_loop(d) -> None:
                                               cfg.runtime.cpu_dma_latency)
     for w in d.realtime.warnings:
         d.event({"event": "warning", "source": "realtime", "reason": w})
+    if d.realtime.fifo:  # the threads sharing this one's GIL must not sit preempted holding it
+        raise_helper_threads(threading.enumerate())
     period_ns = int(round(1e9 / cfg.robot.rate_hz))
     sched = FixedPeriodScheduler(d.clock, period_ns, int(cfg.runtime.spin_us * 1000), d.stats)
     ctl, robot = d.controller, d.robot

@@ -44,7 +44,7 @@ from vsd.runtime.clock import MonotonicClock
 from vsd.runtime.control_loop import StateWriter, control_loop
 from vsd.runtime.controller import ServoController
 from vsd.runtime.loop import TimingStats
-from vsd.runtime.realtime import RealtimeReport
+from vsd.runtime.realtime import HelperPriority, RealtimeReport, raise_helper_threads
 from vsd.runtime.records import StateLayout, command_record_bytes
 from vsd.runtime.slots import Ring, SharedArraySlot
 from vsd.runtime.vision_worker import POSE_RECORD, VisionPipeline, vision_process_main
@@ -459,6 +459,13 @@ class Daemon:
     def wait(self, duration_s: float | None = None, until_converged: bool = False,
              on_tick=None, tick_s: float = 0.5) -> None:
         """Block until stop is requested, ``duration_s`` passed, or convergence (if asked)."""
+        rt = self.cfg.runtime.fifo_priority > 0
+        if rt:  # helpers started since the control thread raised its own (the watchdog pinger)
+            raise_helper_threads(threading.enumerate())
+        with HelperPriority(rt):  # this loop takes the GIL every 20 ms (vsd.runtime.realtime)
+            self._wait(duration_s, until_converged, on_tick, tick_s)
+
+    def _wait(self, duration_s, until_converged, on_tick, tick_s) -> None:
         t_end = None if duration_s is None else time.monotonic() + duration_s
         next_tick = time.monotonic() + tick_s
         while not self.stop_event.is_set():

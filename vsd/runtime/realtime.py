@@ -68,3 +68,70 @@ def make_current_thread_realtime(priority: int, lock_memory: bool, cpu_dma_laten
         except OSError as exc:
             rep.warnings.append(f"/dev/cpu_dma_latency not held ({exc.strerror}); idle wake-ups may be late")
     return rep
+
+
+#: SCHED_FIFO priority of the daemon's helper threads (relay, log writer, driver workers, the
+#: waiting main thread): the lowest, above every SCHED_OTHER thread and below everything else
+#: realtime.  They share the control thread's GIL: a SCHED_OTHER helper preempted while holding
+#: it (a loaded machine gives SCHED_OTHER only what FIFO threads leave) holds the control thread
+#: back for as long (measured: 39 ms late with a second copy of the test suite running).  They
+#: are mostly asleep and do little when awake, so FIFO costs nothing else CPU.
+HELPER_FIFO_PRIORITY = 1
+#: the helper threads of the daemon's process, by name prefix (never vision: it computes)
+HELPER_THREAD_PREFIXES = ("vsd-relay", "vsd-watchdog", "vsd-reenable", "ur-connect", "ur-supervisor",
+                          "dynamixel-", "vsd-journal")
+
+
+def _fifo_policy() -> int:
+    # children (threads and processes) of a helper start SCHED_OTHER again: nothing it starts
+    # (ur-rtde's child process, a restarted bus process) inherits FIFO by accident
+    return os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+
+def raise_helper_threads(threads, priority: int = HELPER_FIFO_PRIORITY) -> list[str]:
+    """Put each live helper thread (``threading.Thread``, by :data:`HELPER_THREAD_PREFIXES`) of
+    ``threads`` that runs SCHED_OTHER at SCHED_FIFO ``priority`` (reset on fork).  Threads
+    already realtime keep their policy.  Returns the names raised (none without permission)."""
+    raised = []
+    for t in threads:
+        tid = getattr(t, "native_id", None)
+        if tid is None or not t.is_alive() or not t.name.startswith(HELPER_THREAD_PREFIXES):
+            continue
+        try:
+            if os.sched_getscheduler(tid) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) != os.SCHED_OTHER:
+                continue
+            os.sched_setscheduler(tid, _fifo_policy(), os.sched_param(priority))
+            raised.append(t.name)
+        except (PermissionError, OSError, AttributeError):
+            continue
+    return raised
+
+
+class HelperPriority:
+    """``with HelperPriority(enabled):`` the calling thread at SCHED_FIFO
+    :data:`HELPER_FIFO_PRIORITY` inside, its own policy restored after (the daemon's main thread
+    while it waits on the run: it wakes every 20 ms and takes the GIL each time)."""
+
+    def __init__(self, enabled: bool, priority: int = HELPER_FIFO_PRIORITY):
+        self.enabled, self.priority = enabled, priority
+        self._old: tuple[int, int] | None = None
+
+    def __enter__(self) -> HelperPriority:
+        if self.enabled:
+            try:
+                policy = os.sched_getscheduler(0)
+                if policy & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_OTHER:
+                    old_param = os.sched_getparam(0).sched_priority
+                    os.sched_setscheduler(0, _fifo_policy(), os.sched_param(self.priority))
+                    self._old = (policy, old_param)
+            except (PermissionError, OSError, AttributeError):
+                self._old = None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._old is not None:
+            try:
+                os.sched_setscheduler(0, self._old[0], os.sched_param(self._old[1]))
+            except (PermissionError, OSError):
+                pass
+            self._old = None

@@ -5,7 +5,8 @@ twist becomes the base-frame TCP twist the daemon would hand to its limiter (lin
 the camera centre, angular velocity, both in w), and the iteration's ``dt`` is run as the
 daemon runs it: ``round(dt * robot.rate_hz)`` limiter updates (ruckig, the config's velocity,
 acceleration and jerk limits), each through :class:`vsd.control.safety.SafetyGuard` when the
-config has a ``[safety]`` envelope, the pose integrated per update.  Joint margins and the
+config has a ``[safety]`` envelope (compiled when the daemon's kernel cache is warm), the pose
+integrated per update.  Joint margins and the
 singularity guard need an arm and are not simulated here.
 """
 
@@ -48,6 +49,13 @@ class DaemonLimits:
         self.limiter = VelocityLimiter(6, self.h_s, *self.limits)
         info = RobotInfo("sim", "arm", "twist", tuple(f"j{i}" for i in range(6)), self.rate_hz, *self.limits)
         self.guard = SafetyGuard(self.cfg, info, self.h_s) if self.cfg.safety.active else None
+        if self.guard is not None:
+            from vsd.control.kernels import prepare  # noqa: PLC0415
+
+            # the daemon's "auto": its compiled arithmetic when the kernel cache is warm (the same
+            # results to rounding, tests/safety/test_guard_compiled.py), else numpy
+            if prepare.numba_available() and prepare.stamp_is_fresh():
+                self.guard.use_compiled()
 
     def move(self, w_T_c: np.ndarray, v_c: np.ndarray, dt: float) -> np.ndarray:
         """The pose after holding the camera twist ``v_c`` (6,) as the daemon would for ``dt`` s."""
