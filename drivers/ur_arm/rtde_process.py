@@ -292,6 +292,13 @@ class RemoteLink:
 
 
 # -- the child ----------------------------------------------------------------------------
+def _disconnect(obj) -> None:
+    try:
+        obj.disconnect()
+    except Exception:  # noqa: BLE001 - the child exits next either way
+        pass
+
+
 def _serve(sock: socket.socket, link, priority: int) -> None:
     """Answer one channel's requests until it closes (then the whole child exits)."""
     if priority > 0:
@@ -319,11 +326,12 @@ def _serve(sock: socket.socket, link, priority: int) -> None:
                 elif method == "connected":
                     value = bool(r.isConnected()) and bool(c.isConnected())
                 elif method == "exit":
-                    for obj in (c, r):
-                        try:
-                            obj.disconnect()
-                        except Exception:
-                            pass
+                    # each disconnect waits ~0.5 s inside ur-rtde (measured): both at once
+                    ends = [threading.Thread(target=_disconnect, args=(obj,), daemon=True) for obj in (c, r)]
+                    for t in ends:
+                        t.start()
+                    for t in ends:
+                        t.join(2.0)
                     sock.send(pickle.dumps((True, None)))
                     os._exit(0)
                 else:
