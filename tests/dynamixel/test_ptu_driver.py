@@ -226,7 +226,16 @@ def test_corrupted_replies_never_crash_or_leak_bad_data(emulator):
 
 def test_slow_reply_beyond_timeout_is_a_timeout(emulator):
     ptu = make_ptu(emulator.link, retries=0, missed_reads=0)
-    ptu.open()
+    # open() without retries: one reply late under load (a second copy of the suite: seen, "read
+    # Max Position Limit: no reply") fails it; that is not what is tested here, so open 3 times at most
+    for attempt in range(3):
+        try:
+            ptu.open()
+            break
+        except Timeout:
+            if attempt == 2:
+                raise
+            time.sleep(0.2)
     try:
         emulator.control().call(op="faults", id=1, slow_reply_ms=30)
         with pytest.raises(Timeout):

@@ -143,11 +143,12 @@ def test_joint_limit_is_not_passed():
     s = r["safety"]
     assert s["kinematics_problem"] is None
     assert s["cycles_by_reason"]["joint"] > 0, s
-    # Known shortfall: the elbow passes the limit by 0.07-0.38 deg (2 runs, load 5-7; 0.4-0.7 deg
-    # with the earlier 6 ms prediction) while the other joints keep moving along the limit.
-    # Offline on the same arm model (test_joint_guard.py) it stays inside with joint readings up
-    # to 20 ms late and passes by 0.8 deg at 40 ms: the overshoot follows the age of the joint
-    # reading.  Not fixed; the bound here is that, not 0.
+    # The elbow reaches the limit to 0.0000-0.0004 deg (quiet machine, 9 runs, with and without
+    # the guard's reading-age prediction); under a load of 5-7 it passed by 0.07-0.38 deg before
+    # that prediction (2 runs), not measured under load since.  Offline on the same arm model
+    # (test_joint_guard.py) it stays inside with joint readings up to 20 ms late and passes by
+    # 0.8 deg at 40 ms told nothing of their age: the overshoot follows the age of the reading.
+    # The bound here is the loaded one, not 0.
     assert s["min_distance"]["joint"] >= -tol_rad, s
     assert np.radians(80.0) - r["poses"][:, 3 + 2].max() >= -tol_rad
     assert np.degrees(r["poses"][-1, 3 + 2]) > 78.0
