@@ -15,6 +15,7 @@ record.  The process dies with the daemon: PR_SET_PDEATHSIG and a parent-pid wat
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -239,6 +240,29 @@ def _versions() -> dict:
     return out
 
 
+#: the nice value of the bus process's zenoh threads (Linux: nice is per thread and inherited
+#: by the threads a thread starts); 0 where it may not be lowered
+ZENOH_NICE = -5
+
+
+@contextlib.contextmanager
+def _nice(value: int):
+    """The calling thread at nice ``value`` inside (unchanged without permission)."""
+    try:
+        old = os.getpriority(os.PRIO_PROCESS, 0)
+        os.setpriority(os.PRIO_PROCESS, 0, value)
+    except (OSError, AttributeError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, old)
+        except OSError:
+            pass
+
+
 def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts: DaemonFacts,
                      ready_event, error_queue) -> None:
     """Entry point of the spawned bus process.  It stops when the daemon bumps the ``stop``
@@ -284,7 +308,12 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
             status_fn.record = record
             handler = RecordingSetpoints(handler, record)
         bus = TelemetryBus(cfg.zenoh, cfg.name, status_fn, handler)
-        bus.open()
+        # zenoh's runtime threads (they run the setpoint callbacks) start inside open() and
+        # inherit this thread's nice: the stop path keeps up with a setpoint flood on a loaded
+        # machine.  The recorder's and the live view's threads start after, at nice 0: image
+        # encoding never gets ahead of vision.
+        with _nice(ZENOH_NICE):
+            bus.open()
         if cfg.ros2.enabled:  # vsd as a ROS 2 node (rmw_zenoh format) on the same session
             from vsd.ros2.attach import Ros2Attach
 
