@@ -249,19 +249,16 @@ class RemoteLink:
         answer ``connected()`` False from here on (the supervisor then disposes of it, which
         reaps the child, and reconnects with fresh objects)."""
         self._dead = True
-        try:
-            self.proc.kill()
-        except OSError:
-            pass
-
-    def kill(self) -> None:
-        """SIGKILL the child at once (a lost link: its ur-rtde may be reconnecting by itself)."""
-        self._dead = True
         if self.proc.poll() is None:
             try:
                 self.proc.kill()
             except OSError:
                 pass
+
+    def kill(self) -> None:
+        """SIGKILL the child at once (a lost link: its ur-rtde may be reconnecting by itself),
+        reap it and close the channels."""
+        self.abandon()
         try:
             self.proc.wait(2.0)
         except subprocess.TimeoutExpired:
@@ -326,7 +323,9 @@ def _serve(sock: socket.socket, link, priority: int) -> None:
                 elif method == "connected":
                     value = bool(r.isConnected()) and bool(c.isConnected())
                 elif method == "exit":
-                    # each disconnect waits ~0.5 s inside ur-rtde (measured): both at once
+                    # each disconnect waits ~0.5 s inside ur-rtde (measured): both at once.  (The
+                    # thread stacks Link.dispose avoids under the daemon's mlockall do not apply:
+                    # this child locks no memory and exits next.)
                     ends = [threading.Thread(target=_disconnect, args=(obj,), daemon=True) for obj in (c, r)]
                     for t in ends:
                         t.start()

@@ -174,6 +174,12 @@ def format_event(ev: Mapping) -> str:
 
 
 class _Listener(logging.handlers.QueueListener):
+    def start(self) -> None:
+        super().start()
+        # named, so the daemon can raise it with its other helpers (vsd.runtime.realtime)
+        if getattr(self, "_thread", None) is not None:
+            self._thread.name = "vsd-journal"
+
     def enqueue_sentinel(self) -> None:
         # The queue may be full (records are being dropped): wait for room instead of failing.
         try:
@@ -232,9 +238,6 @@ def setup_logging(level: str | int = "info", stream: IO | None = None, env: Mapp
         handler: logging.Handler = DroppingQueueHandler(queue.Queue(maxsize=queue_size))
         listener = _Listener(handler.queue, writer, respect_handler_level=False)
         listener.start()
-        # named, so the daemon can raise it with its other helpers (vsd.runtime.realtime)
-        if getattr(listener, "_thread", None) is not None:
-            listener._thread.name = "vsd-journal"
     else:
         handler = writer
     repeats = None

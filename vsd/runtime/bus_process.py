@@ -15,7 +15,6 @@ record.  The process dies with the daemon: PR_SET_PDEATHSIG and a parent-pid wat
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import os
@@ -30,6 +29,7 @@ from vsd.control.laws import LAWS
 from vsd.runtime.channels import RequestCounters, ShmBytesSlot, ShmCounter, ShmRing
 from vsd.runtime.records import (CMD_ADAPTIVE, CMD_GAIN, CMD_GOAL, CMD_LAW, CMD_LIMITS, CMD_TEACH,
                                  CMD_TIMEOUT, LAW_NAMES, StateLayout, encode_command, state_message)
+from vsd.runtime.realtime import thread_nice
 from vsd.runtime.slots import SharedArraySlot
 from vsd.errors import HardwareError
 from vsd.telemetry.setpoints import Busy
@@ -240,27 +240,8 @@ def _versions() -> dict:
     return out
 
 
-#: the nice value of the bus process's zenoh threads (Linux: nice is per thread and inherited
-#: by the threads a thread starts); 0 where it may not be lowered
+#: the nice value of the bus process's zenoh threads; 0 where it may not be lowered
 ZENOH_NICE = -5
-
-
-@contextlib.contextmanager
-def _nice(value: int):
-    """The calling thread at nice ``value`` inside (unchanged without permission)."""
-    try:
-        old = os.getpriority(os.PRIO_PROCESS, 0)
-        os.setpriority(os.PRIO_PROCESS, 0, value)
-    except (OSError, AttributeError):
-        yield
-        return
-    try:
-        yield
-    finally:
-        try:
-            os.setpriority(os.PRIO_PROCESS, 0, old)
-        except OSError:
-            pass
 
 
 def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts: DaemonFacts,
@@ -312,7 +293,7 @@ def bus_process_main(raw_config: dict, source: str, channels: BusChannels, facts
         # inherit this thread's nice: the stop path keeps up with a setpoint flood on a loaded
         # machine.  The recorder's and the live view's threads start after, at nice 0: image
         # encoding never gets ahead of vision.
-        with _nice(ZENOH_NICE):
+        with thread_nice(ZENOH_NICE):
             bus.open()
         if cfg.ros2.enabled:  # vsd as a ROS 2 node (rmw_zenoh format) on the same session
             from vsd.ros2.attach import Ros2Attach

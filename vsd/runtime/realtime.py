@@ -8,6 +8,7 @@ source of lateness on this kind of VM).  mlockall avoids page faults in the loop
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import os
@@ -82,29 +83,32 @@ HELPER_THREAD_PREFIXES = ("vsd-relay", "vsd-watchdog", "vsd-reenable", "ur-conne
                           "dynamixel-", "vsd-journal")
 
 
-def _fifo_policy() -> int:
-    # children (threads and processes) of a helper start SCHED_OTHER again: nothing it starts
-    # (ur-rtde's child process, a restarted bus process) inherits FIFO by accident
-    return os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+#: the flag that makes a thread's children (threads and processes) start SCHED_OTHER again:
+#: nothing a helper starts (ur-rtde's child process, a restarted bus process) inherits FIFO
+_RESET_ON_FORK = getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+
+def _raise_from_other(tid: int, priority: int) -> tuple[int, int] | None:
+    """Thread ``tid`` (0: the caller) from SCHED_OTHER to SCHED_FIFO ``priority``, reset on fork.
+    Returns its former (policy, priority), or None when it was already realtime or it may not."""
+    try:
+        policy = os.sched_getscheduler(tid)
+        if policy & ~_RESET_ON_FORK != os.SCHED_OTHER:
+            return None
+        old = (policy, os.sched_getparam(tid).sched_priority)
+        os.sched_setscheduler(tid, os.SCHED_FIFO | _RESET_ON_FORK, os.sched_param(priority))
+        return old
+    except (PermissionError, OSError, AttributeError):
+        return None
 
 
 def raise_helper_threads(threads, priority: int = HELPER_FIFO_PRIORITY) -> list[str]:
     """Put each live helper thread (``threading.Thread``, by :data:`HELPER_THREAD_PREFIXES`) of
     ``threads`` that runs SCHED_OTHER at SCHED_FIFO ``priority`` (reset on fork).  Threads
     already realtime keep their policy.  Returns the names raised (none without permission)."""
-    raised = []
-    for t in threads:
-        tid = getattr(t, "native_id", None)
-        if tid is None or not t.is_alive() or not t.name.startswith(HELPER_THREAD_PREFIXES):
-            continue
-        try:
-            if os.sched_getscheduler(tid) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) != os.SCHED_OTHER:
-                continue
-            os.sched_setscheduler(tid, _fifo_policy(), os.sched_param(priority))
-            raised.append(t.name)
-        except (PermissionError, OSError, AttributeError):
-            continue
-    return raised
+    return [t.name for t in threads
+            if getattr(t, "native_id", None) is not None and t.is_alive()
+            and t.name.startswith(HELPER_THREAD_PREFIXES) and _raise_from_other(t.native_id, priority) is not None]
 
 
 class HelperPriority:
@@ -117,15 +121,7 @@ class HelperPriority:
         self._old: tuple[int, int] | None = None
 
     def __enter__(self) -> HelperPriority:
-        if self.enabled:
-            try:
-                policy = os.sched_getscheduler(0)
-                if policy & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_OTHER:
-                    old_param = os.sched_getparam(0).sched_priority
-                    os.sched_setscheduler(0, _fifo_policy(), os.sched_param(self.priority))
-                    self._old = (policy, old_param)
-            except (PermissionError, OSError, AttributeError):
-                self._old = None
+        self._old = _raise_from_other(0, self.priority) if self.enabled else None
         return self
 
     def __exit__(self, *exc) -> None:
@@ -135,3 +131,22 @@ class HelperPriority:
             except (PermissionError, OSError):
                 pass
             self._old = None
+
+
+@contextlib.contextmanager
+def thread_nice(value: int):
+    """The calling thread at nice ``value`` inside, its own after (Linux: nice is per thread and
+    inherited by the threads it starts meanwhile); unchanged without permission."""
+    try:
+        old = os.getpriority(os.PRIO_PROCESS, 0)
+        os.setpriority(os.PRIO_PROCESS, 0, value)
+    except (OSError, AttributeError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, old)
+        except OSError:
+            pass

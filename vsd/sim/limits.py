@@ -54,7 +54,7 @@ class DaemonLimits:
 
             # the daemon's "auto": its compiled arithmetic when the kernel cache is warm (the same
             # results to rounding, tests/safety/test_guard_compiled.py), else numpy
-            if prepare.numba_available() and prepare.stamp_is_fresh():
+            if prepare.compiled_ready():
                 self.guard.use_compiled()
 
     def move(self, w_T_c: np.ndarray, v_c: np.ndarray, dt: float) -> np.ndarray:

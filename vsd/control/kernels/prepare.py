@@ -92,6 +92,11 @@ def numba_available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
+def compiled_ready() -> bool:
+    """"auto"'s choice: numba is installed and the cache holds a build of these sources."""
+    return numba_available() and stamp_is_fresh()
+
+
 def import_servo_command():
     """Import (compile or load) the fused kernel; records the stamp."""
     from vsd.control.kernels.step import servo_command  # noqa: PLC0415
@@ -121,7 +126,7 @@ def load_servo_command(mode: str = "auto"):
         if mode == "compiled":
             raise ImportError("the compiled control kernels need numba (pip install numba)")
         return None
-    if mode == "compiled" or stamp_is_fresh():
+    if mode == "compiled" or compiled_ready():
         return import_servo_command()
     start_background_build()
     return None
